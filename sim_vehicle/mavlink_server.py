@@ -47,6 +47,19 @@ LAG_REPORT_WALL_S = 3.0
 log = logging.getLogger("sim-vehicle")
 
 
+def _warm_up_kernels() -> None:
+    """Load the compiled guidance and dynamics loops before the clock starts: loading them
+    on the first tick would cost the clock a stall (simulated seconds of lag at speedup)."""
+    from . import dynamics, guidance
+
+    state = dynamics.initial_state(np.zeros((1, 2)), 0.0, 20.0, 100.0)
+    airframe, params = dynamics.AirframeParams(), guidance.GuidanceParams()
+    guidance.waypoint_accel(state, np.zeros((1, 2)), np.ones((1, 2)), params, airframe)
+    guidance.loiter_accel(state, np.ones((1, 2)), 60.0, 1.0, params, airframe)
+    dynamics.step(state, dynamics.VehicleCommand(np.zeros(1), np.full(1, 20.0),
+                                                 np.full(1, 100.0)), 0.05, airframe)
+
+
 @dataclass(frozen=True)
 class Fence:
     origin_lat_deg: float
@@ -435,6 +448,7 @@ class SimServer:
     def run(self) -> int:
         """Serve until stopped (signal or --duration-s); returns the exit status."""
         cfg = self.cfg
+        _warm_up_kernels()
         wall0 = time.monotonic()
         self.clock = SimClock(1.0 / cfg.rate_hz, cfg.speedup, wall0)
         ports = ", ".join(f"system {sid} tcp:{cfg.bind_host}:{cfg.port(i)}"
