@@ -8,8 +8,15 @@ changed; 60 s of hold then a `--mission-s` search). Measured from the run's own 
   lag        /sim/clock in sim.mcap: lag accrued during the search / its simulated length;
   delivery   hellos sent while both UAVs searched and were within Tx of each other (their
              logged positions at the hello's time) that the receiver logged as accepted;
+  behind     how far each companion runs behind its vehicle: for every state record of the
+             search, the simulator's clock at the moment the companion acted on the telemetry
+             (host monotonic clock, interpolated in /sim/clock) minus the telemetry's time;
+             the 99th percentile over all companions, in simulated seconds;
   resources  psutil samples of every companion process during the search (CPU % of one
              core, RSS).
+A trial passes when lag < 2 %, delivery > 99 % and companions stay within 1 simulated second
+of their vehicles (p99): a swarm whose clock keeps pace but whose companions act on stale
+telemetry has not kept up.
 Speedups are tried in increasing order and the search stops at the first that fails.
 
     .venv/bin/python benchmarks/bench_swarm.py [--sizes 20,40] [--speedups 5,10,15,20,30]
@@ -40,9 +47,10 @@ from cap_companion.live_config import load_live_config  # noqa: E402
 
 LAG_LIMIT = 0.02
 DELIVERY_LIMIT = 0.99
+BEHIND_LIMIT_S = 1.0
 
 
-def _sample(stop: threading.Event, samples: list[tuple[float, float]]) -> None:
+def _sample(stop: threading.Event, samples: list[tuple[float, float, float]]) -> None:
     procs: dict[int, psutil.Process] = {}
     me = psutil.Process()
     while not stop.is_set():
@@ -56,22 +64,49 @@ def _sample(stop: threading.Event, samples: list[tuple[float, float]]) -> None:
         time.sleep(1.0)
         for p in list(procs.values()):
             try:
-                samples.append((p.cpu_percent(None), p.memory_info().rss / 2**20))
+                samples.append((time.monotonic(), p.cpu_percent(None),
+                                p.memory_info().rss / 2**20))
             except psutil.Error:
                 procs.pop(p.pid, None)
 
 
-def _lag_fraction(run_dir: Path, start_s: float, end_s: float) -> float:
+def _sim_clock(run_dir: Path) -> list[dict]:
+    with open(run_dir / "sim.mcap", "rb") as f:
+        return [json.loads(m.data)
+                for _s, _c, m in make_reader(f).iter_messages(topics=["/sim/clock"])]
+
+
+def _lag_fraction(clock: list[dict], start_s: float, end_s: float) -> float:
     """Lag accrued during the search, per simulated second of it. Start-up (N processes
     importing numpy at once) is not part of the steady state being measured."""
-    clock = []
-    with open(run_dir / "sim.mcap", "rb") as f:
-        for _s, _c, m in make_reader(f).iter_messages(topics=["/sim/clock"]):
-            clock.append(json.loads(m.data))
     window = [c for c in clock if start_s <= c["t_s"] <= end_s]
     if len(window) < 2:
         return math.nan
     return (window[-1]["lag_s"] - window[0]["lag_s"]) / (window[-1]["t_s"] - window[0]["t_s"])
+
+
+def _behind_s(run_dir: Path, clock: list[dict], start_s: float, end_s: float
+              ) -> tuple[float, float]:
+    """Median and 99th percentile over the search of (sim time when acted on) - (telemetry
+    time)."""
+    mono = np.array([c["monotonic_s"] for c in clock])
+    sim_t = np.array([c["t_s"] for c in clock])
+    behind = []
+    for path in sorted(run_dir.glob("uav*.mcap")):
+        k = int(path.stem.removeprefix("uav").split("-")[0])
+        for topic, _t, data in replay._messages(path):
+            if topic == f"/uav{k}/state":
+                d = json.loads(data)
+                if start_s <= d["t_s"] <= end_s and mono[0] <= d["monotonic_s"] <= mono[-1]:
+                    behind.append(float(np.interp(d["monotonic_s"], mono, sim_t)) - d["t_s"])
+    if not behind:
+        return math.nan, math.nan
+    return float(np.median(behind)), float(np.percentile(behind, 99))
+
+
+def _search_wall(clock: list[dict], start_s: float, end_s: float) -> tuple[float, float]:
+    window = [c["monotonic_s"] for c in clock if start_s <= c["t_s"] <= end_s]
+    return (window[0], window[-1]) if window else (math.inf, -math.inf)
 
 
 def _delivery(run_dir: Path, tx_m: float) -> tuple[float, int]:
@@ -112,7 +147,7 @@ def trial(n: int, speedup: float, mission_s: float, tmp: Path) -> dict:
         cfg, n_uavs=n, sim=dataclasses.replace(cfg.sim, speedup=speedup),
         mission=dataclasses.replace(cfg.mission, duration_s=mission_s))
     run_dir = tmp / f"n{n}-s{speedup:g}"
-    samples: list[tuple[float, float]] = []
+    samples: list[tuple[float, float, float]] = []
     stop = threading.Event()
     sampler = threading.Thread(target=_sample, args=(stop, samples), daemon=True)
     sampler.start()
@@ -122,13 +157,20 @@ def trial(n: int, speedup: float, mission_s: float, tmp: Path) -> dict:
     finally:
         stop.set()
         sampler.join()
-    lag = _lag_fraction(run_dir, cfg.mission.start_s, cfg.mission.end_s)
+    start_s, end_s = cfg.mission.start_s, cfg.mission.end_s
+    clock = _sim_clock(run_dir)
+    lag = _lag_fraction(clock, start_s, end_s)
+    behind_p50_s, behind_s = _behind_s(run_dir, clock, start_s, end_s)
     delivery, expected = _delivery(run_dir, cfg.swarm.tx_m)
-    cpu = [c for c, _ in samples]
-    rss = [r for _, r in samples]
-    ok = lag < LAG_LIMIT and delivery > DELIVERY_LIMIT and res["ended"] == "mission complete"
+    wall_lo, wall_hi = _search_wall(clock, start_s, end_s)
+    cpu = [c for t, c, _ in samples if wall_lo <= t <= wall_hi]
+    rss = [r for t, _, r in samples if wall_lo <= t <= wall_hi]
+    ok = (lag < LAG_LIMIT and delivery > DELIVERY_LIMIT and behind_s <= BEHIND_LIMIT_S
+          and res["ended"] == "mission complete")
     return {"n_uavs": n, "speedup": speedup, "ok": bool(ok), "lag_fraction": round(lag, 4),
             "hello_delivery": round(delivery, 4), "in_range_hellos": expected,
+            "companion_behind_p50_s": round(behind_p50_s, 3),
+            "companion_behind_p99_s": round(behind_s, 3),
             "companion_cpu_pct_mean": round(float(np.mean(cpu)), 1) if cpu else None,
             "companion_rss_mb_mean": round(float(np.mean(rss)), 1) if rss else None,
             "wall_s": round(time.monotonic() - t0, 1), "ended": res["ended"]}
@@ -156,6 +198,7 @@ def main() -> int:
             summary[str(n)] = {"max_speedup": best["speedup"] if best else None,
                                "at_max": best}
     out = {"lag_limit": LAG_LIMIT, "delivery_limit": DELIVERY_LIMIT,
+           "behind_limit_s": BEHIND_LIMIT_S,
            **{f"max_speedup_{n}_uavs": summary[str(n)]["max_speedup"] for n in sizes},
            "detail": summary}
     print(json.dumps(out))

@@ -212,19 +212,30 @@ class Companion:
         simulated radio it is dropped unless it would have reached this UAV ('range',
         'loss') and held for the radio's delay; survivors are applied at the first step at
         or after their arrival ('queued')."""
-        if self.phase != "SEARCH" or own_pos_enu_m is None:
-            return "idle"
+        fate = self.screen(hello.pos_enu_m, own_pos_enu_m)
+        if fate is not None:
+            return fate
         arrival = now_s
         if self.radio is not None and self.radio.enabled:
-            if not self.radio.in_range(own_pos_enu_m, hello.pos_enu_m):
-                self.counts["hello_dropped_range"] += 1
-                return "range"
             if not self.radio.deliver(own_pos_enu_m, hello, loss_draw):
                 self.counts["hello_dropped_loss"] += 1
                 return "loss"
             arrival = self.radio.arrival_s(now_s)
         self._delay.push(hello, arrival)
         return "queued"
+
+    def screen(self, sender_pos_enu_m: tuple[float, float],
+               own_pos_enu_m: tuple[float, float] | None) -> str | None:
+        """The fate of a hello sent from `sender_pos_enu_m` that is settled by where it came
+        from ('idle' outside the search, 'range' beyond a simulated radio's Tx), so that the
+        rest of it need not even be decoded; None when it depends on the hello itself."""
+        if self.phase != "SEARCH" or own_pos_enu_m is None:
+            return "idle"
+        if (self.radio is not None and self.radio.enabled
+                and not self.radio.in_range(own_pos_enu_m, sender_pos_enu_m)):
+            self.counts["hello_dropped_range"] += 1
+            return "range"
+        return None
 
     def step(self, tel: Telemetry, status: VehicleStatus) -> StepOutput:
         """Advance on new telemetry: flight flow, then (in SEARCH) the CAP behaviour."""

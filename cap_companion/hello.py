@@ -264,16 +264,9 @@ def encode(hello: Hello, *, swarm_id: int, key: bytes | None = None) -> bytes:
     return body + _tag(key, body) if key is not None else body
 
 
-def decode(data: bytes, *, swarm_id: int, key: bytes | None = None) -> Hello:
-    """The Hello in a datagram of swarm `swarm_id`, or HelloError naming why not.
-
-    For any `data` bytes, HelloError is the only exception. With `key`, only hellos carrying
-    a valid tag are accepted; without, tagged hellos are refused (a mixed swarm is a
-    configuration error that should be loud, not silently half-authenticated).
-    """
-    swarm_id = _check_swarm_id(swarm_id)
-    key = _check_key(key)
-    view = memoryview(data).cast("B")
+def _framed_fields(view: memoryview, swarm_id: int) -> tuple[int, int, tuple]:
+    """(flags, declared length, header fields) of a datagram whose framing is that of a
+    hello of this swarm and codec version; HelloError naming the first thing that is not."""
     size = len(view)
     if size > MAX_DATAGRAM_BYTES:
         raise HelloError("oversized", f"{size} bytes > {MAX_DATAGRAM_BYTES}")
@@ -295,10 +288,53 @@ def decode(data: bytes, *, swarm_id: int, key: bytes | None = None) -> Hello:
     if size < HEADER_BYTES:
         raise HelloError("truncated", f"{size} bytes, the header alone is {HEADER_BYTES}")
     fields = _HEADER.unpack_from(view)
-    (_, _, _, _, sender_swarm, uav_id, rows, cols, cx, cy, seq, t_s,
+    if fields[4] != swarm_id:
+        raise HelloError("foreign_swarm", f"swarm {fields[4]}, this is swarm {swarm_id}")
+    return flags, declared, fields
+
+
+@dataclass(frozen=True)
+class HelloHeader:
+    """Who sent a datagram, and from where: read before the datagram is authenticated or
+    checked, so it may only ever be used to discard the hello, never to act on it."""
+
+    uav_id: int
+    seq: int
+    t_s: float
+    pos_enu_m: tuple[float, float]
+
+
+def peek(data: bytes, *, swarm_id: int) -> HelloHeader | None:
+    """The sender fields of a datagram framed as a hello of this swarm, or None when it is
+    not one or its position is not finite (then `decode` names the problem).
+
+    A receiver that would drop the hello anyway on these fields (a simulated radio out of
+    range) saves decoding, authenticating and validating the rest.
+    """
+    try:
+        _, _, fields = _framed_fields(memoryview(data).cast("B"), _check_swarm_id(swarm_id))
+    except HelloError:
+        return None
+    uav_id, seq, t_s, pe, pn = fields[5], fields[10], fields[11], fields[12], fields[13]
+    if not (math.isfinite(t_s) and math.isfinite(pe) and math.isfinite(pn)):
+        return None
+    return HelloHeader(uav_id, seq, t_s, (pe, pn))
+
+
+def decode(data: bytes, *, swarm_id: int, key: bytes | None = None) -> Hello:
+    """The Hello in a datagram of swarm `swarm_id`, or HelloError naming why not.
+
+    For any `data` bytes, HelloError is the only exception. With `key`, only hellos carrying
+    a valid tag are accepted; without, tagged hellos are refused (a mixed swarm is a
+    configuration error that should be loud, not silently half-authenticated).
+    """
+    swarm_id = _check_swarm_id(swarm_id)
+    key = _check_key(key)
+    view = memoryview(data).cast("B")
+    size = len(view)
+    flags, declared, fields = _framed_fields(view, swarm_id)
+    (_, _, _, _, _, uav_id, rows, cols, cx, cy, seq, t_s,
      pe, pn, alt_m, heading_deg, speed_m_s, we, wn) = fields
-    if sender_swarm != swarm_id:
-        raise HelloError("foreign_swarm", f"swarm {sender_swarm}, this is swarm {swarm_id}")
     tagged = bool(flags & FLAG_MAC)
     if key is not None and not tagged:
         raise HelloError("missing_mac", "a key is configured but the hello is not tagged")
@@ -359,6 +395,12 @@ class HelloInbox:
             return None
         self.counts["accepted"] += 1
         return hello
+
+    def peek(self, data: bytes) -> HelloHeader | None:
+        """The unauthenticated sender fields of another UAV's hello (see `peek`), for
+        discarding it early; None when `accept` has to look at it (its own hellos too)."""
+        head = peek(data, swarm_id=self.swarm_id)
+        return head if head is not None and head.uav_id != self.own_id else None
 
     @property
     def dropped(self) -> int:

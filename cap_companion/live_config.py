@@ -53,7 +53,7 @@ class SimParams:
     rate_hz: float = 20.0
     extra_args: tuple[str, ...] = ()
     # Companions run at this niceness on the simulator's machine, so they never starve it.
-    companion_nice: int = 10
+    companion_nice: int = 19
 
 
 @dataclass(frozen=True)

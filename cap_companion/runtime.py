@@ -119,6 +119,18 @@ class CompanionRuntime:
     # --- hellos -------------------------------------------------------------------------
 
     def _datagram(self, data: bytes, addr: tuple) -> None:
+        own = self._last_tel.pos_enu_m if self._last_tel is not None else None
+        head = self.inbox.peek(data)
+        # Over loopback every companion hears every hello; most would never have reached
+        # it over the radio, and are logged without being decoded or authenticated.
+        fate = self.companion.screen(head.pos_enu_m, own) if head is not None else None
+        if fate == "range":
+            self.mcap.write(f"{self.prefix}/hello_rx", _ns(self.t_s), {
+                "uav_id": head.uav_id, "seq": head.seq, "t_s": head.t_s,
+                "pos_enu_m": list(head.pos_enu_m), "bytes": len(data), "fate": fate,
+                "rx_pos_enu_m": list(own) if own is not None else None},
+                publish_time_ns=_ns(head.t_s))
+            return
         hello = self.inbox.accept(data)
         if hello is None:
             if self.inbox.last_error is not None:
@@ -126,7 +138,6 @@ class CompanionRuntime:
                 self._event("warning", "hello dropped", reason=self.inbox.last_error.reason,
                             source=f"{addr[0]}:{addr[1]}", bytes=len(data))
             return
-        own = self._last_tel.pos_enu_m if self._last_tel is not None else None
         # The keyed loss draw only matters when hellos can be lost.
         lossy = self.cfg.radio.loss_probability > 0 and hello.uav_id < self.cfg.n_uavs
         draw = (loss_draw(self.run_key, hello.uav_id, self.uav_id, self.cfg.n_uavs, hello.seq)
@@ -196,7 +207,10 @@ class CompanionRuntime:
         self.mcap.write(f"{self.prefix}/state", t, {
             "t_s": tel.t_s, "pos_enu_m": list(tel.pos_enu_m), "alt_m": tel.alt_m,
             "vel_enu_m_s": list(tel.vel_enu_m_s), "phase": phase, "mode": st.mode,
-            "armed": st.armed, "waypoint_enu_m": list(wp) if wp else None})
+            "armed": st.armed, "waypoint_enu_m": list(wp) if wp else None,
+            # When this telemetry was acted on, on the host's clock: with the simulator's
+            # /sim/clock it shows how far behind the vehicle a companion runs.
+            "monotonic_s": time.monotonic()})
 
     def _progress(self, force: bool = False) -> None:
         now = time.monotonic()

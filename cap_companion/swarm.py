@@ -87,6 +87,11 @@ def _yield_to_sim(niceness: int) -> Callable[[], None]:
     def lower() -> None:
         if niceness:
             os.nice(niceness)
+            # Each companion leads a session of its own, and Linux schedules every session
+            # as one group by the group's niceness (autogroup): without this the process
+            # niceness above would only rank it within its own, one-process group.
+            with contextlib.suppress(OSError), open("/proc/self/autogroup", "w") as group:
+                group.write(str(niceness))
     return lower
 
 

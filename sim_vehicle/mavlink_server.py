@@ -495,7 +495,7 @@ class SimServer:
         lag = clock.lag_s(now)
         if self.recorder is not None:
             self.recorder.clock(self.ap.t_s, now - clock.wall_start_s, clock.speedup,
-                                achieved, lag)
+                                achieved, lag, monotonic_s=now)
         if lag - lag_reported >= 0.5 and now - wall_prev >= LAG_REPORT_WALL_S:
             text = (f"SIM: lagging, {achieved:.1f}x of {clock.speedup:g}x, lag "
                     f"{lag:.1f}s")

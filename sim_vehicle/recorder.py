@@ -25,7 +25,8 @@ EVENT_SCHEMA = {"title": "cap.sim.Event", "type": "object", "properties": {
 COMMAND_SCHEMA = {"title": "cap.sim.Command", "type": "object", "properties": {
     "t_s": _NUM, "sysid": _INT, "kind": _STR, "data": {"type": "object"}}}
 CLOCK_SCHEMA = {"title": "cap.sim.Clock", "type": "object", "properties": {
-    "t_s": _NUM, "wall_s": _NUM, "speedup": _NUM, "achieved_speedup": _NUM, "lag_s": _NUM}}
+    "t_s": _NUM, "wall_s": _NUM, "monotonic_s": _NUM, "speedup": _NUM,
+    "achieved_speedup": _NUM, "lag_s": _NUM}}
 
 
 _ZERO_COVARIANCE = "[0,0,0,0,0,0,0,0,0]"
@@ -102,10 +103,12 @@ class SimRecorder:
                        {"t_s": t_s, "sysid": sid, "kind": kind, "data": data})
 
     def clock(self, t_s: float, wall_s: float, speedup: float, achieved: float,
-              lag_s: float) -> None:
+              lag_s: float, monotonic_s: float | None = None) -> None:
+        """`wall_s` counts from the sim's start; `monotonic_s` is the host's monotonic clock,
+        which other processes on the host can compare their own stamps with."""
         self.log.write("/sim/clock", _ns(t_s), {
-            "t_s": t_s, "wall_s": wall_s, "speedup": speedup, "achieved_speedup": achieved,
-            "lag_s": lag_s})
+            "t_s": t_s, "wall_s": wall_s, "monotonic_s": monotonic_s, "speedup": speedup,
+            "achieved_speedup": achieved, "lag_s": lag_s})
 
     def log_line(self, t_s: float, level: str, text: str) -> None:
         self.log.write("/sim/log", _ns(t_s), log_entry(_ns(t_s), level, text, "sim-vehicle"))

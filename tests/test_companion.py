@@ -101,6 +101,11 @@ def test_hellos_go_through_the_radio_model_with_its_delay():
     c.step(tel(124.5, alt=100), VehicleStatus(connected=True, mode="GUIDED", armed=True))
     assert c.agents.nbr_stamp[0, 2] == 101.0
     assert c.counts["hello_dropped_range"] == 1 and c.counts["hello_dropped_loss"] == 1
+    # screen() settles the same fates from the sender's position alone (Tx inclusive).
+    assert c.screen((3000.0, 1400.5), own) == "range"
+    assert c.screen((3000.0, 1400.0), own) is None
+    assert c.screen((3000.0, 900.0), None) == "idle"
+    assert c.counts["hello_dropped_range"] == 2
     # A hello before the search starts is not heard at all.
     idle = make(radio=radio)
     assert idle.hear(_hello(2, (3100.0, 900.0)), own, 0.9, 50.0) == "idle"

@@ -286,6 +286,42 @@ def test_inbox_counts_every_drop_and_skips_own_hellos():
     assert inbox.dropped == 2 and inbox.last_error.reason == "bad_magic"
 
 
+FRAMING = ("truncated", "oversized", "bad_magic", "bad_version", "bad_flags",
+           "length_mismatch", "foreign_swarm")
+
+
+@pytest.mark.parametrize(
+    ("reason", "data"),
+    # (A declared length that disagrees with the patch shape is framed well: decode's case.)
+    [(reason, data) for reason in FRAMING for data, _key in CASES[reason]
+     if data is not CASES["length_mismatch"][1][0]]
+    + [("bad_value", raw_packet(pos=(np.nan, 0.0))), ("bad_value", raw_packet(t_s=np.inf))],
+)
+def test_peek_leaves_what_is_not_a_well_framed_hello_to_decode(reason, data):
+    # Whatever peek cannot read is decoded in full and counted under its reason; peek never
+    # hands out a sender position that is not a number.
+    assert codec.peek(data, swarm_id=SWARM) is None
+    with pytest.raises(HelloError, match=reason):
+        decode(data, swarm_id=SWARM)
+
+
+@pytest.mark.parametrize("data", [GOOD, GOOD_KEYED, raw_packet(rows=4, cols=4),
+                                  raw_packet(payload=np.full(9, 2.0))])
+def test_peek_reads_the_sender_fields_of_any_framed_hello(data):
+    # Unauthenticated and unvalidated beyond the framing: fit only for discarding a hello.
+    head = codec.peek(data, swarm_id=SWARM)
+    fields = struct.unpack_from("<4sBBHIHHHhhIdddddddd", data)
+    assert (head.uav_id, head.seq, head.t_s, head.pos_enu_m) == (
+        fields[5], fields[10], fields[11], (fields[12], fields[13]))
+
+
+def test_inbox_peek_skips_own_hellos():
+    inbox = HelloInbox(swarm_id=SWARM, own_id=7)
+    assert inbox.peek(GOOD) is None  # uav 7 is this UAV: accept() counts it as own
+    head = inbox.peek(encode(make_hello(uav_id=3, pos_enu_m=(5.0, 6.0)), swarm_id=SWARM))
+    assert head.uav_id == 3 and head.pos_enu_m == (5.0, 6.0)
+
+
 # --- fuzzing ------------------------------------------------------------------------------
 
 FUZZ = settings(max_examples=400, deadline=None,
@@ -330,7 +366,14 @@ def test_fuzz_mutated_valid_datagrams(base, edits, cut, tail):
     for index, value in edits:
         if index < len(buf):
             buf[index] = value
-    out = _decode_or_reason(bytes(buf[:cut]) + tail, key)
+    mutated = bytes(buf[:cut]) + tail
+    out = _decode_or_reason(mutated, key)
+    head = codec.peek(mutated, swarm_id=SWARM)
+    if isinstance(out, Hello):
+        assert (head.uav_id, head.seq, head.t_s, head.pos_enu_m) == (
+            out.uav_id, out.seq, out.t_s, out.pos_enu_m)
+    elif out in FRAMING and out != "length_mismatch":
+        assert head is None
     if key is not None and isinstance(out, Hello):
         # With a key, only the untouched datagram may decode.
         assert bytes(buf[:cut]) + tail == data
