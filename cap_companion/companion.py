@@ -172,6 +172,7 @@ def warm_up(swarm: SwarmParams, model: Model, speed_m_s: float, n_uavs: int) -> 
                 np.array([np.uint64(1)]), np.array([[100.0, 100.0]]))
     pos, vel = np.array([[150.0, 150.0]]), np.array([[0.0, speed_m_s]])
     ag.tick(1.0, pos, vel)
+    ag.tick(2.0, pos, vel)  # the first tick only counts; the second steps the map
     batch = ag.compose(np.array([0]), 1.0, pos, np.array([0.0]), np.array([speed_m_s]))
     ag.receive(np.array([0]), dataclasses.replace(batch, uav_id=np.array([1])))
     ag.decide(2.0, pos, np.array([0.0]))

@@ -243,7 +243,9 @@ class CompanionRuntime:
         self._event("info", "companion start", url=self.url, log=str(self.log_path))
         warm_up(self.cfg.swarm, self.cfg.model, self.cfg.speed_m_s, self.cfg.n_uavs)
         try:
-            self.transport = await HelloTransport.open(self._transport_config(), self._datagram)
+            # Hellos are applied at the next step, so they are collected then (see _loop).
+            self.transport = await HelloTransport.open(self._transport_config(), self._datagram,
+                                                       wake=False)
             self._progress(force=True)  # "STARTING": loaded and listening, vehicle next
             connect = asyncio.ensure_future(self.link.connect(timeout_s=3600.0))
             stopper = asyncio.ensure_future(stop.wait())
@@ -263,6 +265,7 @@ class CompanionRuntime:
             try:
                 tel = await asyncio.wait_for(self.link.next_telemetry(), timeout=1.0)
             except TimeoutError:
+                self.transport.receive_pending()
                 status = self.link.current_status()
                 # Before the first position, keep announcing ourselves in wall time.
                 self.link.heartbeat()
@@ -275,6 +278,9 @@ class CompanionRuntime:
             if lost_reported:
                 self._event("info", "vehicle answering again")
                 lost_reported = False
+            # Hellos that arrived since the last telemetry, judged (range, log time) as of
+            # it, as they would have been had each woken the loop on arrival.
+            self.transport.receive_pending()
             self.t_s = tel.t_s
             self._last_tel = tel
             if math.floor(tel.t_s) > math.floor(self._last_heartbeat_s):

@@ -451,3 +451,32 @@ def test_port_in_use_and_missing_interface_are_clear_errors():
 def test_bad_transport_config_names_the_problem(kw, match):
     with pytest.raises(ValueError, match=match):
         HelloTransportConfig(**kw)
+
+
+@pytest.mark.parametrize("mode", ["multicast", "unicast"])
+def test_a_transport_that_does_not_wake_hands_over_everything_when_asked(mode):
+    # The companion's way: datagrams wait in the socket until its next step collects them,
+    # all of them and in order, more than one read bound's worth included.
+    async def main():
+        if mode == "multicast":
+            rx_config = tx_config = multicast_config()
+        else:
+            rx_config, tx_config = unicast_configs(2)
+        seen: list[bytes] = []
+        receiver = await HelloTransport.open(rx_config, lambda d, s: seen.append(d), wake=False)
+        sender = await HelloTransport.open(tx_config, lambda d, s: None)
+        try:
+            count = 300  # above the 256 datagrams one read pass takes
+            for i in range(count):
+                sender.send(i.to_bytes(4, "little"))
+            await asyncio.sleep(0.3)
+            assert seen == []  # nothing ran: no wake-up
+            assert receiver.receive_pending() == count
+            assert [int.from_bytes(d, "little") for d in seen] == list(range(count))
+            assert receiver.receive_pending() == 0
+        finally:
+            await sender.close()
+            await receiver.close()
+        assert receiver.receive_pending() == 0  # closed: nothing, no error
+
+    asyncio.run(main())

@@ -184,11 +184,16 @@ class HelloTransport:
     """An open hello transport; create with `await HelloTransport.open(config, on_datagram)`.
 
     `on_datagram(data, source_address)` runs in the event loop for every datagram received.
+    With `wake=False` a datagram does not wake the event loop: the owner collects what has
+    arrived with `receive_pending()` when it is ready to use it. A receiver that applies
+    hellos only at its next step loses nothing by waiting, and on one host N companions
+    hearing each other's multicast otherwise cost N x N process wake-ups per hello period.
     """
 
     def __init__(self, config: HelloTransportConfig, on_datagram: Callable[[bytes, Address], None],
                  loop: asyncio.AbstractEventLoop, rx_sock: socket.socket,
-                 destinations: list[tuple[str, socket.socket | None, Address]]) -> None:
+                 destinations: list[tuple[str, socket.socket | None, Address]],
+                 wake: bool = True) -> None:
         self.config = config
         self._on_datagram = on_datagram
         self._loop = loop
@@ -199,11 +204,14 @@ class HelloTransport:
         self.local_address: Address = rx_sock.getsockname()
         self.recv_buffer_bytes: int = rx_sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
         self._closed = False
-        loop.add_reader(rx_sock.fileno(), self._on_readable)
+        self._wake = wake
+        if wake:
+            loop.add_reader(rx_sock.fileno(), self._on_readable)
 
     @classmethod
     async def open(cls, config: HelloTransportConfig,
-                   on_datagram: Callable[[bytes, Address], None]) -> HelloTransport:
+                   on_datagram: Callable[[bytes, Address], None], *,
+                   wake: bool = True) -> HelloTransport:
         loop = asyncio.get_running_loop()
         rx = open_receive_socket(config)
         destinations: list[tuple[str, socket.socket | None, Address]] = []
@@ -225,7 +233,7 @@ class HelloTransport:
                 if sock is not None:
                     sock.close()
             raise
-        return cls(config, on_datagram, loop, rx, destinations)
+        return cls(config, on_datagram, loop, rx, destinations, wake)
 
     @property
     def destinations(self) -> list[str]:
@@ -259,12 +267,22 @@ class HelloTransport:
             self.stats.bytes_sent += len(data)
         return delivered
 
-    def _on_readable(self) -> None:
+    def receive_pending(self) -> int:
+        """Hand every datagram waiting in the socket to `on_datagram`; returns how many."""
+        if self._closed:
+            return 0
+        before = self.stats.datagrams_received + self.stats.receive_errors
+        while self._on_readable():
+            pass
+        return self.stats.datagrams_received + self.stats.receive_errors - before
+
+    def _on_readable(self) -> bool:
+        """Read up to a bound of datagrams; True when the bound stopped it, not the socket."""
         for _ in range(_MAX_READS_PER_WAKEUP):
             try:
                 data, source = self._rx.recvfrom(_RECV_BYTES)
             except (BlockingIOError, InterruptedError):
-                return
+                return False
             except OSError as exc:
                 self.stats.receive_errors += 1
                 self.stats._count(_errno_name(exc), f"receive: {exc}")
@@ -279,12 +297,14 @@ class HelloTransport:
                 self.stats._count(type(exc).__name__, f"on_datagram: {exc!r}")
                 self._loop.call_exception_handler({
                     "message": "HelloTransport on_datagram raised", "exception": exc})
+        return True
 
     async def close(self) -> None:
         if self._closed:
             return
         self._closed = True
-        self._loop.remove_reader(self._rx.fileno())
+        if self._wake:
+            self._loop.remove_reader(self._rx.fileno())
         self._rx.close()
         for _, sock, _ in self._destinations:
             if sock is not None:
