@@ -471,7 +471,8 @@ def test_a_transport_that_does_not_wake_hands_over_everything_when_asked(mode):
                 sender.send(i.to_bytes(4, "little"))
             await asyncio.sleep(0.3)
             assert seen == []  # nothing ran: no wake-up
-            assert receiver.receive_pending() == count
+            assert receiver.receive_pending(max_passes=1) == 256  # a bounded call
+            assert receiver.receive_pending() == count - 256
             assert [int.from_bytes(d, "little") for d in seen] == list(range(count))
             assert receiver.receive_pending() == 0
         finally:

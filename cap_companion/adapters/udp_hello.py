@@ -267,13 +267,17 @@ class HelloTransport:
             self.stats.bytes_sent += len(data)
         return delivered
 
-    def receive_pending(self) -> int:
-        """Hand every datagram waiting in the socket to `on_datagram`; returns how many."""
+    def receive_pending(self, max_passes: int = 16) -> int:
+        """Hand the datagrams waiting in the socket to `on_datagram`, in arrival order, up to
+        `max_passes` x 256 of them (a flood must not hold the caller forever: the rest wait
+        for the next call, or overflow the socket buffer and are lost as on a busy radio);
+        returns how many were read."""
         if self._closed:
             return 0
         before = self.stats.datagrams_received + self.stats.receive_errors
-        while self._on_readable():
-            pass
+        for _ in range(max_passes):
+            if not self._on_readable():
+                break
         return self.stats.datagrams_received + self.stats.receive_errors - before
 
     def _on_readable(self) -> bool:
