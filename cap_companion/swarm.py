@@ -250,11 +250,17 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
     return result
 
 
+def _fmt_or_dash(value: float, spec: str) -> str:
+    """NCC and ANC are undefined while no UAV searches (take-off, RTL): shown as '-' then."""
+    return f"{value:{spec}}" if math.isfinite(value) else f"{'-':>{spec.split('.')[0]}}"
+
+
 def _progress_line(s: dict[str, Any], cfg: LiveConfig) -> str:
     phases = " ".join(f"{k}:{v}" for k, v in sorted(s["phases"].items()))
     mission_t = s["t_s"] - cfg.mission.start_s
+    ncc, anc = _fmt_or_dash(s["ncc"], "4.1f"), _fmt_or_dash(s["anc"], "4.1f")
     return (f"t={s['t_s']:7.1f} s (mission {mission_t:7.1f} s)  coverage {s['coverage']*100:5.1f} %"
-            f"  NCC {s['ncc']:4.1f}  ANC {s['anc']:4.1f}  hellos/s {s['hellos_per_s']:6.1f}"
+            f"  NCC {ncc}  ANC {anc}  hellos/s {s['hellos_per_s']:6.1f}"
             f"  [{phases}]  wall {s['wall_s']:5.0f} s")
 
 

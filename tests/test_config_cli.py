@@ -107,3 +107,16 @@ def test_the_core_imports_no_io():
                 names = [node.module or ""]
             for name in names:
                 assert name.split(".")[0] not in FORBIDDEN_IN_CORE, f"{path.name} imports {name}"
+
+
+def test_progress_line_shows_a_dash_while_no_uav_searches():
+    from cap_companion import swarm
+    from cap_companion.live_config import load_live_config
+
+    cfg = load_live_config(pathlib.Path(__file__).resolve().parents[1] / "configs" / "demo.yaml")
+    snap = {"t_s": 3067.6, "coverage": 0.95, "ncc": float("nan"), "anc": float("nan"),
+            "hellos_per_s": 110.8, "phases": {"RTL": 20}, "wall_s": 161.0}
+    line = swarm._progress_line(snap, cfg)
+    assert "NCC    -  ANC    -" in line and "nan" not in line and "[RTL:20]" in line
+    line = swarm._progress_line({**snap, "ncc": 5.0, "anc": 2.54}, cfg)
+    assert "NCC  5.0  ANC  2.5" in line
