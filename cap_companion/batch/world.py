@@ -204,21 +204,19 @@ class World:
         pos = self.vehicles.pos_enu_m
         hellos = self.agents.compose(senders, t_s, pos[senders], self.course_deg[senders],
                                      self.ground_speed[senders])
-        # Candidate receivers of each sender: the other UAVs of its run.
+        # Receivers: the other UAVs of the sender's run within Tx.
         run = self.run_of[senders]
-        members = run[:, None] * N + np.arange(N)[None, :]  # (S, N) flat receiver indices
-        link = radio.in_range(pos[senders][:, None, :], pos[members], sc.swarm.tx_m)
-        link &= members != senders[:, None]
         self.hellos_sent += np.bincount(run, minlength=self.R)
+        s_idx, receivers = radio.links(pos, senders, N, sc.swarm.tx_m)
         if sc.hello_loss_probability > 0:
-            u = radio.loss_draws(self.key[senders][:, None], self.uav[senders][:, None],
-                                 np.arange(N)[None, :], N, hellos.seq[:, None])
-            link &= radio.survives(u, sc.hello_loss_probability)
-        s_idx, r_slot = np.nonzero(link)
+            u = radio.loss_draws(self.key[senders[s_idx]], self.uav[senders[s_idx]],
+                                 self.uav[receivers], N, hellos.seq[s_idx])
+            kept = radio.survives(u, sc.hello_loss_probability)
+            s_idx, receivers = s_idx[kept], receivers[kept]
         if s_idx.size == 0:
             return
         self.hellos_delivered += np.bincount(run[s_idx], minlength=self.R)
-        self.agents.receive(members[s_idx, r_slot], hellos, s_idx)
+        self.agents.receive(receivers, hellos, s_idx)
 
     def _sample_metrics(self) -> None:
         pos = self.vehicles.pos_enu_m.reshape(self.R, self.N, 2)

@@ -207,23 +207,29 @@ def read_patch(
     grid: GridSpec,
 ) -> np.ndarray:
     """(B, S, S) float32 patch [dy, dx] around `center_xy` (B, 2); off-grid cells read 0."""
-    idx, valid = _patch_index(maps, map_index, center_xy, patch_cells, grid)
-    values = np.where(valid, maps.reshape(-1)[idx], MAP_DTYPE(0.0))
-    return np.ascontiguousarray(values.T).reshape(-1, patch_cells, patch_cells)
+    stack = _as_stack(maps)
+    map_index = np.ascontiguousarray(map_index, dtype=np.int64)
+    out = np.empty((len(map_index), patch_cells, patch_cells), MAP_DTYPE)
+    _read_patch_kernel(stack, map_index, np.ascontiguousarray(center_xy, dtype=np.int64),
+                       grid.n_cells_x, grid.n_cells_y, out)
+    return out
 
 
-def _patch_index(
-    maps: np.ndarray, map_index: np.ndarray, center_xy: np.ndarray, patch_cells: int,
-    grid: GridSpec,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(flat index, in-grid) of every patch cell, laid out (S*S, B): the long axis last keeps
-    numpy's inner loops long."""
-    dx, dy = patch_offsets(patch_cells)
-    center_xy = np.asarray(center_xy, dtype=np.int64)
-    cx = np.ascontiguousarray(center_xy[:, 0])
-    cy = np.ascontiguousarray(center_xy[:, 1])
-    return _flat_index(maps, np.asarray(map_index)[None, :], dx[:, None] + cx, dy[:, None] + cy,
-                       grid)
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _read_patch_kernel(stack: np.ndarray, map_index: np.ndarray, center: np.ndarray,
+                       nx: int, ny: int, out: np.ndarray) -> None:
+    # Every hello sent reads one (half of the swarm each second): a loop, not index arrays.
+    size = out.shape[1]
+    r = size // 2
+    for b in range(map_index.shape[0]):
+        grid_map = stack[map_index[b]]
+        cx, cy = center[b, 0], center[b, 1]
+        for dy in range(size):
+            y = cy + dy - r
+            for dx in range(size):
+                x = cx + dx - r
+                inside = 0 <= x < nx and 0 <= y < ny
+                out[b, dy, dx] = grid_map[y + BORDER, x + BORDER] if inside else 0.0
 
 
 def merge_patches(

@@ -5,20 +5,49 @@ the loss probability."""
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from . import draws
 
 
-def in_range(a_enu_m: np.ndarray, b_enu_m: np.ndarray, tx_m: float) -> np.ndarray:
-    """(...) True where points a and b (..., 2, broadcast) are no further apart than Tx."""
-    if isinstance(a_enu_m, tuple) and isinstance(b_enu_m, tuple):
-        # One pair (a live receiver, per datagram): the same float64 operations as below,
-        # without building arrays.
-        dx, dy = float(a_enu_m[0]) - float(b_enu_m[0]), float(a_enu_m[1]) - float(b_enu_m[1])
-        return np.bool_(dx * dx + dy * dy <= tx_m**2)
-    d = np.asarray(a_enu_m, dtype=np.float64) - np.asarray(b_enu_m, dtype=np.float64)
-    return d[..., 0] ** 2 + d[..., 1] ** 2 <= tx_m**2
+@numba.njit(cache=True, nogil=True)
+def _within(dx_m: float, dy_m: float, tx_m: float) -> bool:
+    # The range rule itself: squared distances, inclusive.
+    return dx_m * dx_m + dy_m * dy_m <= tx_m * tx_m
+
+
+def in_range(a_enu_m: tuple[float, float], b_enu_m: tuple[float, float], tx_m: float) -> bool:
+    """True when points a and b (east, north) are no further apart than Tx."""
+    return bool(_within(float(a_enu_m[0]) - float(b_enu_m[0]),
+                        float(a_enu_m[1]) - float(b_enu_m[1]), float(tx_m)))
+
+
+def links(pos_enu_m: np.ndarray, senders: np.ndarray, n_uavs: int, tx_m: float
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """Every (sender, receiver) pair within Tx, among swarms of `n_uavs` consecutive rows of
+    `pos_enu_m` (B, 2): (index into `senders`, receiver row), ordered by sender then receiver.
+    A UAV never receives its own hello."""
+    pos = np.ascontiguousarray(pos_enu_m, dtype=np.float64)
+    senders = np.ascontiguousarray(senders, dtype=np.int64)
+    out_sender = np.empty(len(senders) * n_uavs, np.int64)
+    out_receiver = np.empty(len(senders) * n_uavs, np.int64)
+    count = _links_kernel(pos, senders, int(n_uavs), float(tx_m), out_sender, out_receiver)
+    return out_sender[:count], out_receiver[:count]
+
+
+@numba.njit(cache=True, nogil=True)
+def _links_kernel(pos, senders, n_uavs, tx_m, out_sender, out_receiver) -> int:
+    count = 0
+    for i in range(senders.shape[0]):
+        s = senders[i]
+        first = (s // n_uavs) * n_uavs
+        for r in range(first, first + n_uavs):
+            if r != s and _within(pos[s, 0] - pos[r, 0], pos[s, 1] - pos[r, 1], tx_m):
+                out_sender[count] = i
+                out_receiver[count] = r
+                count += 1
+    return count
 
 
 def loss_draws(
