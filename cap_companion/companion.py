@@ -30,6 +30,7 @@ import numpy as np
 
 from . import hello as wire
 from .core import pheromone
+from .core import radio as core_radio
 from .core.agent import Agents, HelloBatch
 from .core.grid import cell_center_m
 from .core.mobility import Decision, Model
@@ -173,6 +174,7 @@ def warm_up(swarm: SwarmParams, model: Model, speed_m_s: float, n_uavs: int) -> 
     pos, vel = np.array([[150.0, 150.0]]), np.array([[0.0, speed_m_s]])
     ag.tick(1.0, pos, vel)
     ag.tick(2.0, pos, vel)  # the first tick only counts; the second steps the map
+    core_radio.in_range((0.0, 0.0), (1.0, 1.0), 1000.0)  # every received hello asks it
     batch = ag.compose(np.array([0]), 1.0, pos, np.array([0.0]), np.array([speed_m_s]))
     ag.receive(np.array([0]), dataclasses.replace(batch, uav_id=np.array([1])))
     ag.decide(2.0, pos, np.array([0.0]))
