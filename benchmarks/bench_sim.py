@@ -35,6 +35,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # also runs from a checkout that is not pip-installed
     sys.path.insert(0, str(ROOT))
+from sim_vehicle.ports import tcp_port  # noqa: E402
 from sim_vehicle.testing import free_instance  # noqa: E402
 
 GPI = 33
@@ -118,7 +119,7 @@ def run_size(count: int, speedup: float, window_s: float, warmup_s: float,
             if sim.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError("simulator did not start:\n" + Path(log.name).read_text())
             time.sleep(0.1)
-        ports = [5760 + 10 * (inst + i) for i in range(count)]
+        ports = [tcp_port(inst, i) for i in range(count)]
         reader = subprocess.run(
             [sys.executable, __file__, "--reader", ",".join(map(str, ports)),
              "--window-s", str(window_s), "--warmup-s", str(warmup_s)],

@@ -5,11 +5,10 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import time
 from pathlib import Path
 
 from .config import ConfigError
-from .live_config import load_live_config
+from .live_config import default_run_id, load_live_config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from .runtime import run_companion
 
-    run_id = args.run_id or time.strftime("run-%Y%m%d-%H%M%S")
+    run_id = args.run_id or default_run_id()
     url = args.mavlink or cfg.mavlink_url(args.uav_id)
     return run_companion(cfg, args.uav_id, url, Path(args.log_dir), run_id)
 

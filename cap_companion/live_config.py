@@ -8,9 +8,12 @@ UAV by `--uav-id`. The swarm's science parameters are the batch simulator's (`sw
 from __future__ import annotations
 
 import dataclasses
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from sim_vehicle.ports import tcp_port
 
 from .adapters.udp_hello import HelloTransportConfig
 from .companion import MissionParams
@@ -91,7 +94,7 @@ class LiveConfig:
 
     def mavlink_url(self, uav_id: int) -> str:
         """Vehicle k of a sim-vehicle process: TCP 127.0.0.1:5760 + 10 (instance + k)."""
-        return f"tcp:127.0.0.1:{5760 + 10 * (self.mavlink_instance + uav_id)}"
+        return f"tcp:127.0.0.1:{tcp_port(self.mavlink_instance, uav_id)}"
 
     def system_id(self, uav_id: int) -> int:
         return self.mavlink_instance + uav_id + 1
@@ -127,6 +130,11 @@ def load_live_config(source: str | Path | dict[str, Any],
     if cfg.sim.flavour not in ("ardupilot", "px4"):
         raise ConfigError("sim.flavour: must be ardupilot or px4")
     return cfg
+
+
+def default_run_id() -> str:
+    """logs/<run-id>/ when none is given: the local start time, run-YYYYmmdd-HHMMSS."""
+    return time.strftime("run-%Y%m%d-%H%M%S")
 
 
 def resolved_yaml(cfg: LiveConfig) -> str:

@@ -25,11 +25,13 @@ from typing import Any
 
 import numpy as np
 
+from sim_vehicle.ports import tcp_port
+
 from . import replay
 from .config import ConfigError
 from .core import connectivity, draws
 from .core.params import start_positions_enu_m
-from .live_config import LiveConfig, load_live_config, resolved_yaml
+from .live_config import LiveConfig, default_run_id, load_live_config, resolved_yaml
 from .model_config import MODEL_CLASSES, load_model
 
 BIN = Path(sys.executable).parent
@@ -215,7 +217,7 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
             sim = subprocess.Popen(sim_cmd, stdout=sim_log, stderr=subprocess.STDOUT,
                                    start_new_session=True)
         procs.insert(0, sim)
-        _wait_port(5760 + 10 * cfg.mavlink_instance, 60.0, sim)
+        _wait_port(tcp_port(cfg.mavlink_instance), 60.0, sim)
         end_s = cfg.mission.end_s
         last_print = 0.0
         while not stop.is_set():
@@ -299,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"cap-swarm: config error: {exc}", file=sys.stderr)
         return 2
-    run_id = args.out.name if args.out else time.strftime("run-%Y%m%d-%H%M%S")
+    run_id = args.out.name if args.out else default_run_id()
     out = args.out or Path("logs") / run_id
     print(f"cap-swarm: {cfg.n_uavs} UAVs, {cfg.model.name} ({cfg.model.param:g}), "
           f"{cfg.speed_m_s:g} m/s, mission {cfg.mission.duration_s:g} s from t = "

@@ -31,13 +31,12 @@ from .autopilot import Autopilot, Event, FenceBox, Severity
 from .clock import SimClock
 from .modes import FLAVOUR_ARDUPILOT
 from .params import ParamTable
+from .ports import BASE_PORT, tcp_port
 from .protocol import Protocol
 from .recorder import SimRecorder
 from .telemetry import StreamSchedule, TelemetryEncoder
 from .wire import Framer, signing_timestamp
 
-BASE_PORT = 5760
-PORT_STRIDE = 10
 MAX_OUT_BYTES = 1 << 20  # a client that stops reading loses telemetry, never the sim
 FLUSH_WALL_S = 0.004
 NOTE_REPEAT_WALL_S = 10.0
@@ -94,7 +93,7 @@ class SimConfig:
         return self.instance + i + 1
 
     def port(self, i: int) -> int:
-        return self.base_port + PORT_STRIDE * (self.instance + i)
+        return tcp_port(self.instance, i, self.base_port)
 
 
 class Link:

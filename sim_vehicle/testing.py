@@ -21,6 +21,8 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
+from .ports import tcp_port
+
 ROOT = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 30.0
 
@@ -32,7 +34,7 @@ def ports_free(instance: int, count: int) -> bool:
         for i in range(count):
             s = socket.socket()
             socks.append(s)
-            s.bind(("127.0.0.1", 5760 + 10 * (instance + i)))
+            s.bind(("127.0.0.1", tcp_port(instance, i)))
         return True
     except OSError:
         return False
@@ -102,7 +104,7 @@ class Sim:
         raise RuntimeError("no free instance number found")
 
     def port(self, i: int = 0) -> int:
-        return 5760 + 10 * (self.instance + i)
+        return tcp_port(self.instance, i)
 
     def sysid(self, i: int = 0) -> int:
         return self.instance + i + 1

@@ -23,6 +23,7 @@ from mcap.reader import make_reader
 from cap_companion import hello as wire
 from cap_companion import replay, swarm
 from cap_companion.live_config import load_live_config
+from sim_vehicle.ports import tcp_port
 from sim_vehicle.testing import free_instance, wait_for
 
 BIN = Path(sys.executable).parent
@@ -107,7 +108,7 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
     sim = subprocess.Popen(sim_cmd, stdout=sim_log, stderr=subprocess.STDOUT)
     comps: list[Companion] = []
     try:
-        swarm._wait_port(5760 + 10 * cfg.mavlink_instance, 30, sim)
+        swarm._wait_port(tcp_port(cfg.mavlink_instance), 30, sim)
         comps = [Companion(cfg_path, k, tmp_path, run_id) for k in range(5)]
         wait_for(lambda: all(c.poll_lines().get("phase") == "SEARCH" for c in comps), 60,
               "all five companions searching")
