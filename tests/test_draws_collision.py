@@ -3,6 +3,7 @@ import pytest
 
 from cap_companion.core import draws
 from cap_companion.core.collision import CollisionParams, escape_waypoints, velocity_enu_m_s
+from cap_companion.core.grid import GridSpec
 
 
 def test_draws_are_uniform_deterministic_and_independent_of_batching():
@@ -72,5 +73,5 @@ def test_escape_waypoints_stay_on_the_map_when_asked():
     conflict, wp = escape_waypoints(
         np.array([[20.0, 3000.0]]), np.array([[-20.0, 0.0]]), np.array([[[20.0, 3150.0]]]),
         np.array([[[0.0, -20.0]]]), np.array([[0.0]]), np.array([[True]]), 400.0, DEFAULT,
-        area_m=(6000.0, 6000.0, 50.0))
+        grid=GridSpec())  # 6 km x 6 km of 100 m cells: half a cell is 50 m
     assert conflict[0] and 50.0 <= wp[0, 0] <= 5950.0 and 50.0 <= wp[0, 1] <= 5950.0

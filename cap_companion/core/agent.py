@@ -121,11 +121,9 @@ class Agents:
         if not sw.collision.enabled:
             return np.zeros(0, np.int64)
         valid = self.neighbor_valid(self.rows, t_s)
-        grid = sw.grid
         conflict, escape = escape_waypoints(
             pos_enu_m, vel_enu_m_s, self.nbr_pos, self.nbr_vel, t_s - self.nbr_stamp, valid,
-            self.escape_m, sw.collision,
-            (grid.width_m, grid.height_m, 0.5 * grid.cell_size_m),
+            self.escape_m, sw.collision, sw.grid,
         )
         idx = np.nonzero(conflict)[0]
         if idx.size:

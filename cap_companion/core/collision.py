@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from .grid import GridSpec, keep_on_map_m
+
 # Below this sine of the angle between the track and "away", a conflict counts as head-on.
 _HEAD_ON_SINE = 0.1
 
@@ -47,12 +49,12 @@ def escape_waypoints(
     own_pos_enu_m: np.ndarray, own_vel_enu_m_s: np.ndarray,
     nbr_pos_enu_m: np.ndarray, nbr_vel_enu_m_s: np.ndarray, nbr_age_s: np.ndarray,
     nbr_valid: np.ndarray, escape_distance_m: float, params: CollisionParams,
-    area_m: tuple[float, float, float] | None = None,
+    grid: GridSpec | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(conflict (B,), escape waypoint (B, 2)) for B UAVs against their M-slot tables.
 
     Only valid table entries are examined, so slots never heard may hold anything. With
-    `area_m` = (width, height, margin) escape waypoints are kept `margin` inside the area.
+    `grid`, escape waypoints are kept on the map (`grid.keep_on_map_m`).
     """
     own = np.ascontiguousarray(own_pos_enu_m, dtype=np.float64)
     escape = own.copy()
@@ -67,9 +69,8 @@ def escape_waypoints(
         np.ascontiguousarray(nbr_valid, dtype=np.bool_),
         float(params.buffer_m), float(params.horizon_s), float(escape_distance_m),
         conflict, escape)
-    if area_m is not None:
-        width, height, margin = area_m
-        np.clip(escape, margin, [width - margin, height - margin], out=escape)
+    if grid is not None:
+        escape = keep_on_map_m(escape, grid)
     return conflict, escape
 
 

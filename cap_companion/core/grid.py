@@ -75,6 +75,13 @@ def cell_center_m(cell_xy: np.ndarray, grid: GridSpec) -> np.ndarray:
     return (np.asarray(cell_xy, dtype=np.float64) + 0.5) * grid.cell_size_m
 
 
+def keep_on_map_m(pos_enu_m: np.ndarray, grid: GridSpec) -> np.ndarray:
+    """Positions (..., 2) moved, where needed, to at least half a cell inside the search area:
+    a waypoint computed off the grid (an escape, a CACOC2 step) is commanded there instead."""
+    half = 0.5 * grid.cell_size_m
+    return np.clip(pos_enu_m, half, [grid.width_m - half, grid.height_m - half])
+
+
 def in_grid(cell_xy: np.ndarray, grid: GridSpec) -> np.ndarray:
     """True where a cell (last axis = ix, iy) lies inside the search area."""
     cell_xy = np.asarray(cell_xy)

@@ -35,6 +35,7 @@ from .grid import (
     cell_center_m,
     cell_of,
     heading_bin,
+    keep_on_map_m,
 )
 
 # Candidate slots are ordered by turn: 0 = 90 deg left, 2 = ahead, 4 = 90 deg right.
@@ -262,11 +263,8 @@ def decide(model: Model, rules: DecisionRules, obs: Observation) -> Decision:
 
     if isinstance(model, Cacoc2Model):
         grid = rules.grid
-        half = 0.5 * grid.cell_size_m
-        hop_m = rules.hop_cells * grid.cell_size_m
-        next_wp = np.clip(
-            obs.pos_enu_m + direction * hop_m, half, [grid.width_m - half, grid.height_m - half]
-        )
+        next_wp = keep_on_map_m(obs.pos_enu_m + direction * rules.hop_cells * grid.cell_size_m,
+                                grid)
         next_cell = cell_of(next_wp, grid)
     else:
         next_cell = cells[batch, choice]
