@@ -160,4 +160,4 @@ def test_whole_map_merge_is_elementwise_max():
 
 def test_patch_size_must_be_odd():
     with pytest.raises(ValueError, match="odd"):
-        ph.patch_offsets(4)
+        ph.read_patch(ph.new_maps((1,), SMALL), np.array([0]), np.array([[2, 2]]), 4, SMALL)

@@ -193,20 +193,13 @@ def look_ahead(
     return values @ _LOOK_AHEAD_WEIGHTS
 
 
-def patch_offsets(patch_cells: int) -> tuple[np.ndarray, np.ndarray]:
-    """(dx, dy) cell offsets (S*S,) of an S x S patch, row-major from the south-west corner."""
-    if patch_cells <= 0 or patch_cells % 2 == 0:
-        raise ValueError("patch_cells must be a positive odd number")
-    r = patch_cells // 2
-    dy, dx = np.divmod(np.arange(patch_cells * patch_cells, dtype=np.int64), patch_cells)
-    return dx - r, dy - r
-
-
 def read_patch(
     maps: np.ndarray, map_index: np.ndarray, center_xy: np.ndarray, patch_cells: int,
     grid: GridSpec,
 ) -> np.ndarray:
     """(B, S, S) float32 patch [dy, dx] around `center_xy` (B, 2); off-grid cells read 0."""
+    if patch_cells <= 0 or patch_cells % 2 == 0:
+        raise ValueError("patch_cells must be a positive odd number")
     stack = _as_stack(maps)
     map_index = np.ascontiguousarray(map_index, dtype=np.int64)
     out = np.empty((len(map_index), patch_cells, patch_cells), MAP_DTYPE)
