@@ -32,8 +32,7 @@ from . import hello as wire
 from .core import pheromone
 from .core import radio as core_radio
 from .core.agent import Agents, HelloBatch
-from .core.grid import cell_center_m
-from .core.mobility import Decision, Model
+from .core.mobility import Decision, Model, heading_deg_of
 from .core.params import SwarmParams
 from .radio import DelayLine, RadioModel
 
@@ -330,8 +329,9 @@ class Companion:
     def _search(self, tel: Telemetry, out: StepOutput) -> None:
         pos = np.array([tel.pos_enu_m], dtype=np.float64)
         vel = np.array([tel.vel_enu_m_s], dtype=np.float64)
-        course = np.array([math.degrees(math.atan2(vel[0, 0], vel[0, 1])) % 360.0])
-        speed = np.array([math.hypot(vel[0, 0], vel[0, 1])])
+        # Course and ground speed as the batch simulator derives them from the velocity.
+        course = heading_deg_of(vel)
+        speed = np.hypot(vel[:, 0], vel[:, 1])
         sw = self.swarm
         if self.agents is None:
             self.agents = Agents(sw, self.model, self.speed_m_s, self.n_uavs,
@@ -372,11 +372,10 @@ class Companion:
     def _apply_hellos(self, t_s: float, out: StepOutput) -> None:
         ag = self.agents
         assert ag is not None
-        shape = ag.maps.shape[-2:] if self.swarm.hello.patch_cells == 0 else None
+        size = self.swarm.hello.patch_cells
+        want = pheromone.interior(ag.maps).shape[-2:] if size == 0 else (size, size)
         usable = []
         for h in self._pending:
-            want = (self.swarm.hello.patch_cells,) * 2 if shape is None else (
-                shape[0] - 2, shape[1] - 2)
             if h.patch.shape != want:
                 self.counts["hello_rejected"] += 1
                 out.records.append(("events", {"t_s": t_s, "event": "hello_rejected",
@@ -432,9 +431,3 @@ class Companion:
         if self.agents is None:
             return None
         return float(self.agents.waypoint[0, 0]), float(self.agents.waypoint[0, 1])
-
-    def cell_center_enu_m(self) -> tuple[float, float] | None:
-        if self.agents is None:
-            return None
-        c = cell_center_m(self.agents.cell[0], self.swarm.grid)
-        return float(c[0]), float(c[1])

@@ -54,8 +54,7 @@ class RadioModel:
     def in_range(self, receiver_pos_enu_m: tuple[float, float] | np.ndarray,
                  sender_pos_enu_m: tuple[float, float] | np.ndarray) -> bool:
         """Within Tx, inclusive: the batch simulator's rule (core.radio.in_range)."""
-        return bool(core_radio.in_range(tuple(receiver_pos_enu_m), tuple(sender_pos_enu_m),
-                                        self.tx_m))
+        return core_radio.in_range(receiver_pos_enu_m, sender_pos_enu_m, self.tx_m)
 
     def deliver(self, receiver_pos_enu_m: tuple[float, float] | np.ndarray, hello: Hello,
                 draw_u: float) -> bool:

@@ -17,7 +17,8 @@ def _within(dx_m: float, dy_m: float, tx_m: float) -> bool:
     return dx_m * dx_m + dy_m * dy_m <= tx_m * tx_m
 
 
-def in_range(a_enu_m: tuple[float, float], b_enu_m: tuple[float, float], tx_m: float) -> bool:
+def in_range(a_enu_m: tuple[float, float] | np.ndarray, b_enu_m: tuple[float, float] | np.ndarray,
+             tx_m: float) -> bool:
     """True when points a and b (east, north) are no further apart than Tx."""
     return bool(_within(float(a_enu_m[0]) - float(b_enu_m[0]),
                         float(a_enu_m[1]) - float(b_enu_m[1]), float(tx_m)))
