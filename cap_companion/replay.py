@@ -154,7 +154,6 @@ def compute_metrics(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
     entries = sorted((t, x, y) for lg in logs for (t, x, y) in lg.cells if t <= end)
     counts = np.zeros((grid.n_cells_y, grid.n_cells_x), np.int64)
     covered = 0
-    tc = math.nan
     curve_t, curve_v = [], []
     for t, x, y in entries:
         if not in_grid(np.array([x, y]), grid):
@@ -163,9 +162,9 @@ def compute_metrics(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
             covered += 1
             curve_t.append(t - start)
             curve_v.append(covered / grid.n_cells)
-            if math.isnan(tc) and covered >= metrics.TC_COVERAGE_FRACTION * grid.n_cells:
-                tc = t - start
         counts[y, x] += 1
+    tc = float(metrics.first_time_at_or_above(np.array(curve_t), np.array(curve_v))) \
+        if curve_t else math.nan
     samples = np.arange(start, end + 1e-9, cfg.swarm.metric_period_s)
     pos = np.stack([positions_at(lg, samples) for lg in logs], axis=1)  # (T, N, 2)
     flying = ~np.isnan(pos).any(axis=(1, 2))
@@ -197,16 +196,11 @@ def check_decisions(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
     for lg in logs:
         for rec in lg.decisions:
             inp = rec["inputs"]
+            # The logged window into an empty map: merging into zeros writes it as it was.
             maps = pheromone.new_maps((1,), grid)
             win = rec["map_window"]
-            r = win["size"] // 2
-            values = np.array(win["values"], dtype=np.float32)
-            cx, cy = win["center"]
-            for dy in range(-r, r + 1):
-                for dx in range(-r, r + 1):
-                    x, y = cx + dx, cy + dy
-                    if 0 <= x < grid.n_cells_x and 0 <= y < grid.n_cells_y:
-                        pheromone.interior(maps)[0, y, x] = values[dy + r, dx + r]
+            pheromone.merge_patches(maps, np.array([0]), np.array([win["center"]]),
+                                    np.array([win["values"]], dtype=np.float32), grid)
             n = cfg.n_uavs
             nbr_pos = np.zeros((1, n, 2))
             nbr_wp = np.zeros((1, n, 2))
