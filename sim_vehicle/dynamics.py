@@ -77,8 +77,7 @@ class VehicleState:
 
     def course_rad(self, params: AirframeParams) -> np.ndarray:
         """(B,) compass course over ground."""
-        v = self.ground_velocity_m_s(params)
-        return np.mod(np.arctan2(v[:, 0], v[:, 1]), 2.0 * math.pi)
+        return course_rad_of(self.ground_velocity_m_s(params))
 
     def select(self, index: np.ndarray) -> VehicleState:
         """The vehicles at `index` (fancy or boolean)."""
@@ -92,6 +91,12 @@ class VehicleState:
             arr[index] = getattr(other, f)
             out[f] = arr
         return VehicleState(**out)
+
+
+def course_rad_of(vel_enu_m_s: np.ndarray) -> np.ndarray:
+    """(B,) compass course in [0, 2 pi) of (B, 2) east/north velocities (0 when at rest)."""
+    v = np.asarray(vel_enu_m_s, dtype=np.float64)
+    return np.mod(np.arctan2(v[:, 0], v[:, 1]), 2.0 * math.pi)
 
 
 _FIELDS = ("pos_enu_m", "alt_m", "heading_rad", "airspeed_m_s", "bank_rad", "climb_m_s")

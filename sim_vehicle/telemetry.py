@@ -15,7 +15,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .autopilot import NAV_PARKED, Autopilot, Landed
-from .dynamics import G_M_S2
+from .dynamics import G_M_S2, course_rad_of
 from .modes import FLAVOUR_PX4, base_mode, custom_mode
 from .wire import Framer
 
@@ -206,7 +206,7 @@ class TelemetryEncoder:
         parked = ap.nav == NAV_PARKED
         vel = np.where(parked[:, None], 0.0, vel)
         ground_speed = np.hypot(vel[:, 0], vel[:, 1])
-        course = np.mod(np.arctan2(vel[:, 0], vel[:, 1]), 2 * math.pi)
+        course = course_rad_of(vel)
         heading = np.mod(st.heading_rad, 2 * math.pi)
         airspeed = st.airspeed_m_s
         moving = airspeed > 1.0
