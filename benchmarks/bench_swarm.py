@@ -85,20 +85,41 @@ def _lag_fraction(clock: list[dict], start_s: float, end_s: float) -> float:
     return (window[-1]["lag_s"] - window[0]["lag_s"]) / (window[-1]["t_s"] - window[0]["t_s"])
 
 
-def _behind_s(run_dir: Path, clock: list[dict], start_s: float, end_s: float
-              ) -> tuple[float, float]:
+@dataclasses.dataclass
+class _Records:
+    """What the measures need from the companions' logs, read in one pass."""
+
+    states: list[tuple[float, float]]  # (t_s, monotonic_s) of every state record
+    sent: list[tuple[int, int, float, tuple[float, float]]]  # (uav, seq, t_s, pos)
+    got: set[tuple[int, int, int]]  # (sender, seq, receiver) that reached a receiver
+
+
+def _scan(run_dir: Path) -> _Records:
+    rec = _Records([], [], set())
+    for path in sorted(run_dir.glob("uav*.mcap")):
+        k = replay._uav_of(path)
+        for topic, _t, data in replay._messages(path):
+            if topic == f"/uav{k}/state":
+                d = json.loads(data)
+                rec.states.append((d["t_s"], d["monotonic_s"]))
+            elif topic == f"/uav{k}/hello_tx":
+                d = json.loads(data)
+                rec.sent.append((k, d["seq"], d["t_s"], tuple(d["pos_enu_m"])))
+            elif topic == f"/uav{k}/hello_rx":
+                d = json.loads(data)
+                if d.get("fate") in ("queued", "range", "loss"):
+                    rec.got.add((d["uav_id"], d["seq"], k))
+    return rec
+
+
+def _behind_s(states: list[tuple[float, float]], clock: list[dict], start_s: float,
+              end_s: float) -> tuple[float, float]:
     """Median and 99th percentile over the search of (sim time when acted on) - (telemetry
     time)."""
     mono = np.array([c["monotonic_s"] for c in clock])
     sim_t = np.array([c["t_s"] for c in clock])
-    behind = []
-    for path in sorted(run_dir.glob("uav*.mcap")):
-        k = int(path.stem.removeprefix("uav").split("-")[0])
-        for topic, _t, data in replay._messages(path):
-            if topic == f"/uav{k}/state":
-                d = json.loads(data)
-                if start_s <= d["t_s"] <= end_s and mono[0] <= d["monotonic_s"] <= mono[-1]:
-                    behind.append(float(np.interp(d["monotonic_s"], mono, sim_t)) - d["t_s"])
+    behind = [float(np.interp(m, mono, sim_t)) - t for t, m in states
+              if start_s <= t <= end_s and mono[0] <= m <= mono[-1]]
     if not behind:
         return math.nan, math.nan
     return float(np.median(behind)), float(np.percentile(behind, 99))
@@ -109,21 +130,10 @@ def _search_wall(clock: list[dict], start_s: float, end_s: float) -> tuple[float
     return (window[0], window[-1]) if window else (math.inf, -math.inf)
 
 
-def _delivery(run_dir: Path, tx_m: float) -> tuple[float, int]:
+def _delivery(run_dir: Path, rec: _Records, tx_m: float) -> tuple[float, int]:
     """Share of in-range hellos (both searching) that the receiver accepted."""
     _, logs = replay.read_run(run_dir)
-    sent: list[tuple[int, int, float, tuple[float, float]]] = []
-    got: set[tuple[int, int, int]] = set()
-    for path in sorted(run_dir.glob("uav*.mcap")):
-        k = int(path.stem.removeprefix("uav").split("-")[0])
-        for topic, _t, data in replay._messages(path):
-            if topic == f"/uav{k}/hello_tx":
-                d = json.loads(data)
-                sent.append((k, d["seq"], d["t_s"], tuple(d["pos_enu_m"])))
-            elif topic == f"/uav{k}/hello_rx":
-                d = json.loads(data)
-                if d.get("fate") in ("queued", "range", "loss"):
-                    got.add((d["uav_id"], d["seq"], k))
+    sent, got = rec.sent, rec.got
     by_id = {lg.uav_id: lg for lg in logs}
     expected = delivered = 0
     for sender, seq, t_s, pos in sent:
@@ -160,8 +170,9 @@ def trial(n: int, speedup: float, mission_s: float, tmp: Path) -> dict:
     start_s, end_s = cfg.mission.start_s, cfg.mission.end_s
     clock = _sim_clock(run_dir)
     lag = _lag_fraction(clock, start_s, end_s)
-    behind_p50_s, behind_s = _behind_s(run_dir, clock, start_s, end_s)
-    delivery, expected = _delivery(run_dir, cfg.swarm.tx_m)
+    rec = _scan(run_dir)
+    behind_p50_s, behind_s = _behind_s(rec.states, clock, start_s, end_s)
+    delivery, expected = _delivery(run_dir, rec, cfg.swarm.tx_m)
     wall_lo, wall_hi = _search_wall(clock, start_s, end_s)
     cpu = [c for t, c, _ in samples if wall_lo <= t <= wall_hi]
     rss = [r for t, _, r in samples if wall_lo <= t <= wall_hi]
