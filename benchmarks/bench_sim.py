@@ -35,7 +35,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # also runs from a checkout that is not pip-installed
     sys.path.insert(0, str(ROOT))
-from sim_vehicle.ports import tcp_port  # noqa: E402
+from mavlink_vocab.ports import tcp_port  # noqa: E402
 from sim_vehicle.testing import free_instance  # noqa: E402
 
 GPI = 33

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sim_vehicle.ports import tcp_port
+from mavlink_vocab.ports import tcp_port
 
 from .adapters.udp_hello import HelloTransportConfig
 from .companion import MissionParams

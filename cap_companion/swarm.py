@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from sim_vehicle.ports import tcp_port
+from mavlink_vocab.ports import tcp_port
 
 from . import replay
 from .config import ConfigError

@@ -32,11 +32,11 @@ from enum import IntEnum
 import numpy as np
 
 from cap_companion.core.grid import GeoOrigin
+from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, FLAVOURS, Mode, mode_name
 
 from . import dynamics, guidance
 from .dynamics import G_M_S2, AirframeParams, VehicleCommand, VehicleState
 from .guidance import GuidanceParams
-from .modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, FLAVOURS, Mode, mode_name
 from .params import ParamTable
 
 

@@ -17,8 +17,9 @@ from pathlib import Path
 
 import yaml
 
+from mavlink_vocab.modes import FLAVOURS
+
 from .mavlink_server import Fence, SimConfig, SimServer
-from .modes import FLAVOURS
 from .params import ParamError, ParamTable
 from .recorder import SimRecorder
 from .wire import load_signing_key

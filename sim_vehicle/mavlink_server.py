@@ -26,12 +26,12 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cap_companion.core.grid import GeoOrigin
+from mavlink_vocab.modes import FLAVOUR_ARDUPILOT
+from mavlink_vocab.ports import BASE_PORT, tcp_port
 
 from .autopilot import Autopilot, Event, FenceBox, Severity
 from .clock import SimClock
-from .modes import FLAVOUR_ARDUPILOT
 from .params import ParamTable
-from .ports import BASE_PORT, tcp_port
 from .protocol import Protocol
 from .recorder import SimRecorder
 from .telemetry import StreamSchedule, TelemetryEncoder

@@ -18,10 +18,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cap_companion.core.grid import GeoOrigin
-
-from . import missions
-from .autopilot import ACCEPTED, Autopilot, Outcome, Result, Severity
-from .modes import (
+from mavlink_vocab.modes import (
     FLAG_CUSTOM_MODE_ENABLED,
     FLAVOUR_PX4,
     Mode,
@@ -29,6 +26,9 @@ from .modes import (
     decode_px4,
     decode_px4_custom,
 )
+
+from . import missions
+from .autopilot import ACCEPTED, Autopilot, Outcome, Result, Severity
 from .params import ParamError, ParamTable
 from .telemetry import (
     DATA_STREAM_GROUPS,

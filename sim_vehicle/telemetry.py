@@ -14,9 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mavlink_vocab.modes import FLAVOUR_PX4, base_mode, custom_mode
+
 from .autopilot import NAV_PARKED, Autopilot, Landed
 from .dynamics import G_M_S2, course_rad_of
-from .modes import FLAVOUR_PX4, base_mode, custom_mode
 from .wire import Framer
 
 MAV_TYPE_FIXED_WING = 1

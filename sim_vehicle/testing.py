@@ -21,7 +21,7 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
-from .ports import tcp_port
+from mavlink_vocab.ports import tcp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 30.0

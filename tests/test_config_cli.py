@@ -120,3 +120,32 @@ def test_progress_line_shows_a_dash_while_no_uav_searches():
     assert "NCC    -  ANC    -" in line and "nan" not in line and "[RTL:20]" in line
     line = swarm._progress_line({**snap, "ncc": 5.0, "anc": 2.54}, cfg)
     assert "NCC  5.0  ANC  2.5" in line
+
+
+def _imported_modules(path: pathlib.Path, package: str) -> list[str]:
+    """Absolute names of every module `path` (a file of `package`) imports, relative
+    imports resolved."""
+    names = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = [package, *path.relative_to(ROOT / package).parts[:-1]]
+                base = parts[: len(parts) - node.level + 1]
+                names.append(".".join([*base, node.module] if node.module else base))
+            else:
+                names.append(node.module or "")
+    return names
+
+
+def test_the_shared_mavlink_vocabulary_imports_neither_package():
+    for path in (ROOT / "mavlink_vocab").glob("*.py"):
+        for name in _imported_modules(path, "mavlink_vocab"):
+            assert name.split(".")[0] not in ("cap_companion", "sim_vehicle"), (path, name)
+
+
+def test_the_companion_link_does_not_borrow_the_simulators_code():
+    for path in (ROOT / "cap_companion" / "adapters").glob("*.py"):
+        for name in _imported_modules(path, "cap_companion"):
+            assert not name.startswith("sim_vehicle"), (path.name, name)

@@ -23,7 +23,7 @@ from mcap.reader import make_reader
 from cap_companion import hello as wire
 from cap_companion import replay, swarm
 from cap_companion.live_config import load_live_config
-from sim_vehicle.ports import tcp_port
+from mavlink_vocab.ports import tcp_port
 from sim_vehicle.testing import free_instance, wait_for
 
 BIN = Path(sys.executable).parent

@@ -9,6 +9,13 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cap_companion.core.grid import GeoOrigin
+from mavlink_vocab.modes import (
+    FLAVOUR_PX4,
+    base_mode,
+    custom_mode,
+    decode_ardupilot,
+    decode_px4,
+)
 from sim_vehicle.autopilot import (
     CMD_DO_JUMP,
     CMD_NAV_LOITER_TIME,
@@ -23,13 +30,6 @@ from sim_vehicle.autopilot import (
 )
 from sim_vehicle.clock import SimClock
 from sim_vehicle.dynamics import G_M_S2
-from sim_vehicle.modes import (
-    FLAVOUR_PX4,
-    base_mode,
-    custom_mode,
-    decode_ardupilot,
-    decode_px4,
-)
 from sim_vehicle.params import ParamError, ParamTable
 from sim_vehicle.telemetry import STREAM_INDEX, StreamSchedule, TelemetryEncoder
 from sim_vehicle.wire import Framer

@@ -29,7 +29,7 @@ from typing import Any
 
 from pymavlink import mavutil
 
-from sim_vehicle import modes
+from mavlink_vocab import modes
 
 from ..companion import Command, Telemetry, VehicleStatus
 from ..core.grid import GeoOrigin

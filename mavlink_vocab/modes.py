@@ -1,6 +1,6 @@
 """Flight modes and how each autopilot flavour numbers them on the wire.
 
-Internally the simulator uses ArduPlane's custom mode numbers. The PX4 flavour reports the
+Internally sim-vehicle uses ArduPlane's custom mode numbers. The PX4 flavour reports the
 same behaviours as PX4 custom modes, custom_mode = (main << 16) | (sub << 24); PX4 has no
 GUIDED mode (a reposition happens in AUTO.LOITER, "Hold") and no CIRCLE, so both show as
 AUTO.LOITER.
