@@ -54,8 +54,11 @@ class MissionParams:
     # A wanted mode or arming not reached after this long (vehicle time) is asked again.
     command_retry_s: float = 10.0
     pheromone_log_period_s: float = 10.0
-    # PX4 takes off by a command once armed; ArduPlane arms in TAKEOFF mode.
+    # Arm before asking for the takeoff also on an autopilot that does not need it (PX4
+    # always does, which its link reports).
     arm_before_takeoff: bool = False
+    # DO_CHANGE_SPEED asks per phase before accepting the speed the airframe flies.
+    speed_asks: int = 3
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
@@ -85,13 +88,28 @@ class Telemetry:
 
 @dataclass(frozen=True)
 class VehicleStatus:
+    """What the autopilot reports, in the companion's terms (the link adapter translates)."""
+
     connected: bool = False
+    # The companion's name for what the autopilot does: TAKEOFF, GUIDED (PX4's Hold, where
+    # a reposition flies), RTL, ...
     mode: str = ""
     armed: bool = False
     prearm_ok: bool = False
     # HEARTBEAT says a fixed-wing ArduPilot or PX4 autopilot: the only ones whose TAKEOFF,
     # GUIDED (or PX4 Hold) and RTL modes this companion knows how to use.
     fixed_wing_autopilot: bool = True
+    flavour: str = "ardupilot"
+    # PX4 arms first and takes off by a command, then ends its takeoff itself in Hold; it
+    # must not be switched before (a runway takeoff cut short sinks back). ArduPlane arms in
+    # TAKEOFF mode and climbs in it until told otherwise.
+    arm_before_takeoff: bool = False
+    takeoff_ends_itself: bool = False
+    # The autopilot's guidance, from its parameters (ArduPlane WP_LOITER_RAD, PX4
+    # NAV_LOITER_RAD): the decision rule follows the radius it really circles a target at.
+    loiter_radius_m: float | None = None
+    # The link has read what it reads at connection (parameters): the flight may start.
+    ready: bool = True
 
 
 @dataclass(frozen=True)
@@ -201,6 +219,9 @@ class Companion:
         self._last_tick = -math.inf
         self._last_grid_log = -math.inf
         self._hold_point: tuple[float, float] | None = None
+        self._speed_asks, self._speed_given_up = 0, False
+        self._last_tel: Telemetry | None = None
+        self._last_coast_hello_s = -math.inf
         self.counts = {"hello_rx": 0, "hello_dropped_range": 0, "hello_dropped_loss": 0,
                        "hello_rejected": 0, "decisions": 0, "escapes": 0, "entries": 0}
         self.cruise_alt_m = mission.cruise_alt_for(uav_id)
@@ -260,6 +281,7 @@ class Companion:
                                        "to": phase, "why": why}))
         self.phase = phase
         self._last_ask.clear()
+        self._speed_asks, self._speed_given_up = 0, False
 
     def _flight_flow(self, tel: Telemetry, st: VehicleStatus, out: StepOutput) -> None:
         m = self.mission
@@ -268,7 +290,7 @@ class Companion:
             self._ask("refuse", tel.t_s, Command("none", reason="not a fixed-wing ArduPilot "
                                                  "or PX4 autopilot"), out)
             return
-        if self.phase == "WAIT_VEHICLE" and st.connected:
+        if self.phase == "WAIT_VEHICLE" and st.connected and st.ready:
             if airborne:
                 self._enter("HOLD", tel, out, "vehicle already airborne: rejoining")
             else:
@@ -276,14 +298,18 @@ class Companion:
         if self.phase == "PREFLIGHT" and st.prearm_ok:
             self._enter("TAKEOFF", tel, out, "pre-arm checks passed")
         if self.phase == "TAKEOFF":
-            if tel.alt_m >= m.airborne_alt_m and st.armed:
-                self._enter("HOLD", tel, out, "airborne")
+            if airborne and st.takeoff_ends_itself and st.mode == "TAKEOFF":
+                pass  # climbing out: any mode change now would cut the takeoff short
+            elif airborne:
+                self._enter("HOLD", tel, out, "airborne" if not st.takeoff_ends_itself
+                            else f"takeoff complete ({st.mode})")
                 self._hold_point = tel.pos_enu_m
-            else:
+            elif not (st.takeoff_ends_itself and st.mode == "TAKEOFF" and st.armed):
                 mode_step = (st.mode == "TAKEOFF",
                              Command("set_mode", mode="TAKEOFF", alt_m=m.takeoff_alt_m))
                 arm_step = (st.armed, Command("arm", reason="takeoff"))
-                steps = (arm_step, mode_step) if m.arm_before_takeoff else (mode_step, arm_step)
+                first_arm = m.arm_before_takeoff or st.arm_before_takeoff
+                steps = (arm_step, mode_step) if first_arm else (mode_step, arm_step)
                 for done, command in steps:
                     if not done:
                         self._ask(command.kind, tel.t_s, command, out)
@@ -314,11 +340,23 @@ class Companion:
 
     def _ask_speed(self, tel: Telemetry, out: StepOutput) -> None:
         """The swarm flies at the configured speed, whatever the autopilot's cruise airspeed
-        is: asked for (DO_CHANGE_SPEED) while the ground speed is off by more than 2 m/s."""
+        is: asked for (DO_CHANGE_SPEED) while the ground speed is off by more than 2 m/s, at
+        most `speed_asks` times a phase: an airframe that cannot fly it (wind, limits) is
+        left at what it flies, and that is reported once."""
         ground = math.hypot(*tel.vel_enu_m_s)
-        if abs(ground - self.speed_m_s) > 2.0:
-            self._ask("speed", tel.t_s, Command("speed", speed_m_s=self.speed_m_s,
-                                                reason="swarm speed"), out)
+        if abs(ground - self.speed_m_s) <= 2.0:
+            return
+        if self._speed_asks >= self.mission.speed_asks:
+            if not self._speed_given_up:
+                self._speed_given_up = True
+                out.records.append(("events", {
+                    "t_s": tel.t_s, "event": "speed not reached", "wanted_m_s": self.speed_m_s,
+                    "ground_speed_m_s": round(ground, 2), "asks": self._speed_asks}))
+            return
+        before = len(out.commands)
+        self._ask("speed", tel.t_s, Command("speed", speed_m_s=self.speed_m_s,
+                                            reason="swarm speed"), out)
+        self._speed_asks += len(out.commands) - before
 
     # --- the search -----------------------------------------------------------------------
 
@@ -346,20 +384,8 @@ class Companion:
         if entered.size:
             self.counts["entries"] += 1
             out.records.append(("cells", {"t_s": tel.t_s, "cell": _list(ag.cell[0])}))
-        # One tick per whole pheromone step crossed since the last one (normally one).
-        tick = math.floor(tel.t_s / sw.pheromone.step_s)
-        while self._last_tick < tick:
-            self._last_tick += 1
-            t_tick = self._last_tick * sw.pheromone.step_s
-            escaped = ag.tick(t_tick, pos, vel)
-            if escaped.size:
-                self.counts["escapes"] += 1
-                self._goto(tel.t_s, ag.waypoint[0], "collision escape", out)
-                out.records.append(("events", {"t_s": tel.t_s, "event": "escape",
-                                               "waypoint_enu_m": _list(ag.waypoint[0])}))
-            if ag.hello_rows().size:
-                batch = ag.compose(np.array([0]), t_tick, pos, course, speed)
-                out.hellos.extend(hello_records(batch, sw.hello.patch_cells == 0))
+        self._tick_until(tel.t_s, pos, vel, course, speed, out)
+        self._last_tel = tel
         self._pending.extend(self._delay.pop_due(tel.t_s))
         if self._pending:
             self._apply_hellos(tel.t_s, out)
@@ -368,6 +394,48 @@ class Companion:
             self._last_grid_log = tel.t_s
             out.records.append(("pheromone", {"t_s": tel.t_s,
                                               "map": pheromone.interior(ag.maps)[0]}))
+
+    def _tick_until(self, t_s: float, pos: np.ndarray, vel: np.ndarray, course: np.ndarray,
+                    speed: np.ndarray, out: StepOutput) -> None:
+        """One tick per whole pheromone step crossed since the last one (normally one): map
+        dynamics, the collision rule, and a hello when one is due."""
+        ag = self.agents
+        assert ag is not None
+        sw = self.swarm
+        tick = math.floor(t_s / sw.pheromone.step_s)
+        while self._last_tick < tick:
+            self._last_tick += 1
+            t_tick = self._last_tick * sw.pheromone.step_s
+            escaped = ag.tick(t_tick, pos, vel)
+            if escaped.size:
+                self.counts["escapes"] += 1
+                self._goto(t_s, ag.waypoint[0], "collision escape", out)
+                out.records.append(("events", {"t_s": t_s, "event": "escape",
+                                               "waypoint_enu_m": _list(ag.waypoint[0])}))
+            if ag.hello_rows().size:
+                batch = ag.compose(np.array([0]), t_tick, pos, course, speed)
+                out.hellos.extend(hello_records(batch, sw.hello.patch_cells == 0))
+
+    def coast(self, t_s: float) -> StepOutput:
+        """No position since the last step (the autopilot's link is down) and the runtime
+        estimates vehicle time `t_s`: hellos keep their period, stamped with what is known
+        (the last position and its time, so no neighbour takes a guess for a newer report,
+        and none expires this UAV early by a forward-dated one); the map's clock and the
+        decisions wait for a real position."""
+        out = StepOutput()
+        tel = self._last_tel
+        if self.phase != "SEARCH" or self.agents is None or tel is None:
+            return out
+        period = self.swarm.hello.period_s
+        if t_s - max(tel.t_s, self._last_coast_hello_s) < period:
+            return out
+        self._last_coast_hello_s = t_s
+        pos = np.array([tel.pos_enu_m], dtype=np.float64)
+        vel = np.array([tel.vel_enu_m_s], dtype=np.float64)
+        batch = self.agents.compose(np.array([0]), tel.t_s, pos, heading_deg_of(vel),
+                                    np.hypot(vel[:, 0], vel[:, 1]))
+        out.hellos.extend(hello_records(batch, self.swarm.hello.patch_cells == 0))
+        return out
 
     def _apply_hellos(self, t_s: float, out: StepOutput) -> None:
         ag = self.agents

@@ -48,6 +48,32 @@ class RadioParams:
 
 
 @dataclass(frozen=True)
+class LinkParams:
+    """The companion's MAVLink link to its autopilot (see docs/deploy.md)."""
+
+    # "auto": from the HEARTBEAT's autopilot field; a set flavour that disagrees is warned of.
+    flavour: str = "auto"
+    # Also stop every stream the companion does not read: for crowded simulation hosts.
+    # On a channel shared with a ground station it takes the station's telemetry away.
+    quiet_streams: bool = False
+    ack_timeout_s: float = 1.0
+    ack_attempts: int = 3
+    # Companion loss: "warn" logs when the autopilot's link-loss failsafe does not watch the
+    # companion's heartbeat, "require" also refuses to take off, "configure" sets the
+    # autopilot's parameters so that it does.
+    loss_failsafe: str = "warn"
+
+    def __post_init__(self) -> None:
+        if self.flavour not in ("auto", "ardupilot", "px4"):
+            raise ValueError("link.flavour must be auto, ardupilot or px4")
+        if not (self.ack_timeout_s > 0 and isinstance(self.ack_attempts, int)
+                and self.ack_attempts >= 1):
+            raise ValueError("link.ack_timeout_s must be > 0 and link.ack_attempts >= 1")
+        if self.loss_failsafe not in ("warn", "require", "configure"):
+            raise ValueError("link.loss_failsafe must be warn, require or configure")
+
+
+@dataclass(frozen=True)
 class SimParams:
     """How cap-swarm starts the simulator."""
 
@@ -78,6 +104,7 @@ class LiveConfig:
     mavlink_signing_key_file: str | None = None
     # Position stream asked of the vehicle; the batch simulator's physics step is 0.5 s.
     position_rate_hz: float = 2.0
+    link: LinkParams = LinkParams()
     sim: SimParams = field(default_factory=SimParams)
 
     def __post_init__(self) -> None:

@@ -29,13 +29,15 @@ from typing import Any
 import numpy as np
 
 from . import hello as wire
-from .adapters.mavlink_link import CommandOutcome, VehicleLink
+from .adapters.mavlink_commands import CommandOutcome
+from .adapters.mavlink_link import VehicleLink
 from .adapters.mcap_log import McapLog, grid_entry, location_fix, log_entry
 from .adapters.udp_hello import HelloTransport, HelloTransportConfig
-from .companion import Command, Companion, MissionParams, StepOutput, Telemetry, warm_up
+from .companion import Command, Companion, StepOutput, Telemetry, warm_up
 from .core import draws
 from .live_config import LiveConfig, resolved_yaml
 from .radio import loss_draw
+from .vehicle import Vehicle, VehicleClock
 
 log = logging.getLogger("cap.companion")
 
@@ -50,11 +52,8 @@ class CompanionRuntime:
         self.cfg, self.uav_id, self.url = cfg, uav_id, mavlink_url
         self.run_id = run_id
         self.run_key = draws.run_key(cfg.seed)
-        mission = cfg.mission
-        if cfg.sim.flavour == "px4" and not mission.arm_before_takeoff:
-            mission = MissionParams(**{**mission.__dict__, "arm_before_takeoff": True})
         self.companion = Companion(cfg.swarm, cfg.model, cfg.speed_m_s, cfg.n_uavs, uav_id,
-                                   self.run_key, mission, cfg.radio_model())
+                                   self.run_key, cfg.mission, cfg.radio_model())
         self.origin = cfg.geo.origin()
         self.prefix = f"/uav{uav_id}"
         out_dir = log_dir / run_id
@@ -70,9 +69,14 @@ class CompanionRuntime:
         self._register_topics()
         self.key = cfg.hello_key()
         self.inbox = wire.HelloInbox(swarm_id=cfg.swarm_id, own_id=uav_id, key=self.key)
-        self.link = VehicleLink(mavlink_url, cfg.system_id(uav_id), self.origin,
-                                flavour=cfg.sim.flavour, position_rate_hz=cfg.position_rate_hz,
-                                signing_key=cfg.signing_key(), on_frame=self._frame)
+        lk = cfg.link
+        self.link: Vehicle = VehicleLink(
+            mavlink_url, cfg.system_id(uav_id), self.origin,
+            flavour=None if lk.flavour == "auto" else lk.flavour,
+            position_rate_hz=cfg.position_rate_hz, signing_key=cfg.signing_key(),
+            quiet_streams=lk.quiet_streams, ack_timeout_s=lk.ack_timeout_s,
+            ack_attempts=lk.ack_attempts, on_frame=self._frame, on_outcome=self._outcome)
+        self.clock = VehicleClock()
         self.transport: HelloTransport | None = None
         self.t_s = 0.0  # vehicle time of the last telemetry
         self._last_heartbeat_s = -1.0
@@ -93,7 +97,8 @@ class CompanionRuntime:
         m.json_channel(f"{p}/pheromone", "foxglove.Grid")
         for topic, schema in (("state", "cap.State"), ("decision", "cap.Decision"),
                               ("hello_tx", "cap.Hello"), ("hello_rx", "cap.Hello"),
-                              ("command", "cap.Command"), ("cells", "cap.CellEntry")):
+                              ("command", "cap.Command"), ("cells", "cap.CellEntry"),
+                              ("command_outcome", "cap.CommandOutcome")):
             m.json_channel(f"{p}/{topic}", schema)
         m.raw_channel(f"{p}/mavlink", "application/x-mavlink",
                       {"direction": "both; outgoing frames have component 191"})
@@ -192,8 +197,18 @@ class CompanionRuntime:
                 self.mcap.write(f"{self.prefix}/{topic}", _ns(rec["t_s"]), rec)
 
     async def _execute(self, cmd: Command) -> None:
-        outcome: CommandOutcome = await self.link.execute(cmd)
-        if not outcome.ok:
+        await self.link.execute(cmd)
+
+    def _outcome(self, outcome: CommandOutcome) -> None:
+        """Every command's end, logged: ACK result, attempts, latency, superseded or not."""
+        cmd = outcome.command
+        self.mcap.write(f"{self.prefix}/command_outcome", _ns(self.t_s), {
+            "t_s": self.t_s, "kind": cmd.kind, "mode": cmd.mode, "reason": cmd.reason,
+            "mav_command": outcome.mav_command, "result": outcome.result,
+            "text": outcome.text, "attempts": outcome.attempts,
+            "latency_s": round(outcome.latency_s, 4), "superseded": outcome.superseded,
+            "sent": outcome.sent, "target_enu_m": list(cmd.target_enu_m)})
+        if not outcome.ok and not outcome.superseded and cmd.kind != "message_interval":
             self._event("warning", "command refused or unanswered", kind=cmd.kind,
                         mode=cmd.mode, result=outcome.text, attempts=outcome.attempts)
 
@@ -247,49 +262,74 @@ class CompanionRuntime:
             self.transport = await HelloTransport.open(self._transport_config(), self._datagram,
                                                        wake=False)
             self._progress(force=True)  # "STARTING": loaded and listening, vehicle next
-            connect = asyncio.ensure_future(self.link.connect(timeout_s=3600.0))
-            stopper = asyncio.ensure_future(stop.wait())
-            await asyncio.wait({connect, stopper}, return_when=asyncio.FIRST_COMPLETED)
-            if stop.is_set():
-                connect.cancel()
-                return 0
-            stopper.cancel()
+            self.link.start()  # connects (and reconnects) in the background
             await self._loop(stop)
             return 0
         finally:
             await self._shutdown()
 
     async def _loop(self, stop: asyncio.Event) -> None:
+        """Step on every position; between positions, wake once per (estimated) vehicle
+        second, so that heartbeats and hellos keep their period while the autopilot is away
+        and a stop request is seen at once."""
+        stopper = asyncio.ensure_future(stop.wait())
         lost_reported = False
-        while not stop.is_set():
-            try:
-                tel = await asyncio.wait_for(self.link.next_telemetry(), timeout=1.0)
-            except TimeoutError:
-                self.transport.receive_pending()
-                status = self.link.current_status()
-                # Before the first position, keep announcing ourselves in wall time.
-                self.link.heartbeat()
-                if not status.connected and not lost_reported and self._last_tel is not None:
-                    self._event("warning", "vehicle stopped answering; retrying",
-                                last_t_s=self.t_s)
-                    lost_reported = True
-                self._progress()
-                continue
-            if lost_reported:
-                self._event("info", "vehicle answering again")
-                lost_reported = False
-            # Hellos that arrived since the last telemetry, judged (range, log time) as of
-            # it, as they would have been had each woken the loop on arrival.
-            self.transport.receive_pending()
-            self.t_s = tel.t_s
-            self._last_tel = tel
-            if math.floor(tel.t_s) > math.floor(self._last_heartbeat_s):
-                self._last_heartbeat_s = tel.t_s
-                self.link.heartbeat()
-            out = self.companion.step(tel, self.link.current_status())
-            self._apply(out)
-            self._state(tel, self.companion.phase)
-            self._progress()
+        try:
+            while not stop.is_set():
+                waiter = asyncio.ensure_future(self.link.next_telemetry())
+                done, _ = await asyncio.wait({waiter, stopper}, timeout=self.clock.tick_wall_s(),
+                                             return_when=asyncio.FIRST_COMPLETED)
+                if waiter not in done:
+                    waiter.cancel()
+                    if stop.is_set():
+                        return
+                    lost_reported = self._idle(lost_reported)
+                    continue
+                tel = waiter.result()
+                if lost_reported:
+                    self._event("info", "vehicle answering again", t_s=tel.t_s)
+                    lost_reported = False
+                self._on_telemetry(tel)
+        finally:
+            stopper.cancel()
+
+    def _on_telemetry(self, tel: Telemetry) -> None:
+        # Hellos that arrived since the last telemetry, judged (range, log time) as of it,
+        # as they would have been had each woken the loop on arrival.
+        self.transport.receive_pending()
+        self.clock.observe(tel.t_s, time.monotonic())
+        self.t_s = tel.t_s
+        self._last_tel = tel
+        self._heartbeat_due(tel.t_s)
+        out = self.companion.step(tel, self.link.current_status())
+        self._apply(out)
+        self._state(tel, self.companion.phase)
+        self._progress()
+
+    def _heartbeat_due(self, t_s: float) -> None:
+        """One HEARTBEAT per second of vehicle time: what a link-loss failsafe counts."""
+        if math.floor(t_s) > math.floor(self._last_heartbeat_s):
+            self._last_heartbeat_s = t_s
+            self.link.heartbeat()
+
+    def _idle(self, lost_reported: bool) -> bool:
+        """No position for a vehicle second: keep announcing ourselves, keep the swarm's
+        hellos going from the last known state at the estimated vehicle time."""
+        self.transport.receive_pending()
+        status = self.link.current_status()
+        t_est = self.clock.estimate_s(time.monotonic())
+        if t_est is None:  # no vehicle clock yet: announce in wall seconds
+            self.link.heartbeat()
+        else:
+            self._heartbeat_due(t_est)
+            if self._last_tel is not None:
+                self._apply(self.companion.coast(t_est))
+        if not status.connected and not lost_reported and self._last_tel is not None:
+            self._event("warning", "vehicle stopped answering; retrying",
+                        last_t_s=self._last_tel.t_s)
+            lost_reported = True
+        self._progress()
+        return lost_reported
 
     async def _shutdown(self) -> None:
         for task in list(self._tasks):

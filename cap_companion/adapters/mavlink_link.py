@@ -1,18 +1,20 @@
-"""The companion's MAVLink link to its autopilot (pymavlink), for asyncio.
+"""The companion's MAVLink link to its autopilot: the `Vehicle` the runtime flies.
 
-What it does for the companion:
-  - connects to any pymavlink URL (tcp:HOST:PORT, udpin:..., /dev/ttyAMA0,921600) and
-    reconnects when the link drops;
-  - listens to the autopilot (component 1 of the target system; other systems and
-    components are ignored) and turns its messages into `Telemetry` and `VehicleStatus`;
-  - asks for the streams it needs (SET_MESSAGE_INTERVAL) and sends its own HEARTBEAT
-    (type ONBOARD_CONTROLLER) when the runtime says so (once per second of vehicle time);
-  - sends commands and confirms each with its COMMAND_ACK, retrying a bounded number of
-    times, and reports the outcome;
-  - hands every frame it reads or writes to `on_frame(bytes, outgoing)` for the log.
-
-Modes use ArduPlane's numbers; for a PX4 autopilot they are mapped as sim_vehicle.modes does
-(GUIDED flies as AUTO.LOITER with DO_REPOSITION's CHANGE_MODE bit; takeoff is NAV_TAKEOFF).
+Three parts, each in its own module: the transport (bytes over TCP, UDP or a serial port,
+reopened in the background: mavlink_transport.py), the view (what the autopilot's messages
+mean: autopilot_view.py) and the command channel (one command in flight per MAV_CMD, latest
+target wins, ACKs matched: mavlink_commands.py). This module frames MAVLink with pymavlink's
+parser and encoder and ties them together:
+  - only messages of the target system's component 1 feed the view; COMMAND_ACKs only when
+    addressed to this companion (a GCS behind a router gets its own ACKs too);
+  - streams: the companion asks for what it reads (GLOBAL_POSITION_INT at its position
+    rate, SYS_STATUS at 1 Hz) only when the autopilot sends less, and leaves every other
+    stream as the autopilot and a ground station set it. With `quiet_streams` it also
+    stops every other message type it sees, for crowded simulation hosts; on a channel
+    shared with a ground station that takes the station's telemetry away too;
+  - parameters: the guidance radii and failsafe parameters are read at connection;
+  - TIMESYNC requests from the autopilot are answered; the companion's own HEARTBEAT goes
+    out when the runtime says so.
 """
 
 from __future__ import annotations
@@ -24,160 +26,149 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
-from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_vocab import modes
 
 from ..companion import Command, Telemetry, VehicleStatus
 from ..core.grid import GeoOrigin
+from .autopilot_view import AutopilotView
+from .mavlink_commands import CommandChannel, CommandOutcome
+from .mavlink_transport import Transport, parse_mavlink_url
 
 log = logging.getLogger("cap.mavlink")
-mav = mavutil.mavlink
 
-COMPANION_COMPONENT = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
-PREARM_BIT = mav.MAV_SYS_STATUS_PREARM_CHECK
-ACK_TIMEOUT_S = 0.5  # MAVSDK's default: wall time, the link's round trip does not scale
-ACK_RETRIES = 3
+COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 LOST_AFTER_S = 3.0  # wall seconds without an autopilot heartbeat (MAVSDK: about 3 s)
-RESULT_NAMES = {value: entry.name for value, entry in mav.enums["MAV_RESULT"].items()}
+STREAM_CHECK_S = 5.0  # wall seconds between checks that the needed streams arrive
+PARAM_RETRY_S = 0.3  # wall seconds between rounds of parameter requests
+PARAM_TRIES = 4
+# Messages that are answers or events, not streams: quiet_streams leaves them alone.
+NOT_STREAMS = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
+    "HEARTBEAT", "COMMAND_ACK", "PARAM_VALUE", "TIMESYNC", "STATUSTEXT", "MISSION_ACK",
+    "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST", "MISSION_REQUEST_INT",
+    "MISSION_ITEM_REACHED", "AUTOPILOT_VERSION", "MESSAGE_INTERVAL", "HOME_POSITION",
+    "FILE_TRANSFER_PROTOCOL", "PARAM_EXT_VALUE")}
+# Seconds from the MAVLink signing epoch (2015-01-01) in 10 us units, as the spec has it.
+SIGNING_EPOCH_UNIX_S = 1420070400
 
 
-@dataclass
-class CommandOutcome:
-    command: Command
-    mav_command: int
-    result: int | None  # MAV_RESULT, None when no ACK came after all retries
-    attempts: int
+class _Sink:
+    """pymavlink's encoder writes to a file; ours is the transport."""
 
-    @property
-    def ok(self) -> bool:
-        return self.result == mav.MAV_RESULT_ACCEPTED
+    def __init__(self) -> None:
+        self.transport: Transport | None = None
 
-    @property
-    def text(self) -> str:
-        if self.result is None:
-            return f"no COMMAND_ACK after {self.attempts} attempts"
-        return RESULT_NAMES.get(self.result, str(self.result))
+    def write(self, data: bytes) -> None:
+        if self.transport is not None:
+            self.transport.write(data)
 
 
 class VehicleLink:
-    """One autopilot over one pymavlink connection."""
+    """One autopilot (system `target_system`, component 1) over one MAVLink link."""
 
     def __init__(
-        self, url: str, target_system: int, origin: GeoOrigin, *, flavour: str = "ardupilot",
+        self, url: str, target_system: int, origin: GeoOrigin, *, flavour: str | None = None,
         position_rate_hz: float = 2.0, signing_key: bytes | None = None,
+        quiet_streams: bool = False, ack_timeout_s: float = 1.0, ack_attempts: int = 3,
         on_frame: Callable[[bytes, bool], None] | None = None,
+        on_outcome: Callable[[CommandOutcome], None] | None = None,
     ) -> None:
-        self.url, self.target_system, self.origin = url, target_system, origin
-        self.flavour = flavour
+        self.url = parse_mavlink_url(url)
+        self.target_system, self.origin = target_system, origin
         self.position_rate_hz = position_rate_hz
-        self.signing_key = signing_key
+        self.quiet_streams = quiet_streams
         self.on_frame = on_frame
-        self.conn: Any = None
-        self.status = VehicleStatus()
-        self.telemetry: Telemetry | None = None
+        self.view = AutopilotView(target_system, origin, configured_flavour=flavour)
+        self.commands = CommandChannel(ack_timeout_s=ack_timeout_s, attempts=ack_attempts,
+                                       on_outcome=on_outcome)
+        self._sink = _Sink()
+        self.mav = mavlink.MAVLink(self._sink, target_system, COMPANION_COMPONENT)
+        self.mav.robust_parsing = True
+        self.mav.send_callback = self._sent
+        if signing_key is not None:
+            self.mav.signing.secret_key = signing_key[:32].ljust(32, b"\0")
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = int((time.time() - SIGNING_EPOCH_UNIX_S) * 1e5)
+        self.transport = Transport(self.url, self._bytes)
+        self._sink.transport = self.transport
         self.last_heartbeat_wall = -math.inf
-        self.time_boot_s = 0.0
-        self._pending: dict[int, asyncio.Future] = {}
         self._telemetry_event = asyncio.Event()
-        self._reader_installed = False
         self._tasks: set[asyncio.Task] = set()
+        self._stream_seen: dict[int, list[float]] = {}  # msg id -> [first, last] vehicle t_s
+        self._quieted: set[int] = set()
+        self._param_rounds = 0
+        self._params_done = False
         self.counts = {"rx": 0, "tx": 0, "ignored_other_system": 0, "bad_frames": 0,
-                       "reconnects": 0, "commands_failed": 0}
-        self.home_alt_amsl_m: float | None = None
+                       "acks_for_others": 0, "timesync_answered": 0, "stream_requests": 0}
 
-    # --- connection ----------------------------------------------------------------------
+    # --- the Vehicle interface -----------------------------------------------------------
 
-    async def connect(self, timeout_s: float = 60.0) -> None:
-        """Open the connection, retrying until it succeeds or the timeout passes."""
-        deadline = time.monotonic() + timeout_s
-        delay = 0.2
-        while True:
-            try:
-                self._open()
-                return
-            except OSError as exc:
-                if time.monotonic() > deadline:
-                    raise ConnectionError(f"cannot reach the autopilot at {self.url}: "
-                                          f"{exc}") from exc
-                log.warning("autopilot at %s not reachable yet (%s); retrying", self.url, exc)
-                await asyncio.sleep(delay)
-                delay = min(delay * 2, 0.5)
+    @property
+    def status(self) -> VehicleStatus:
+        return self.view.status
 
-    def _open(self) -> None:
-        self.conn = mavutil.mavlink_connection(
-            self.url, source_system=self.target_system, source_component=COMPANION_COMPONENT,
-            autoreconnect=True, dialect="ardupilotmega")
-        self.conn.mav.set_send_callback(self._sent)
-        self.conn.mav.robust_parsing = True
-        if self.signing_key is not None:
-            self.conn.setup_signing(self.signing_key[:32].ljust(32, b"\0"), sign_outgoing=True)
+    @property
+    def telemetry(self) -> Telemetry | None:
+        return self.view.telemetry
+
+    def start(self) -> None:
+        """Start keeping the link open (in the background; returns at once)."""
         loop = asyncio.get_running_loop()
-        fd = self._fd()
-        if fd is not None:
-            loop.add_reader(fd, self._readable)
-            self._reader_installed = True
-        else:
-            self._tasks.add(loop.create_task(self._poll()))
+        for job in (self.transport.run(), self._housekeeping()):
+            task = loop.create_task(job)
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
 
-    def _fd(self) -> int | None:
-        port = getattr(self.conn, "port", None)
-        try:
-            return port.fileno() if port is not None else None
-        except (OSError, ValueError, AttributeError):
-            return None
+    async def next_telemetry(self) -> Telemetry:
+        """Wait for the next GLOBAL_POSITION_INT."""
+        self._telemetry_event.clear()
+        await self._telemetry_event.wait()
+        assert self.view.telemetry is not None
+        return self.view.telemetry
+
+    def current_status(self) -> VehicleStatus:
+        """Status, with `connected` dropping when heartbeats stop."""
+        st = self.view.status
+        if st.connected and time.monotonic() - self.last_heartbeat_wall > LOST_AFTER_S:
+            log.warning("autopilot %d stopped answering (no heartbeat for %.0f s)",
+                        self.target_system, LOST_AFTER_S)
+            self.view.status = st = dataclasses.replace(st, connected=False)
+        return dataclasses.replace(st, ready=self._params_done)
+
+    @property
+    def ready(self) -> bool:
+        """Connected and its parameters read (or given up on)."""
+        return self.view.status.connected and self._params_done
+
+    def heartbeat(self) -> None:
+        self._send(self.mav.heartbeat_encode(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+            mavlink.MAV_STATE_ACTIVE))
+
+    async def execute(self, command: Command) -> CommandOutcome:
+        """Send a command and wait for its outcome; never raises for a refusal."""
+        mav_command, send, policy = self._encode(command)
+        return await self.commands.submit(command, mav_command, send, policy)
 
     async def close(self) -> None:
-        if self.conn is None:
-            return
-        fd = self._fd()
-        if self._reader_installed and fd is not None:
-            with contextlib.suppress(Exception):
-                asyncio.get_running_loop().remove_reader(fd)
-        with contextlib.suppress(Exception):
-            self.conn.close()
-        self.conn = None
+        self.commands.cancel_all()
+        for task in list(self._tasks):
+            task.cancel()
+        self.transport.close()
 
     # --- receiving -----------------------------------------------------------------------
 
-    async def _poll(self) -> None:
-        while self.conn is not None:
-            self._readable()
-            await asyncio.sleep(0.002)
-
-    def _readable(self) -> None:
-        conn = self.conn
-        if conn is None:
+    def _bytes(self, data: bytes) -> None:
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except mavlink.MAVError:
+            self.counts["bad_frames"] += 1
             return
-        for _ in range(500):  # bound the time one wake-up holds the loop
-            try:
-                msg = conn.recv_msg()
-            except (ConnectionError, OSError) as exc:
-                self._lost_socket(exc)
-                return
-            if msg is None:
-                return
+        for msg in msgs:
             self._handle(msg)
-
-    def _lost_socket(self, exc: Exception) -> None:
-        self.counts["reconnects"] += 1
-        log.warning("link to %s failed (%s); reconnecting", self.url, exc)
-        fd = self._fd()
-        if self._reader_installed and fd is not None:
-            with contextlib.suppress(Exception):
-                asyncio.get_running_loop().remove_reader(fd)
-            self._reader_installed = False
-        self._tasks.add(asyncio.get_running_loop().create_task(self._reopen()))
-
-    async def _reopen(self) -> None:
-        with contextlib.suppress(Exception):
-            self.conn.close()
-        self.conn = None
-        await self.connect(timeout_s=3600.0)
-        self.request_streams()
 
     def _handle(self, msg: Any) -> None:
         kind = msg.get_type()
@@ -187,73 +178,119 @@ class VehicleLink:
         if self.on_frame is not None:
             self.on_frame(bytes(msg.get_msgbuf()), False)
         self.counts["rx"] += 1
-        if msg.get_srcSystem() != self.target_system or msg.get_srcComponent() != 1:
+        if not self.view.is_autopilot(msg):
             self.counts["ignored_other_system"] += 1
             return
-        handler = getattr(self, f"_on_{kind}", None)
-        if handler is not None:
-            handler(msg)
+        first = not self.view.status.connected
+        changed = self.view.feed(msg)
+        for text in self.view.take_warnings():
+            log.warning("autopilot %d: %s", self.target_system, text)
+        if changed == "HEARTBEAT":
+            self.last_heartbeat_wall = time.monotonic()
+            if first:
+                log.info("autopilot %d connected (%s, type %d, mode %s)", self.target_system,
+                         self.view.flavour or f"autopilot {self.view.autopilot_id}",
+                         self.view.vehicle_type, self.view.mode_label)
+                self._param_rounds = 0
+                self._params_done = False
+                self._request_params()
+        elif changed == "GLOBAL_POSITION_INT":
+            self._telemetry_event.set()
+        elif kind == "COMMAND_ACK":
+            self._on_ack(msg)
+        elif kind == "TIMESYNC" and msg.tc1 == 0:
+            # A request: answer with our clock (ns) and its stamp, as the protocol asks.
+            self._send(self.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
+            self.counts["timesync_answered"] += 1
+        self._seen(msg)
 
-    def _on_HEARTBEAT(self, msg: Any) -> None:  # noqa: N802 - MAVLink message name
-        if msg.type in (mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER):
+    def _on_ack(self, msg: Any) -> None:
+        target_sys = getattr(msg, "target_system", 0)
+        target_comp = getattr(msg, "target_component", 0)
+        # MAVLink 2 ACKs name whom they answer; a router hands us those of others as well.
+        if (target_sys and target_sys != self.target_system) or (
+                target_comp and target_comp != COMPANION_COMPONENT):
+            self.counts["acks_for_others"] += 1
             return
-        first = not self.status.connected
-        self.last_heartbeat_wall = time.monotonic()
-        armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-        if self.flavour == "px4" or msg.autopilot == mav.MAV_AUTOPILOT_PX4:
-            mode, _ = modes.decode_px4_custom(msg.custom_mode)
-        else:
-            mode, _ = modes.decode_ardupilot(msg.custom_mode)
-        fixed_wing = msg.type == mav.MAV_TYPE_FIXED_WING and msg.autopilot in (
-            mav.MAV_AUTOPILOT_ARDUPILOTMEGA, mav.MAV_AUTOPILOT_PX4)
-        self.status = VehicleStatus(connected=True, mode=mode.name if mode else
-                                    f"MODE{msg.custom_mode}", armed=armed,
-                                    prearm_ok=self.status.prearm_ok,
-                                    fixed_wing_autopilot=fixed_wing)
-        if first:
-            log.info("autopilot %d connected (type %d, autopilot %d, mode %s)",
-                     self.target_system, msg.type, msg.autopilot, self.status.mode)
-            self.request_streams()
+        self.commands.on_ack(msg.command, msg.result)
 
-    def _on_SYS_STATUS(self, msg: Any) -> None:  # noqa: N802
-        present = msg.onboard_control_sensors_present & PREARM_BIT
-        healthy = msg.onboard_control_sensors_health & PREARM_BIT
-        self.status = dataclasses.replace(self.status, prearm_ok=bool(healthy) or not present)
+    def _seen(self, msg: Any) -> None:
+        """Count what arrives, per message id, over vehicle time (for the stream check)."""
+        tel = self.view.telemetry
+        if tel is None:
+            return
+        msg_id = msg.get_msgId()
+        span = self._stream_seen.setdefault(msg_id, [tel.t_s, 0])
+        span[1] += 1
+        if (self.quiet_streams and span[1] >= 3 and msg_id not in self._quieted
+                and msg_id not in self._needed() and msg_id not in NOT_STREAMS):
+            self._quieted.add(msg_id)
+            self._interval(msg_id, -1)
 
-    def _on_GLOBAL_POSITION_INT(self, msg: Any) -> None:  # noqa: N802
-        self.time_boot_s = msg.time_boot_ms / 1000.0
-        e, n = self.origin.to_enu_m(msg.lat / 1e7, msg.lon / 1e7)
-        self.telemetry = Telemetry(
-            t_s=self.time_boot_s, pos_enu_m=(float(e), float(n)),
-            alt_m=msg.relative_alt / 1000.0,
-            # NED cm/s: vy is east, vx is north.
-            vel_enu_m_s=(msg.vy / 100.0, msg.vx / 100.0),
-        )
-        self._telemetry_event.set()
+    # --- streams and parameters ----------------------------------------------------------
 
-    def _on_COMMAND_ACK(self, msg: Any) -> None:  # noqa: N802
-        fut = self._pending.get(msg.command)
-        if fut is not None and not fut.done():
-            fut.set_result(msg.result)
+    def _needed(self) -> dict[int, float]:
+        """msg id -> the rate (Hz of vehicle time) the companion needs."""
+        return {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.position_rate_hz,
+                mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0}
 
-    def _on_HOME_POSITION(self, msg: Any) -> None:  # noqa: N802
-        self.home_alt_amsl_m = msg.altitude / 1000.0
+    def _interval(self, msg_id: int, interval_us: float) -> None:
+        cmd = Command("message_interval", reason=f"{msg_id}:{interval_us}")
+        task = asyncio.get_running_loop().create_task(self.commands.submit(
+            cmd, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            lambda attempt: self._send(self.mav.command_long_encode(
+                self.target_system, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, attempt,
+                msg_id, interval_us, 0, 0, 0, 0, 0)), policy="all"))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+        self.counts["stream_requests"] += 1
 
-    async def next_telemetry(self) -> Telemetry:
-        """Wait for the next GLOBAL_POSITION_INT."""
-        self._telemetry_event.clear()
-        await self._telemetry_event.wait()
-        assert self.telemetry is not None
-        return self.telemetry
+    def _check_streams(self) -> None:
+        """Ask for each needed stream that arrives at under 80 % of the needed rate, judged
+        over the vehicle time since the last check (no position at all yet: ask for it)."""
+        tel = self.view.telemetry
+        if tel is None:
+            self._interval(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                           1e6 / self.position_rate_hz)
+            return
+        for msg_id, rate_hz in self._needed().items():
+            first, n = self._stream_seen.get(msg_id, [tel.t_s, 0])
+            span = tel.t_s - first
+            if span < 3.0 / rate_hz:
+                continue  # too early to tell
+            if n / span < 0.8 * rate_hz:
+                self._interval(msg_id, 1e6 / rate_hz)
+            self._stream_seen[msg_id] = [tel.t_s, 0]
 
-    def current_status(self) -> VehicleStatus:
-        """Status, with `connected` dropping when heartbeats stop."""
-        if time.monotonic() - self.last_heartbeat_wall > LOST_AFTER_S:
-            if self.status.connected:
-                log.warning("autopilot %d stopped answering (no heartbeat for %.0f s)",
-                            self.target_system, LOST_AFTER_S)
-            self.status = dataclasses.replace(self.status, connected=False)
-        return self.status
+    def _request_params(self) -> None:
+        """Ask for every parameter not read yet, by all its names at once (the current
+        firmware's and older ones'); after PARAM_TRIES rounds the rest are given up on."""
+        missing = self.view.wanted_params() if self.view.flavour else []
+        self._param_rounds += 1
+        if not missing or self._param_rounds > PARAM_TRIES:
+            if missing:
+                log.warning("autopilot %d did not report %s", self.target_system,
+                            ", ".join(names[0] for names in missing))
+            self._params_done = True
+            return
+        for names in missing:
+            for name in names:
+                self._send(self.mav.param_request_read_encode(
+                    self.target_system, 1, name.encode("ascii"), -1))
+
+    async def _housekeeping(self) -> None:
+        """Wall-clock chores: parameter reads until answered, the stream check."""
+        last_stream_check = time.monotonic()
+        while True:
+            await asyncio.sleep(PARAM_RETRY_S)
+            if not self.view.status.connected:
+                continue
+            if not self._params_done:
+                self._request_params()
+            now = time.monotonic()
+            if now - last_stream_check >= STREAM_CHECK_S:
+                last_stream_check = now
+                self._check_streams()
 
     # --- sending -------------------------------------------------------------------------
 
@@ -262,101 +299,57 @@ class VehicleLink:
         if self.on_frame is not None:
             self.on_frame(bytes(msg.get_msgbuf()), True)
 
-    def _send(self, fn: str, *args: Any) -> None:
-        if self.conn is None:
-            return
-        try:
-            getattr(self.conn.mav, fn)(*args)
-        except (ConnectionError, OSError) as exc:
-            self._lost_socket(exc)
-
-    def heartbeat(self) -> None:
-        self._send("heartbeat_send", mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
-                   0, 0, mav.MAV_STATE_ACTIVE)
-
-    def request_streams(self) -> None:
-        """Position at the companion's rate, status and time at 1 Hz (vehicle time), and
-        nothing it does not read: at a simulator's speedup every message costs N companions
-        real CPU."""
-        wanted = {
-            mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 1e6 / self.position_rate_hz,
-            mav.MAVLINK_MSG_ID_SYS_STATUS: 1e6,
-            mav.MAVLINK_MSG_ID_SYSTEM_TIME: 1e6,
-        }
-        for unused in ("GPS_RAW_INT", "ATTITUDE", "VFR_HUD", "EXTENDED_SYS_STATE",
-                       "MISSION_CURRENT", "FENCE_STATUS", "HOME_POSITION"):
-            wanted[getattr(mav, f"MAVLINK_MSG_ID_{unused}")] = -1  # -1: stop sending it
-        for msg_id, interval_us in wanted.items():
-            self._send("command_long_send", self.target_system, 1,
-                       mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, interval_us, 0, 0, 0, 0, 0)
-        self._send("command_long_send", self.target_system, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,
-                   mav.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
+    def _send(self, msg: Any) -> bool:
+        if not self.transport.connected:
+            return False
+        with contextlib.suppress(mavlink.MAVError):
+            self.mav.send(msg)
+            return True
+        return False
 
     def _mode_params(self, name: str) -> tuple[float, float, float]:
         mode = modes.Mode[name]
-        if self.flavour == "px4":
-            custom = modes.custom_mode(mode, "px4")
-            return (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, (custom >> 16) & 0xFF,
+        if self.view.flavour == modes.FLAVOUR_PX4:
+            custom = modes.custom_mode(mode, modes.FLAVOUR_PX4)
+            return (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, (custom >> 16) & 0xFF,
                     (custom >> 24) & 0xFF)
-        return mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, float(int(mode)), 0.0
+        return mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, float(int(mode)), 0.0
 
-    async def execute(self, command: Command) -> CommandOutcome:
-        """Send a command and wait for its ACK, retrying; never raises for a refusal."""
+    def _long(self, mav_command: int, params: tuple) -> Callable[[int], bool]:
+        return lambda attempt: self._send(self.mav.command_long_encode(
+            self.target_system, 1, mav_command, attempt, *params))
+
+    def _encode(self, command: Command) -> tuple[int, Callable[[int], bool], str]:
+        """(MAV_CMD, a sender taking the attempt number, slot policy)."""
+        px4 = self.view.flavour == modes.FLAVOUR_PX4
         if command.kind == "set_mode":
-            if self.flavour == "px4" and command.mode == "TAKEOFF":
-                return await self._command_long(
-                    command, mav.MAV_CMD_NAV_TAKEOFF,
-                    (math.nan, 0, 0, math.nan, math.nan, math.nan, command.alt_m))
-            return await self._command_long(command, mav.MAV_CMD_DO_SET_MODE,
-                                            (*self._mode_params(command.mode), 0, 0, 0, 0))
+            if px4 and command.mode == "TAKEOFF":
+                # PX4 reads param7 as metres above sea level; NaN keeps position and yaw.
+                alt = self.view.alt_amsl_m(command.alt_m)
+                return (mavlink.MAV_CMD_NAV_TAKEOFF, self._long(
+                    mavlink.MAV_CMD_NAV_TAKEOFF,
+                    (math.nan, 0, 0, math.nan, math.nan, math.nan, alt)), "latest")
+            return (mavlink.MAV_CMD_DO_SET_MODE, self._long(
+                mavlink.MAV_CMD_DO_SET_MODE, (*self._mode_params(command.mode), 0, 0, 0, 0)),
+                "latest")
         if command.kind == "speed":
             # speed type 0 = airspeed; throttle -1 = unchanged
-            return await self._command_long(command, mav.MAV_CMD_DO_CHANGE_SPEED,
-                                            (0, command.speed_m_s, -1, 0, 0, 0, 0))
+            return (mavlink.MAV_CMD_DO_CHANGE_SPEED, self._long(
+                mavlink.MAV_CMD_DO_CHANGE_SPEED, (0, command.speed_m_s, -1, 0, 0, 0, 0)),
+                "latest")
         if command.kind == "arm":
-            return await self._command_long(command, mav.MAV_CMD_COMPONENT_ARM_DISARM,
-                                            (1, 0, 0, 0, 0, 0, 0))
+            return (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, self._long(
+                mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0)), "latest")
         if command.kind == "goto":
             lat, lon = self.origin.to_lat_lon_deg(command.target_enu_m)
-            return await self._command_int(
-                command, mav.MAV_CMD_DO_REPOSITION, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                # ground speed default, CHANGE_MODE bit, default loiter radius, yaw unchanged
-                (-1, mav.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan),
-                round(float(lat) * 1e7), round(float(lon) * 1e7), command.alt_m)
+            x, y = round(float(lat) * 1e7), round(float(lon) * 1e7)
+            alt = self.view.alt_amsl_m(command.alt_m)
+            # Frame GLOBAL_INT (AMSL): the one PX4 accepts for a reposition, and ArduPlane
+            # too. Ground speed default, CHANGE_MODE bit, default loiter radius, yaw as is.
+            params = (-1, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0,
+                      math.nan if px4 else 0)
+            return (mavlink.MAV_CMD_DO_REPOSITION, lambda attempt: self._send(
+                self.mav.command_int_encode(
+                    self.target_system, 1, mavlink.MAV_FRAME_GLOBAL_INT,
+                    mavlink.MAV_CMD_DO_REPOSITION, 0, 0, *params, x, y, alt)), "latest")
         raise ValueError(f"unknown command kind {command.kind!r}")
-
-    async def _await_ack(self, command: Command, mav_command: int,
-                         send: Callable[[int], None]) -> CommandOutcome:
-        loop = asyncio.get_running_loop()
-        result = None
-        attempt = 0
-        for attempt in range(1, ACK_RETRIES + 1):
-            fut = loop.create_future()
-            self._pending[mav_command] = fut
-            send(attempt - 1)
-            try:
-                result = await asyncio.wait_for(fut, ACK_TIMEOUT_S)
-                break
-            except TimeoutError:
-                continue
-            finally:
-                if self._pending.get(mav_command) is fut:
-                    del self._pending[mav_command]
-        outcome = CommandOutcome(command, mav_command, result, attempt)
-        if not outcome.ok:
-            self.counts["commands_failed"] += 1
-        return outcome
-
-    async def _command_long(self, command: Command, mav_command: int,
-                            params: tuple) -> CommandOutcome:
-        def send(confirmation: int) -> None:
-            self._send("command_long_send", self.target_system, 1, mav_command, confirmation,
-                       *params)
-        return await self._await_ack(command, mav_command, send)
-
-    async def _command_int(self, command: Command, mav_command: int, frame: int,
-                           params: tuple, x: int, y: int, z: float) -> CommandOutcome:
-        def send(_: int) -> None:
-            self._send("command_int_send", self.target_system, 1, frame, mav_command, 0, 0,
-                       *params, x, y, z)
-        return await self._await_ack(command, mav_command, send)

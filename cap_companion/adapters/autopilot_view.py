@@ -1,0 +1,258 @@
+"""What the companion concludes from its autopilot's messages: which autopilot it is, its
+mode and readiness in the companion's terms, its position and clock, its home altitude and
+the parameters the companion reads. Pure: decoded pymavlink messages in, state out, no
+sockets or clocks, so the recordings of real autopilots replay through it in tests exactly
+as a live link feeds it.
+
+Flavour comes from the HEARTBEAT's autopilot field (ARDUPILOTMEGA or PX4); a configured
+flavour overrides it, with a warning when they disagree.
+
+Readiness ("pre-arm checks pass") as each autopilot reports it:
+  - ArduPilot marks MAV_SYS_STATUS_PREARM_CHECK present in SYS_STATUS and sets its health
+    bit once its checks pass;
+  - PX4 never marks that bit present, so readiness is judged as a ground station does: every
+    sensor PX4 marks present and enabled is healthy, the GPS has a 3-D fix, and the
+    HEARTBEAT's system_status is STANDBY (PX4 reports BOOT/UNINIT until its checks settle).
+
+Time: only GLOBAL_POSITION_INT.time_boot_ms sets the vehicle clock. PX4 stamps other
+messages with sensor sample times that run backwards across message types; a position older
+than the last one is dropped, unless the clock went back by more than REBOOT_BACKSTEP_S
+(the autopilot rebooted), which is reported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import struct
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mavlink_vocab import modes
+
+from ..companion import Telemetry, VehicleStatus
+from ..core.grid import GeoOrigin
+
+FLAVOUR_OF_AUTOPILOT = {mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: modes.FLAVOUR_ARDUPILOT,
+                        mavlink.MAV_AUTOPILOT_PX4: modes.FLAVOUR_PX4}
+PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+REBOOT_BACKSTEP_S = 10.0
+# HEARTBEAT types that are not an autopilot (pymavlink's wait_heartbeat skips the same).
+NOT_AUTOPILOT_TYPES = {mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                       mavlink.MAV_TYPE_GIMBAL, mavlink.MAV_TYPE_ADSB}
+
+# Parameters read at start, per flavour: (what the companion calls it, the names to try in
+# order: the current firmware's first, then older names).
+PARAMS = {
+    modes.FLAVOUR_ARDUPILOT: {
+        "loiter_radius_m": ("WP_LOITER_RAD",),
+        "acceptance_radius_m": ("WP_RADIUS",),
+        "gcs_failsafe_enable": ("FS_GCS_ENABL",),
+        "gcs_sysid": ("MAV_GCS_SYSID", "SYSID_MYGCS"),
+        "long_failsafe_action": ("FS_LONG_ACTN",),
+        "long_failsafe_timeout_s": ("FS_LONG_TIMEOUT",),
+    },
+    modes.FLAVOUR_PX4: {
+        "loiter_radius_m": ("NAV_LOITER_RAD",),
+        "acceptance_radius_m": ("NAV_ACC_RAD",),
+        "datalink_loss_action": ("NAV_DLL_ACT",),
+        "datalink_loss_timeout_s": ("COM_DL_LOSS_T",),
+    },
+}
+INT_PARAM_TYPES = {mavlink.MAV_PARAM_TYPE_UINT8, mavlink.MAV_PARAM_TYPE_INT8,
+                   mavlink.MAV_PARAM_TYPE_UINT16, mavlink.MAV_PARAM_TYPE_INT16,
+                   mavlink.MAV_PARAM_TYPE_UINT32, mavlink.MAV_PARAM_TYPE_INT32}
+
+
+def px4_label(custom_mode: int) -> str:
+    """PX4's own name of a packed custom mode: MANUAL, POSCTL, AUTO.LOITER, ..."""
+    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    mains = {modes.PX4_MAIN_MANUAL: "MANUAL", modes.PX4_MAIN_ALTCTL: "ALTCTL",
+             modes.PX4_MAIN_POSCTL: "POSCTL", modes.PX4_MAIN_ACRO: "ACRO",
+             modes.PX4_MAIN_OFFBOARD: "OFFBOARD", modes.PX4_MAIN_STABILIZED: "STABILIZED"}
+    subs = {modes.PX4_AUTO_READY: "READY", modes.PX4_AUTO_TAKEOFF: "TAKEOFF",
+            modes.PX4_AUTO_LOITER: "LOITER", modes.PX4_AUTO_MISSION: "MISSION",
+            modes.PX4_AUTO_RTL: "RTL", modes.PX4_AUTO_LAND: "LAND"}
+    if main == modes.PX4_MAIN_AUTO:
+        return f"AUTO.{subs.get(sub, sub)}"
+    return mains.get(main, f"PX4 main {main}")
+
+
+# What PX4's AUTO sub-modes are in the companion's vocabulary: Hold (AUTO.LOITER) is where
+# DO_REPOSITION flies, the companion's GUIDED.
+_PX4_BEHAVIOUR = {"AUTO.TAKEOFF": "TAKEOFF", "AUTO.LOITER": "GUIDED", "AUTO.RTL": "RTL",
+                  "AUTO.MISSION": "AUTO", "AUTO.LAND": "LAND", "MANUAL": "MANUAL"}
+
+
+def mode_names(custom_mode: int, flavour: str) -> tuple[str, str]:
+    """(the companion's name of the mode, the autopilot's own label)."""
+    if flavour == modes.FLAVOUR_PX4:
+        label = px4_label(custom_mode)
+        return _PX4_BEHAVIOUR.get(label, label), label
+    label = modes.mode_name(custom_mode)
+    return label, label
+
+
+def param_value(msg: Any, flavour: str) -> float:
+    """A PARAM_VALUE's value. PX4 sends integers as their bytes in the float field
+    (MAVLink's byte-wise encoding); ArduPilot sends the number cast to float."""
+    if flavour == modes.FLAVOUR_PX4 and msg.param_type in INT_PARAM_TYPES:
+        return float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
+    return float(msg.param_value)
+
+
+@dataclass
+class ViewCounts:
+    position_out_of_order: int = 0
+    reboots: int = 0
+    heartbeats: int = 0
+
+
+@dataclass
+class AutopilotView:
+    """State of one autopilot (system `target_system`, component 1) as its messages tell it."""
+
+    target_system: int
+    origin: GeoOrigin
+    configured_flavour: str | None = None
+    status: VehicleStatus = field(default_factory=lambda: VehicleStatus(fixed_wing_autopilot=False))
+    telemetry: Telemetry | None = None
+    flavour: str = ""
+    heartbeat_flavour: str = ""
+    autopilot_id: int = -1
+    vehicle_type: int = -1
+    mode_label: str = ""
+    system_status: int = -1
+    home_amsl_m: float | None = None
+    params: dict[str, float] = field(default_factory=dict)  # autopilot names -> values
+    gps_fix_type: int = 0
+    sensors_ok: bool = False
+    prearm_bit: tuple[bool, bool] = (False, False)  # (present, healthy)
+    counts: ViewCounts = field(default_factory=ViewCounts)
+    warnings: list[str] = field(default_factory=list)  # for the runtime to log, then clear
+
+    def is_autopilot(self, msg: Any) -> bool:
+        return msg.get_srcSystem() == self.target_system and msg.get_srcComponent() == 1
+
+    def feed(self, msg: Any) -> str:
+        """Take one message from the autopilot; returns its type if it changed the view
+        ("HEARTBEAT", "GLOBAL_POSITION_INT", ...) and "" otherwise."""
+        kind = msg.get_type()
+        handler = getattr(self, f"_on_{kind.lower()}", None)
+        if handler is None:
+            return ""
+        return kind if handler(msg) is not False else ""
+
+    # --- handlers (False: the message did not change anything) ----------------------------
+
+    def _on_heartbeat(self, msg: Any) -> bool:
+        if msg.type in NOT_AUTOPILOT_TYPES:
+            return False
+        self.counts.heartbeats += 1
+        self.autopilot_id, self.vehicle_type = msg.autopilot, msg.type
+        self.heartbeat_flavour = FLAVOUR_OF_AUTOPILOT.get(msg.autopilot, "")
+        flavour = self.configured_flavour or self.heartbeat_flavour
+        if flavour != self.flavour:
+            if (self.configured_flavour and self.heartbeat_flavour
+                    and self.configured_flavour != self.heartbeat_flavour):
+                self.warnings.append(
+                    f"configured flavour {self.configured_flavour} but the HEARTBEAT says "
+                    f"{self.heartbeat_flavour} (autopilot {msg.autopilot}); using "
+                    f"{self.configured_flavour}")
+            self.flavour = flavour
+        self.system_status = msg.system_status
+        name, self.mode_label = mode_names(msg.custom_mode, self.flavour)
+        px4 = self.flavour == modes.FLAVOUR_PX4
+        self.status = dataclasses.replace(
+            self.status, connected=True, mode=name,
+            armed=bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
+            fixed_wing_autopilot=(msg.type == mavlink.MAV_TYPE_FIXED_WING
+                                  and bool(self.heartbeat_flavour or self.configured_flavour)),
+            flavour=self.flavour, arm_before_takeoff=px4, takeoff_ends_itself=px4)
+        self._update_readiness()
+        return True
+
+    def _on_sys_status(self, msg: Any) -> bool:
+        present = msg.onboard_control_sensors_present
+        enabled = msg.onboard_control_sensors_enabled
+        health = msg.onboard_control_sensors_health
+        self.prearm_bit = (bool(present & PREARM_BIT), bool(health & PREARM_BIT))
+        watched = present & enabled & ~PREARM_BIT
+        self.sensors_ok = (health & watched) == watched
+        self._update_readiness()
+        return True
+
+    def _on_gps_raw_int(self, msg: Any) -> bool:
+        self.gps_fix_type = msg.fix_type
+        self._update_readiness()
+        return True
+
+    def _update_readiness(self) -> None:
+        if self.flavour == modes.FLAVOUR_PX4:
+            ok = (self.sensors_ok and self.gps_fix_type >= 3
+                  and self.system_status == mavlink.MAV_STATE_STANDBY)
+        else:
+            present, healthy = self.prearm_bit
+            ok = healthy if present else self.sensors_ok
+        ready = self.home_amsl_m is not None
+        self.status = dataclasses.replace(self.status, prearm_ok=ok and ready)
+
+    def _on_global_position_int(self, msg: Any) -> bool:
+        t_s = msg.time_boot_ms / 1000.0
+        if self.telemetry is not None and t_s < self.telemetry.t_s:
+            if self.telemetry.t_s - t_s <= REBOOT_BACKSTEP_S:
+                self.counts.position_out_of_order += 1
+                return False
+            self.counts.reboots += 1
+            self.warnings.append(f"vehicle clock went back from {self.telemetry.t_s:.1f} s to "
+                                 f"{t_s:.1f} s: the autopilot rebooted")
+        e, n = self.origin.to_enu_m(msg.lat / 1e7, msg.lon / 1e7)
+        self.telemetry = Telemetry(
+            t_s=t_s, pos_enu_m=(float(e), float(n)), alt_m=msg.relative_alt / 1000.0,
+            # NED cm/s: vy is east, vx is north.
+            vel_enu_m_s=(msg.vy / 100.0, msg.vx / 100.0))
+        if self.home_amsl_m is None:
+            # alt is AMSL and relative_alt is above home, both as the autopilot sees them.
+            self.home_amsl_m = (msg.alt - msg.relative_alt) / 1000.0
+            self._update_readiness()
+        return True
+
+    def _on_home_position(self, msg: Any) -> bool:
+        self.home_amsl_m = msg.altitude / 1000.0
+        self._update_readiness()
+        return True
+
+    def _on_param_value(self, msg: Any) -> bool:
+        name = msg.param_id.rstrip("\0") if isinstance(msg.param_id, str) else msg.param_id
+        self.params[name] = param_value(msg, self.flavour)
+        radius = self.param("loiter_radius_m")
+        if radius is not None:
+            # ArduPlane: a negative WP_LOITER_RAD means circling counter-clockwise.
+            self.status = dataclasses.replace(self.status, loiter_radius_m=abs(radius))
+        return True
+
+    # --- what the companion reads ---------------------------------------------------------
+
+    def param(self, key: str) -> float | None:
+        """The value of one of PARAMS' keys, by whichever of its names the autopilot has."""
+        for name in PARAMS.get(self.flavour, {}).get(key, ()):
+            if name in self.params:
+                return self.params[name]
+        return None
+
+    def wanted_params(self) -> list[tuple[str, ...]]:
+        """Name choices of the parameters not yet read."""
+        return [names for key, names in PARAMS.get(self.flavour, {}).items()
+                if self.param(key) is None]
+
+    def alt_amsl_m(self, alt_above_home_m: float) -> float:
+        """An altitude above home in metres above sea level, as frame GLOBAL_INT wants."""
+        if self.home_amsl_m is None:
+            return math.nan
+        return self.home_amsl_m + alt_above_home_m
+
+    def take_warnings(self) -> list[str]:
+        out, self.warnings = self.warnings, []
+        return out
