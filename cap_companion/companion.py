@@ -14,9 +14,15 @@ Flight flow (ArduPlane numbering; the link adapter maps modes for PX4):
                 common mission start time
   SEARCH        mode GUIDED; every CAP decision becomes a reposition command
   RTL           at the end of the mission
+  OVERRIDE      the mode was changed by someone else (pilot, ground station, failsafe):
+                no commands until the vehicle is handed back in a `resume_from` mode
   DONE          landed or home reached
-A companion that starts (or restarts) with its vehicle already armed and airborne skips to
-HOLD / SEARCH: that is how a restarted companion rejoins the swarm.
+A companion that starts (or restarts) with its vehicle already armed and airborne in a
+`resume_from` mode (GUIDED by default) skips to HOLD / SEARCH: that is how a restarted
+companion rejoins the swarm. With `auto_takeoff: false` it never arms: it waits for the
+operator to launch the vehicle and hand it over.
+PX4 differs in the takeoff only: it arms first, takes off by NAV_TAKEOFF, and the companion
+waits for PX4 to end the takeoff itself (it switches to Hold) before anything else.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from .core.mobility import Decision, Model, heading_deg_of
 from .core.params import SwarmParams
 from .radio import DelayLine, RadioModel
 
-PHASES = ("WAIT_VEHICLE", "PREFLIGHT", "TAKEOFF", "HOLD", "SEARCH", "RTL", "DONE")
+PHASES = ("WAIT_VEHICLE", "PREFLIGHT", "TAKEOFF", "HOLD", "SEARCH", "RTL", "OVERRIDE", "DONE")
 
 
 @dataclass(frozen=True)
@@ -59,6 +65,13 @@ class MissionParams:
     arm_before_takeoff: bool = False
     # DO_CHANGE_SPEED asks per phase before accepting the speed the airframe flies.
     speed_asks: int = 3
+    # Arm and take off once pre-arm checks pass (simulation); false: wait for the operator
+    # to launch the vehicle and hand it over in one of resume_from.
+    auto_takeoff: bool = True
+    # Modes from which the companion takes a flying vehicle (at start, or back after someone
+    # else changed the mode): by default only GUIDED, so a pilot's or a failsafe's RTL,
+    # LOITER or manual mode is never undone.
+    resume_from: tuple[str, ...] = ("GUIDED",)
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
@@ -67,6 +80,9 @@ class MissionParams:
             raise ValueError("mission.takeoff_alt_m must be above mission.airborne_alt_m")
         if not (self.command_retry_s > 0 and self.pheromone_log_period_s > 0):
             raise ValueError("mission: retry and log periods must be > 0")
+        known = {"GUIDED", "LOITER", "CIRCLE", "RTL", "AUTO", "TAKEOFF"}
+        if not self.resume_from or not set(self.resume_from) <= known:
+            raise ValueError(f"mission.resume_from: a list of modes among {sorted(known)}")
 
     def cruise_alt_for(self, uav_id: int) -> float:
         return self.cruise_alt_m + uav_id * self.alt_spacing_m
@@ -222,6 +238,7 @@ class Companion:
         self._speed_asks, self._speed_given_up = 0, False
         self._last_tel: Telemetry | None = None
         self._last_coast_hello_s = -math.inf
+        self._guided_seen = False
         self.counts = {"hello_rx": 0, "hello_dropped_range": 0, "hello_dropped_loss": 0,
                        "hello_rejected": 0, "decisions": 0, "escapes": 0, "entries": 0}
         self.cruise_alt_m = mission.cruise_alt_for(uav_id)
@@ -281,6 +298,7 @@ class Companion:
                                        "to": phase, "why": why}))
         self.phase = phase
         self._last_ask.clear()
+        self._guided_seen = False
         self._speed_asks, self._speed_given_up = 0, False
 
     def _flight_flow(self, tel: Telemetry, st: VehicleStatus, out: StepOutput) -> None:
@@ -292,10 +310,13 @@ class Companion:
             return
         if self.phase == "WAIT_VEHICLE" and st.connected and st.ready:
             if airborne:
-                self._enter("HOLD", tel, out, "vehicle already airborne: rejoining")
+                self._take_over_or_wait(tel, st, out, "vehicle already airborne")
             else:
                 self._enter("PREFLIGHT", tel, out, "autopilot heartbeat")
-        if self.phase == "PREFLIGHT" and st.prearm_ok:
+        if self.phase == "PREFLIGHT" and not m.auto_takeoff:
+            if airborne:  # launched by its operator
+                self._take_over_or_wait(tel, st, out, "vehicle airborne")
+        elif self.phase == "PREFLIGHT" and st.prearm_ok:
             self._enter("TAKEOFF", tel, out, "pre-arm checks passed")
         if self.phase == "TAKEOFF":
             if airborne and st.takeoff_ends_itself and st.mode == "TAKEOFF":
@@ -314,6 +335,22 @@ class Companion:
                     if not done:
                         self._ask(command.kind, tel.t_s, command, out)
                         break
+        if self.phase in ("HOLD", "SEARCH"):
+            if st.mode == "GUIDED":
+                self._guided_seen = True
+            elif self._guided_seen:
+                # Someone else changed the mode (a pilot, a ground station, a failsafe): the
+                # companion stops commanding until the vehicle is handed back in GUIDED.
+                self._enter("OVERRIDE", tel, out, f"mode changed to {st.mode} by the "
+                            "autopilot or its operator")
+                return
+        if self.phase == "OVERRIDE":
+            if st.mode in m.resume_from:
+                self._enter("HOLD" if tel.t_s < m.start_s else "SEARCH", tel, out,
+                            f"handed back in {st.mode}")
+            elif not st.armed:
+                self._enter("DONE", tel, out, "disarmed")
+            return
         if self.phase == "HOLD":
             if tel.t_s >= m.start_s:
                 self._enter("SEARCH" if tel.t_s < m.end_s else "RTL", tel, out, "mission clock")
@@ -337,6 +374,16 @@ class Companion:
                 self._ask("mode", tel.t_s, Command("set_mode", mode="RTL"), out)
             if not st.armed:
                 self._enter("DONE", tel, out, "disarmed")
+
+    def _take_over_or_wait(self, tel: Telemetry, st: VehicleStatus, out: StepOutput,
+                           why: str) -> None:
+        """A flying vehicle the companion did not launch: flown from a mode it may take it
+        from (mission.resume_from), otherwise left alone until handed over in one."""
+        if st.mode in self.mission.resume_from:
+            self._enter("HOLD", tel, out, f"{why} in {st.mode}: rejoining")
+        else:
+            self._enter("OVERRIDE", tel, out, f"{why} in {st.mode}: waiting to be handed "
+                        f"over in {' or '.join(self.mission.resume_from)}")
 
     def _ask_speed(self, tel: Telemetry, out: StepOutput) -> None:
         """The swarm flies at the configured speed, whatever the autopilot's cruise airspeed

@@ -8,6 +8,7 @@ period in vehicle time (heartbeats, hellos) keeps it while the link is down.
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Protocol
 
 from .companion import Command, Telemetry, VehicleStatus
@@ -46,27 +47,32 @@ class Vehicle(Protocol):
 
 class VehicleClock:
     """Vehicle time from the host's monotonic clock: the last (vehicle, host) pair and the
-    rate vehicle time has been running at (a simulator's speedup; 1 on an aircraft)."""
+    rate vehicle time ran at over the last `window_s` host seconds (a simulator's speedup;
+    1 on an aircraft). Positions arrive in bursts, so the rate comes from the window's ends,
+    never from two neighbouring samples."""
 
-    def __init__(self, smoothing: float = 0.1, max_rate: float = 1000.0) -> None:
-        self.smoothing, self.max_rate = smoothing, max_rate
+    def __init__(self, window_s: float = 10.0, min_span_s: float = 0.5) -> None:
+        self.window_s, self.min_span_s = window_s, min_span_s
         self.rate: float | None = None
-        self._last: tuple[float, float] | None = None
+        self._samples: deque[tuple[float, float]] = deque()
 
     def observe(self, vehicle_s: float, host_s: float) -> None:
-        if self._last is not None:
-            dv, dh = vehicle_s - self._last[0], host_s - self._last[1]
-            if dv > 0 and dh > 0:
-                sample = min(dv / dh, self.max_rate)
-                self.rate = sample if self.rate is None else (
-                    self.rate + self.smoothing * (sample - self.rate))
-        self._last = (vehicle_s, host_s)
+        samples = self._samples
+        if samples and vehicle_s < samples[-1][0]:
+            samples.clear()  # the vehicle clock went back (a reboot): start over
+        samples.append((vehicle_s, host_s))
+        while len(samples) > 2 and host_s - samples[1][1] >= self.window_s:
+            samples.popleft()
+        (v0, h0), (v1, h1) = samples[0], samples[-1]
+        if h1 - h0 >= self.min_span_s and v1 > v0:
+            self.rate = (v1 - v0) / (h1 - h0)
 
     def estimate_s(self, host_s: float) -> float | None:
-        """Vehicle time now, or None before two positions were seen."""
-        if self._last is None or self.rate is None:
+        """Vehicle time now, or None before the rate is known."""
+        if not self._samples or self.rate is None:
             return None
-        return self._last[0] + (host_s - self._last[1]) * self.rate
+        v, h = self._samples[-1]
+        return v + (host_s - h) * self.rate
 
     def tick_wall_s(self) -> float:
         """Host seconds per vehicle second (bounded to [0.02, 1] s): how long to wait for a

@@ -109,3 +109,88 @@ def test_hellos_go_through_the_radio_model_with_its_delay():
     # A hello before the search starts is not heard at all.
     idle = make(radio=radio)
     assert idle.hear(_hello(2, (3100.0, 900.0)), own, 0.9, 50.0) == "idle"
+
+
+PX4 = dict(connected=True, prearm_ok=True, flavour="px4", arm_before_takeoff=True,
+           takeoff_ends_itself=True)
+
+
+def test_px4_takeoff_is_never_cut_short_by_a_mode_change():
+    c = make()
+    st = VehicleStatus(mode="GUIDED", **PX4)  # PX4 on the ground reports Hold
+    assert kinds(c.step(tel(1), st)) == [("arm", "")] and c.phase == "TAKEOFF"
+    st = dataclasses.replace(st, armed=True)
+    assert kinds(c.step(tel(2), st)) == [("set_mode", "TAKEOFF")]
+    st = dataclasses.replace(st, mode="TAKEOFF")
+    # Climbing out past the airborne altitude in PX4's takeoff: nothing is asked (the real
+    # PX4 switched to Hold at 20 m lost its runway takeoff), not even after the retry time.
+    for t, alt in ((5, 10), (20, 25), (40, 45)):
+        out = c.step(tel(t, alt=alt), st)
+        assert kinds(out) == [] and c.phase == "TAKEOFF"
+    # PX4 ends the takeoff itself, in Hold: only now the companion takes over.
+    out = c.step(tel(45, alt=50), dataclasses.replace(st, mode="GUIDED"))
+    assert c.phase == "HOLD" and ("goto", "") in kinds(out)
+
+
+def test_a_mode_changed_by_someone_else_is_respected_until_handed_back():
+    c = make()
+    st = VehicleStatus(connected=True, mode="GUIDED", armed=True, prearm_ok=True)
+    c.step(tel(120.0, alt=100), st)
+    c.step(tel(121.0, alt=100), st)
+    assert c.phase == "SEARCH"
+    rtl = dataclasses.replace(st, mode="RTL")
+    assert kinds(c.step(tel(122.0, alt=100), rtl)) == [] and c.phase == "OVERRIDE"
+    for t in range(123, 160):
+        assert kinds(c.step(tel(float(t), alt=100), rtl)) == []
+    c.step(tel(160.0, alt=100), st)
+    assert c.phase == "SEARCH"
+
+
+def test_a_restarted_companion_leaves_a_vehicle_in_rtl_alone():
+    c = make()
+    st = VehicleStatus(connected=True, mode="RTL", armed=True, prearm_ok=True)
+    for t in range(120, 140):
+        assert kinds(c.step(tel(float(t), alt=100), st)) == []
+    assert c.phase == "OVERRIDE"
+    loiter_ok = make(dataclasses.replace(MISSION, resume_from=("GUIDED", "RTL")))
+    loiter_ok.step(tel(120.0, alt=100), st)
+    assert loiter_ok.phase in ("HOLD", "SEARCH")
+
+
+def test_without_auto_takeoff_the_companion_never_arms_and_waits_for_the_operator():
+    c = make(dataclasses.replace(MISSION, auto_takeoff=False))
+    st = VehicleStatus(connected=True, mode="MANUAL", prearm_ok=True)
+    for t in range(1, 30):
+        assert kinds(c.step(tel(float(t)), st)) == []
+    assert c.phase == "PREFLIGHT"
+    flying = dataclasses.replace(st, mode="FBWA", armed=True)
+    c.step(tel(31.0, alt=80), flying)
+    assert c.phase == "OVERRIDE"
+    c.step(tel(32.0, alt=80), dataclasses.replace(flying, mode="GUIDED"))
+    assert c.phase == "HOLD"
+
+
+def test_a_speed_the_airframe_cannot_fly_is_asked_for_three_times_then_reported():
+    c = make(dataclasses.replace(MISSION, start_s=1000.0))
+    st = VehicleStatus(connected=True, mode="GUIDED", armed=True, prearm_ok=True)
+    asks, events = 0, []
+    for t in range(120, 200):
+        out = c.step(tel(float(t), alt=100, vel=(0.0, 15.0)), st)
+        asks += sum(cmd.kind == "speed" for cmd in out.commands)
+        events += [r["event"] for topic, r in out.records if topic == "events"]
+    assert asks == 3 and events.count("speed not reached") == 1
+
+
+def test_coasting_sends_hellos_with_the_last_known_time_and_decides_nothing():
+    c = make()
+    st = VehicleStatus(connected=True, mode="GUIDED", armed=True, prearm_ok=True)
+    c.step(tel(120.0, alt=100), st)
+    c.step(tel(121.0, alt=100), st)
+    sent = []
+    for t in np.arange(121.5, 141.0, 0.5):  # 20 s of estimated time without a position
+        out = c.coast(float(t))
+        assert out.commands == [] and out.records == []
+        sent += out.hellos
+    assert 9 <= len(sent) <= 11
+    assert {h.t_s for h in sent} == {121.0}
+    assert len({h.seq for h in sent}) == len(sent)

@@ -345,9 +345,11 @@ class VehicleLink:
             x, y = round(float(lat) * 1e7), round(float(lon) * 1e7)
             alt = self.view.alt_amsl_m(command.alt_m)
             # Frame GLOBAL_INT (AMSL): the one PX4 accepts for a reposition, and ArduPlane
-            # too. Ground speed default, CHANGE_MODE bit, default loiter radius, yaw as is.
-            params = (-1, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0,
-                      math.nan if px4 else 0)
+            # too. Ground speed default, the autopilot's loiter radius, yaw as is. PX4 needs
+            # the CHANGE_MODE bit; ArduPlane would switch to GUIDED from any mode with it, so
+            # it goes without and a reposition can never undo a pilot's mode change.
+            flags = mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE if px4 else 0
+            params = (-1, flags, 0, math.nan if px4 else 0)
             return (mavlink.MAV_CMD_DO_REPOSITION, lambda attempt: self._send(
                 self.mav.command_int_encode(
                     self.target_system, 1, mavlink.MAV_FRAME_GLOBAL_INT,

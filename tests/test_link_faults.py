@@ -1,0 +1,224 @@
+"""The companion's link under faults, on real parts: a real sim-vehicle, a real cap-companion
+process, and a relay between them (tests/link_proxy.py) that cuts and slows the link.
+Periods are measured in the simulator's time, which the relay reads off the wire."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+
+from cap_companion import hello as wire
+from cap_companion.core.grid import GeoOrigin
+from cap_companion.live_config import load_live_config
+from sim_vehicle.testing import Sim, wait_for
+from tests.link_proxy import TcpRelay, UdpRelay
+
+SPEEDUP = 10.0
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _config(tmp: Path, instance: int, **over) -> Path:
+    data = {
+        "n_uavs": 1, "speed_m_s": 20, "model": {"name": "cap", "beta": 2}, "seed": 3,
+        "mission": {"start_s": 40, "duration_s": 2000},
+        "mavlink_instance": instance,
+        "swarm_id": random.randrange(1, 2**31),
+        "hello_transport": {"mode": "multicast", "port": _free_udp_port(),
+                            "group": "239.255.{}.{}".format(*random.sample(range(1, 250), 2))},
+    }
+    data.update(over)
+    path = tmp / "link.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+class CompanionProc:
+    def __init__(self, cfg_path: Path, url: str, tmp: Path) -> None:
+        self.err_path = tmp / f"companion-{time.monotonic_ns()}.err"
+        self.err = open(self.err_path, "w")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "cap_companion.cli", "--config", str(cfg_path), "--uav-id",
+             "0", "--mavlink", url, "--log-dir", str(tmp), "--run-id", "run"],
+            stdout=subprocess.PIPE, stderr=self.err, text=True)
+        os.set_blocking(self.proc.stdout.fileno(), False)
+        self.status: dict = {}
+
+    def poll(self) -> dict:
+        try:
+            chunk = self.proc.stdout.read()
+        except (TypeError, OSError):
+            chunk = None
+        for line in (chunk or "").splitlines():
+            try:
+                self.status = json.loads(line)
+            except ValueError:
+                continue
+        return self.status
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.err.close()
+        return self.proc.returncode
+
+
+def _hello_listener(cfg_path: Path) -> socket.socket:
+    tc = load_live_config(cfg_path).hello_transport
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    s.bind(("", tc.port))
+    s.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
+                 struct.pack("4s4s", socket.inet_aton(tc.group), socket.inet_aton("127.0.0.1")))
+    s.setblocking(False)
+    return s
+
+
+def _drain_hellos(sock: socket.socket, relay, stamps: list[float], swarm_id: int) -> None:
+    while True:
+        try:
+            data = sock.recv(65536)
+        except BlockingIOError:
+            return
+        if wire.peek(data, swarm_id=swarm_id) is not None:
+            stamps.append(relay.vehicle_t_s)
+
+
+def _wait_vehicle_s(relay, span_s: float, also=lambda: None, timeout_s: float = 120.0) -> None:
+    """Let `span_s` seconds of simulated time pass (as the simulator reports it)."""
+    start = relay.vehicle_t_s
+    deadline = time.monotonic() + timeout_s
+    while relay.vehicle_t_s < start + span_s:
+        also()
+        assert time.monotonic() < deadline, "the simulator's clock stopped"
+        time.sleep(0.02)
+
+
+def _read(path: Path) -> list[tuple[str, object]]:
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None
+        return [(ch.topic, json.loads(m.data) if ch.message_encoding == "json" else m.data)
+                for _, ch, m in reader.iter_messages()]
+
+
+@pytest.mark.slow
+def test_udp_link_drop_keeps_heartbeats_and_hellos_and_the_search_resumes(tmp_path):
+    port = _free_udp_port()
+    relay = UdpRelay(companion_port=port).start()
+    with Sim(count=1, speedup=SPEEDUP,
+             args=("--out", f"udp:127.0.0.1:{relay.sim_side_port}")) as sim:
+        cfg_path = _config(tmp_path, sim.instance)
+        hellos = _hello_listener(cfg_path)
+        swarm_id = load_live_config(cfg_path).swarm_id
+        stamps: list[float] = []
+        comp = CompanionProc(cfg_path, f"udpin:127.0.0.1:{port}", tmp_path)
+        try:
+            wait_for(lambda: comp.poll().get("decisions", 0) >= 5, 90, "five decisions")
+            _drain_hellos(hellos, relay, stamps, swarm_id)
+            stamps.clear()
+            relay.cut()
+            cut_from = relay.vehicle_t_s
+            _wait_vehicle_s(relay, 40.0, lambda: _drain_hellos(hellos, relay, stamps, swarm_id))
+            cut_to = relay.vehicle_t_s
+            decisions_at_restore = comp.poll()["decisions"]
+            relay.restore()
+            wait_for(lambda: comp.poll().get("decisions", 0) >= decisions_at_restore + 3, 60,
+                     "decisions after the link came back")
+            assert comp.poll()["connected"]
+        finally:
+            code = comp.stop()
+            relay.stop()
+            hellos.close()
+    assert code == 0, comp.err_path.read_text()[-2000:]
+    # While cut: one HEARTBEAT per second of vehicle time still left the companion, and a
+    # hello every 2 s, as the simulator's clock (read off the wire by the relay) counts.
+    beats = [f.vehicle_t_s for f in relay.watch.of("HEARTBEAT", from_sim=False)
+             if cut_from < f.vehicle_t_s <= cut_to]
+    span = cut_to - cut_from
+    assert 0.8 * span <= len(beats) <= 1.2 * span + 1, (len(beats), span)
+    assert np.max(np.diff(beats)) < 3.0
+    cut_hellos = [t for t in stamps if cut_from < t <= cut_to]
+    assert len(cut_hellos) >= 0.8 * span / 2.0, (len(cut_hellos), span)
+    # No command reached the vehicle while cut, and the ones after it did.
+    records = _read(tmp_path / "run" / "uav0.mcap")
+    events = [json.loads(r["message"])["event"] for t, r in records if t == "/uav0/events"]
+    assert "vehicle stopped answering; retrying" in events
+    assert "vehicle answering again" in events
+
+
+def _target_ints(origin: GeoOrigin, target_enu_m) -> tuple[int, int]:
+    lat, lon = origin.to_lat_lon_deg(np.array(target_enu_m))
+    return round(float(lat) * 1e7), round(float(lon) * 1e7)
+
+
+@pytest.mark.slow
+def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
+    with Sim(count=1, speedup=SPEEDUP) as sim:
+        relay = TcpRelay(sim.port()).start()
+        cfg_path = _config(tmp_path, sim.instance)
+        comp = CompanionProc(cfg_path, f"tcp:127.0.0.1:{relay.port}", tmp_path)
+        try:
+            wait_for(lambda: comp.poll().get("decisions", 0) >= 3, 90, "three decisions")
+            # ACKs (everything from the vehicle) now come later than the companion waits.
+            relay.delay_s = 1.5
+            _wait_vehicle_s(relay, 80.0)
+            relay.delay_s = 0.0
+            relay.cut()
+            time.sleep(2.0)  # the companion sees the link go and keeps trying
+            relay.restore()
+            wait_for(lambda: relay.accepted >= 2, 30, "the companion reconnecting")
+            before = comp.poll()["decisions"]
+            wait_for(lambda: comp.poll().get("decisions", 0) >= before + 3, 60,
+                     "decisions after the reconnect")
+            # The autopilot dies: SIGTERM still ends the companion within a second.
+            relay.cut()
+            sim.proc.kill()
+            sim.proc.wait()
+            time.sleep(1.0)
+            t0 = time.monotonic()
+            comp.proc.send_signal(signal.SIGTERM)
+            comp.proc.wait(timeout=10)
+            exit_s = time.monotonic() - t0
+        finally:
+            code = comp.stop()
+            relay.stop()
+    assert code == 0, comp.err_path.read_text()[-2000:]
+    assert exit_s < 1.0, exit_s
+    records = _read(tmp_path / "run" / "uav0.mcap")  # finished, not salvaged
+    origin = load_live_config(cfg_path).geo.origin()
+    issued = [_target_ints(origin, r["target_enu_m"]) for t, r in records
+              if t == "/uav0/command" and r["kind"] == "goto"]
+    sent = [(f.msg.x, f.msg.y) for f in relay.watch.of("COMMAND_INT", from_sim=False)
+            if f.msg.command == 192]  # MAV_CMD_DO_REPOSITION, in the order it left
+    assert len(sent) >= len(issued) * 0.5 and len(issued) >= 10
+    newest = -1
+    for target in sent:
+        later = [i for i, t in enumerate(issued) if t == target and i >= newest]
+        assert later, f"{target} sent after a newer target (command {newest})"
+        newest = later[0]
+    outcomes = [r for t, r in records if t == "/uav0/command_outcome" and r["kind"] == "goto"]
+    assert any(o["superseded"] for o in outcomes)
+    assert any(o["attempts"] >= 2 and o["result"] == 0 for o in outcomes)
