@@ -38,7 +38,7 @@ from . import hello as wire
 from .core import pheromone
 from .core import radio as core_radio
 from .core.agent import Agents, HelloBatch
-from .core.mobility import Decision, Model, heading_deg_of
+from .core.mobility import DEFAULT_LOITER_RADIUS_M, Decision, Model, heading_deg_of
 from .core.params import SwarmParams
 from .radio import DelayLine, RadioModel
 
@@ -239,6 +239,7 @@ class Companion:
         self._last_tel: Telemetry | None = None
         self._last_coast_hello_s = -math.inf
         self._guided_seen = False
+        self._loiter_radius_m = DEFAULT_LOITER_RADIUS_M
         self.counts = {"hello_rx": 0, "hello_dropped_range": 0, "hello_dropped_loss": 0,
                        "hello_rejected": 0, "decisions": 0, "escapes": 0, "entries": 0}
         self.cruise_alt_m = mission.cruise_alt_for(uav_id)
@@ -280,6 +281,8 @@ class Companion:
     def step(self, tel: Telemetry, status: VehicleStatus) -> StepOutput:
         """Advance on new telemetry: flight flow, then (in SEARCH) the CAP behaviour."""
         out = StepOutput()
+        if status.loiter_radius_m is not None:
+            self._loiter_radius_m = status.loiter_radius_m
         self._flight_flow(tel, status, out)
         if self.phase == "SEARCH":
             self._search(tel, out)
@@ -419,11 +422,15 @@ class Companion:
         speed = np.hypot(vel[:, 0], vel[:, 1])
         sw = self.swarm
         if self.agents is None:
+            # The decision rule follows the radius the autopilot really circles a target at.
             self.agents = Agents(sw, self.model, self.speed_m_s, self.n_uavs,
-                                 np.array([self.uav_id]), np.array([self.run_key]), pos)
+                                 np.array([self.uav_id]), np.array([self.run_key]), pos,
+                                 loiter_radius_m=self._loiter_radius_m)
             self._last_tick = math.floor(tel.t_s / sw.pheromone.step_s) - 1
-            out.records.append(("events", {"t_s": tel.t_s, "event": "search_start",
-                                           "pos_enu_m": list(tel.pos_enu_m)}))
+            out.records.append(("events", {
+                "t_s": tel.t_s, "event": "search_start", "pos_enu_m": list(tel.pos_enu_m),
+                "loiter_radius_m": self._loiter_radius_m, "reach_m": self.agents.reach_m,
+                "hop_cells": self.agents.rules.hop_cells}))
             entered = np.nonzero(self.agents.entries)[0]  # the start cell, if on the map
         else:
             entered = self.agents.move(pos)
@@ -520,6 +527,7 @@ class Companion:
         nbrs = np.nonzero(valid)[0]
         inputs = {
             "pos_enu_m": _list(pos[0]), "course_deg": float(course[0]),
+            "loiter_radius_m": self._loiter_radius_m,
             "decisions_before": decisions_before, "chaos_index": chaos_before,
             "neighbors": [{"id": int(j), "next_wp_enu_m": _list(ag.nbr_wp[0, j]),
                            "pos_enu_m": _list(ag.nbr_pos[0, j]),

@@ -189,13 +189,15 @@ def compute_metrics(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
 def check_decisions(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
     """Re-run each logged decision from its logged inputs; count agreements."""
     grid = cfg.swarm.grid
-    rules = cfg.swarm.rules(cfg.speed_m_s)
     key = draws.run_key(cfg.seed)
     checked = agreed = 0
     mismatches = []
     for lg in logs:
         for rec in lg.decisions:
             inp = rec["inputs"]
+            # The rules as the companion had them: its autopilot's loiter radius sets the hop
+            # (logs from before it was recorded: the rule they were made with).
+            rules = cfg.swarm.rules(cfg.speed_m_s, inp.get("loiter_radius_m"))
             # The logged window into an empty map: merging into zeros writes it as it was.
             maps = pheromone.new_maps((1,), grid)
             win = rec["map_window"]

@@ -133,7 +133,11 @@ class World:
         self.entry_counts = np.zeros((R, grid.n_cells_y, grid.n_cells_x), np.int64)
         self.covered = np.zeros(R, np.int64)
         self.tc_s = np.full(R, np.nan)
-        self.agents = Agents(sw, sc.model, sc.speed_m_s, N, self.uav, self.key, pos)
+        # Guided vehicles circle each waypoint at the loiter radius, as the live autopilot
+        # does; tracking ones fly through it: the decision rule follows (Timing.reach_m).
+        loiter = sc.guidance.loiter_radius_m if sc.vehicle_guidance == "guided" else None
+        self.agents = Agents(sw, sc.model, sc.speed_m_s, N, self.uav, self.key, pos,
+                             loiter_radius_m=loiter)
         self._count_entries(self.agents.rows, 0.0)
 
         self.hellos_sent = np.zeros(R, np.int64)

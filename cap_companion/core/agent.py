@@ -53,15 +53,20 @@ class Agents:
     def __init__(
         self, swarm: SwarmParams, model: Model, speed_m_s: float, n_slots: int,
         uav_id: np.ndarray, key: np.ndarray, pos_enu_m: np.ndarray,
+        loiter_radius_m: float | None = None,
     ) -> None:
         self.swarm, self.model, self.speed_m_s, self.n_slots = swarm, model, speed_m_s, n_slots
+        # How the vehicles' autopilots fly a waypoint: circled at this radius (None: flown
+        # through). It sets the reach radius and the hop (Timing).
+        self.loiter_radius_m = loiter_radius_m
+        self.reach_m = swarm.timing.reach_m(loiter_radius_m)
         self.uav_id = np.asarray(uav_id, dtype=np.int64)
         self.key = np.asarray(key, dtype=np.uint64)
         b = self.B = len(self.uav_id)
         self.rows = np.arange(b)
-        self.rules = swarm.rules(speed_m_s)
+        self.rules = swarm.rules(speed_m_s, loiter_radius_m)
         self.timeout_s = swarm.timing.timeout_s(speed_m_s)
-        self.escape_m = swarm.escape_distance_m(speed_m_s)
+        self.escape_m = swarm.escape_distance_m(speed_m_s, loiter_radius_m)
         grid = swarm.grid
         pos = np.array(pos_enu_m, dtype=np.float64).reshape(b, 2)
 
@@ -193,10 +198,9 @@ class Agents:
         self, t_s: float, pos_enu_m: np.ndarray, course_deg: np.ndarray
     ) -> tuple[np.ndarray, Decision | None]:
         """Decisions of the UAVs that are due; returns (rows, decision for those rows)."""
-        sw = self.swarm
         due = decision_due(
             pos_enu_m, self.cell, self.waypoint, self.wp_cell, t_s - self.t_decided,
-            sw.timing.waypoint_capture_m, self.timeout_s,
+            self.reach_m, self.timeout_s,
         )
         idx = np.nonzero(due)[0]
         if idx.size == 0:

@@ -23,6 +23,7 @@ See docs/models.md.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -286,25 +287,61 @@ def decide(model: Model, rules: DecisionRules, obs: Observation) -> Decision:
     )
 
 
+# ArduPlane 4.7's WP_LOITER_RAD and PX4's NAV_LOITER_RAD default: what a companion assumes
+# when its autopilot does not report its own.
+DEFAULT_LOITER_RADIUS_M = 80.0
+REACH_RULES = ("loiter", "capture")
+
+
 @dataclass(frozen=True)
 class Timing:
     """When decisions happen. The paper: every 5 s at 20 m/s and 10 s at 40 m/s, i.e. an
-    interval proportional to speed, with the hop sized to what the UAV flies in it."""
+    interval proportional to speed, with the hop sized to what the UAV flies in it.
+
+    A decision is due when the UAV reaches its waypoint. How near is "reached" (`reach_rule`):
+      - "loiter" (default): a fixed-wing autopilot circles a target at its loiter radius and
+        never comes closer (ArduPlane in GUIDED, PX4 in Hold), so the waypoint is reached
+        within loiter radius + `reach_margin_m` (never less than `waypoint_capture_m`); the
+        hop is lengthened when needed so that the next waypoint lies beyond that reach even
+        from the far edge of the UAV's cell. A vehicle that flies through its waypoints
+        (loiter radius None) reaches it within `waypoint_capture_m`.
+      - "capture": within `waypoint_capture_m` whatever the autopilot does, the hop as given
+        (the idealised reading the paper's figures were reproduced with).
+    """
 
     decision_interval_s: float | None = None  # None: speed / 4 (5 s at 20 m/s, 10 s at 40 m/s)
     hop_cells: int | None = None  # None: round(speed * interval / cell size)
     waypoint_capture_m: float = 50.0
     decision_timeout_factor: float = 3.0
+    reach_rule: str = "loiter"
+    reach_margin_m: float = 20.0
+
+    def __post_init__(self) -> None:
+        if self.reach_rule not in REACH_RULES:
+            raise ValueError(f"timing.reach_rule must be one of {', '.join(REACH_RULES)}")
+        if not (self.waypoint_capture_m > 0 and self.reach_margin_m >= 0):
+            raise ValueError("timing.waypoint_capture_m must be > 0, reach_margin_m >= 0")
 
     def interval_s(self, speed_m_s: float) -> float:
         if self.decision_interval_s is not None:
             return float(self.decision_interval_s)
         return speed_m_s / 4.0
 
-    def hop(self, speed_m_s: float, cell_size_m: float) -> int:
-        if self.hop_cells is not None:
-            return int(self.hop_cells)
-        return max(1, round(speed_m_s * self.interval_s(speed_m_s) / cell_size_m))
+    def reach_m(self, loiter_radius_m: float | None) -> float:
+        """How near the waypoint counts as reached, for an autopilot circling targets at
+        `loiter_radius_m` (None: one that flies through them)."""
+        if self.reach_rule == "capture" or loiter_radius_m is None:
+            return self.waypoint_capture_m
+        return max(self.waypoint_capture_m, abs(loiter_radius_m) + self.reach_margin_m)
+
+    def hop(self, speed_m_s: float, cell_size_m: float,
+            loiter_radius_m: float | None = None) -> int:
+        base = int(self.hop_cells) if self.hop_cells is not None else max(
+            1, round(speed_m_s * self.interval_s(speed_m_s) / cell_size_m))
+        if self.reach_rule == "capture" or loiter_radius_m is None:
+            return base
+        beyond = math.floor((self.reach_m(loiter_radius_m) + cell_size_m / 2) / cell_size_m) + 1
+        return max(base, beyond)
 
     def timeout_s(self, speed_m_s: float) -> float:
         return self.decision_timeout_factor * self.interval_s(speed_m_s)

@@ -68,17 +68,19 @@ class SwarmParams:
         if not self.metric_period_s > 0:
             raise ValueError("metric_period_s must be > 0")
 
-    def rules(self, speed_m_s: float) -> DecisionRules:
+    def rules(self, speed_m_s: float, loiter_radius_m: float | None = None) -> DecisionRules:
+        """The decision rules for UAVs at `speed_m_s` whose autopilots circle targets at
+        `loiter_radius_m` (None: fly through them); see Timing."""
         return DecisionRules(
             grid=self.grid, tx_m=self.tx_m,
-            hop_cells=self.timing.hop(speed_m_s, self.grid.cell_size_m),
+            hop_cells=self.timing.hop(speed_m_s, self.grid.cell_size_m, loiter_radius_m),
             outside_pheromone=self.outside_pheromone,
         )
 
-    def escape_distance_m(self, speed_m_s: float) -> float:
+    def escape_distance_m(self, speed_m_s: float, loiter_radius_m: float | None = None) -> float:
         """How far an escape waypoint lies: one hop, and at least two cells so that it is
         never inside the UAV's own cell."""
-        hop = self.timing.hop(speed_m_s, self.grid.cell_size_m)
+        hop = self.timing.hop(speed_m_s, self.grid.cell_size_m, loiter_radius_m)
         return max(hop, 2) * self.grid.cell_size_m
 
 
