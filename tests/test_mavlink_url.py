@@ -1,0 +1,119 @@
+"""parse_mavlink_url: every accepted form, and a named reason for every rejected one."""
+
+from __future__ import annotations
+
+import os
+import select
+import time
+import tty
+
+import pytest
+from pymavlink import mavutil
+
+from cap_companion.adapters.mavlink_url import MavlinkUrl, parse_mavlink_url
+
+VALID = [
+    # url, parsed, (pymavlink device, baud)
+    ("tcp:127.0.0.1:5760", MavlinkUrl("tcp", host="127.0.0.1", port=5760),
+     ("tcp:127.0.0.1:5760", 115200)),
+    ("tcp:localhost:5770", MavlinkUrl("tcp", host="localhost", port=5770),
+     ("tcp:localhost:5770", 115200)),
+    ("tcpin:0.0.0.0:5760", MavlinkUrl("tcpin", host="0.0.0.0", port=5760),
+     ("tcpin:0.0.0.0:5760", 115200)),
+    ("udpin:0.0.0.0:14550", MavlinkUrl("udpin", host="0.0.0.0", port=14550),
+     ("udpin:0.0.0.0:14550", 115200)),
+    ("udpout:127.0.0.2:14550", MavlinkUrl("udpout", host="127.0.0.2", port=14550),
+     ("udpout:127.0.0.2:14550", 115200)),
+    # pymavlink reads a bare udp: as a listener
+    ("udp:127.0.0.1:14551", MavlinkUrl("udpin", host="127.0.0.1", port=14551),
+     ("udpin:127.0.0.1:14551", 115200)),
+    ("UDPIN:127.0.0.1:65535", MavlinkUrl("udpin", host="127.0.0.1", port=65535),
+     ("udpin:127.0.0.1:65535", 115200)),
+    ("  tcp:127.0.0.1:1  ", MavlinkUrl("tcp", host="127.0.0.1", port=1),
+     ("tcp:127.0.0.1:1", 115200)),
+    ("/dev/ttyAMA0,921600", MavlinkUrl("serial", device="/dev/ttyAMA0", baud=921600),
+     ("/dev/ttyAMA0", 921600)),
+    ("/dev/ttyUSB0", MavlinkUrl("serial", device="/dev/ttyUSB0", baud=115200),
+     ("/dev/ttyUSB0", 115200)),
+    ("/dev/pts/3,57600", MavlinkUrl("serial", device="/dev/pts/3", baud=57600),
+     ("/dev/pts/3", 57600)),
+    ("/dev/serial/by-id/usb-ArduPilot_fmuv3-if00,115200",
+     MavlinkUrl("serial", device="/dev/serial/by-id/usb-ArduPilot_fmuv3-if00", baud=115200),
+     ("/dev/serial/by-id/usb-ArduPilot_fmuv3-if00", 115200)),
+    ("COM3", MavlinkUrl("serial", device="COM3", baud=115200), ("COM3", 115200)),
+    ("COM12,57600", MavlinkUrl("serial", device="COM12", baud=57600), ("COM12", 57600)),
+]
+
+INVALID = [
+    # url, words the error must contain
+    ("tcp:127.0.0.1:notaport", "port 'notaport' is not a number"),
+    ("udpin:127.0.0.1:", "port '' is not a number"),
+    ("udp:127.0.0.1:99999", "port 99999 is outside 1..65535"),
+    ("tcp:127.0.0.1:0", "port 0 is outside 1..65535"),
+    ("tcp:127.0.0.1:-5", "port '-5' is not a number"),
+    ("tcp:127.0.0.1", "expected tcp:HOST:PORT"),
+    ("tcp:", "expected tcp:HOST:PORT"),
+    ("tcp::5760", "no host"),
+    ("udpout:my host:14550", "white space"),
+    ("tcp:[::1]:5760", "expected tcp:HOST:PORT"),
+    ("udpp:127.0.0.1:14550", "unknown scheme 'udpp'"),
+    ("serial:/dev/ttyUSB0", "unknown scheme 'serial'"),
+    ("127.0.0.1:14550", "has no scheme: write udpin:127.0.0.1:14550"),
+    ("/dev/ttyUSB0:57600", "the baud rate follows a comma"),
+    ("/dev/ttyUSB0,fast", "baud 'fast' is not a number"),
+    ("/dev/ttyUSB0,0", "baud must be positive"),
+    ("/dev/ttyUSB0,115200,8N1", "expected DEVICE[,BAUD], got 3"),
+    ("/dev/", "no device name"),
+    ("COM3,", "baud '' is not a number"),
+    ("ttyUSB0", "neither a network URL nor a serial device"),
+    ("", "empty MAVLink URL"),
+    ("   ", "empty MAVLink URL"),
+]
+
+
+@pytest.mark.parametrize(("url", "parsed", "pymavlink"), VALID, ids=[v[0] for v in VALID])
+def test_accepted_forms(url: str, parsed: MavlinkUrl, pymavlink: tuple[str, int]) -> None:
+    got = parse_mavlink_url(url)
+    assert got == parsed
+    assert got.pymavlink() == pymavlink
+    # The canonical form parses back to the same address.
+    assert parse_mavlink_url(str(got)) == got
+
+
+@pytest.mark.parametrize(("url", "reason"), INVALID, ids=[v[0] or "empty" for v in INVALID])
+def test_rejected_forms_name_the_problem(url: str, reason: str) -> None:
+    with pytest.raises(ValueError) as err:
+        parse_mavlink_url(url)
+    assert reason in str(err.value), str(err.value)
+
+
+def test_a_parsed_serial_url_opens_a_real_pty_through_pymavlink() -> None:
+    """What the companion will do with it: pymavlink opens the device at that baud, and
+    MAVLink crosses the line both ways."""
+    master_fd, slave_fd = os.openpty()
+    try:
+        tty.setraw(slave_fd)
+        url = parse_mavlink_url(f"{os.ttyname(slave_fd)},57600")
+        device, baud = url.pymavlink()
+        conn = mavutil.mavlink_connection(device, baud=baud, source_system=7,
+                                          source_component=191)
+        try:
+            assert conn.port.baudrate == 57600
+            conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                    mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            peer = mavutil.mavlink.MAVLink(None)
+            got: list = []
+            deadline = time.monotonic() + 5.0
+            while not got and time.monotonic() < deadline:
+                if select.select([master_fd], [], [], 0.1)[0]:
+                    got = peer.parse_buffer(os.read(master_fd, 280)) or []
+            assert got[0].get_type() == "HEARTBEAT" and got[0].get_srcSystem() == 7
+            vehicle = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+            os.write(master_fd, vehicle.heartbeat_encode(1, 3, 0, 0, 3).pack(vehicle))
+            msg = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+            assert msg is not None and msg.get_srcSystem() == 1
+        finally:
+            conn.close()
+    finally:
+        os.close(master_fd)
+        os.close(slave_fd)
