@@ -322,11 +322,12 @@ class Companion:
         elif self.phase == "PREFLIGHT" and st.prearm_ok:
             self._enter("TAKEOFF", tel, out, "pre-arm checks passed")
         if self.phase == "TAKEOFF":
-            if airborne and st.takeoff_ends_itself and st.mode == "TAKEOFF":
-                pass  # climbing out: any mode change now would cut the takeoff short
+            climbing_out = airborne and st.takeoff_ends_itself and st.mode == "TAKEOFF"
+            if climbing_out and tel.alt_m < m.takeoff_alt_m - 5.0:
+                pass  # any mode change now would cut the takeoff short
             elif airborne:
                 self._enter("HOLD", tel, out, "airborne" if not st.takeoff_ends_itself
-                            else f"takeoff complete ({st.mode})")
+                            else f"takeoff complete ({st.mode}, {tel.alt_m:.0f} m)")
                 self._hold_point = tel.pos_enu_m
             elif not (st.takeoff_ends_itself and st.mode == "TAKEOFF" and st.armed):
                 mode_step = (st.mode == "TAKEOFF",

@@ -17,7 +17,10 @@ swarm:
   tx_m: 1000
   pheromone: {evaporation: 0.006, diffusion: 0.006, step_s: 1}
   # Paper: a decision every 5 s at 20 m/s and 10 s at 40 m/s, hop = distance flown in it.
-  timing: {decision_interval_s: null, hop_cells: null, waypoint_capture_m: 50}
+  # The idealised reading the figures in docs/results.md were made with: a fixed 50 m capture
+  # (the live default, reach_rule: loiter, follows the autopilot's loiter radius instead).
+  timing: {decision_interval_s: null, hop_cells: null, waypoint_capture_m: 50,
+           reach_rule: capture}
   hello: {period_s: 2, patch_cells: 5, neighbor_timeout_s: 6}
   collision: {buffer_m: 200, horizon_s: 2, enabled: true}
   start: {center_enu_m: [3000, 300], spread_m: 400, heading_deg: 0}
@@ -27,3 +30,4 @@ hello_loss_probability: 0.0
 # Vehicles fly to each waypoint as ArduPlane does in GUIDED (what the live swarm's autopilot
 # does); "track" follows the straight line instead.
 vehicle_guidance: guided
+guidance: {loiter_radius_m: 60}

@@ -26,7 +26,9 @@ _MIN_SPEED_M_S = 0.1
 class GuidanceParams:
     l1_period_s: float = 17.0
     l1_damping: float = 0.75
-    loiter_radius_m: float = 60.0
+    # ArduPlane 4.7's WP_LOITER_RAD (and PX4's NAV_LOITER_RAD) default: batch vehicles
+    # circle targets as the live autopilots do.
+    loiter_radius_m: float = 80.0
     # A waypoint counts as reached within this distance or once its finish line is crossed.
     waypoint_radius_m: float = 50.0
 

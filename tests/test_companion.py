@@ -124,11 +124,16 @@ def test_px4_takeoff_is_never_cut_short_by_a_mode_change():
     st = dataclasses.replace(st, mode="TAKEOFF")
     # Climbing out past the airborne altitude in PX4's takeoff: nothing is asked (the real
     # PX4 switched to Hold at 20 m lost its runway takeoff), not even after the retry time.
-    for t, alt in ((5, 10), (20, 25), (40, 45)):
+    for t, alt in ((5, 10), (20, 25), (40, 40)):
         out = c.step(tel(t, alt=alt), st)
         assert kinds(out) == [] and c.phase == "TAKEOFF"
     # PX4 ends the takeoff itself, in Hold: only now the companion takes over.
-    out = c.step(tel(45, alt=50), dataclasses.replace(st, mode="GUIDED"))
+    px4_done = make()
+    px4_done.phase = "TAKEOFF"
+    out = px4_done.step(tel(45, alt=42), dataclasses.replace(st, mode="GUIDED"))
+    assert px4_done.phase == "HOLD" and ("goto", "") in kinds(out)
+    # Or, should it stay in its takeoff, once the takeoff altitude is reached.
+    out = c.step(tel(45, alt=46), st)
     assert c.phase == "HOLD" and ("goto", "") in kinds(out)
 
 

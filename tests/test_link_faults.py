@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import yaml
 from mcap.reader import make_reader
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cap_companion import hello as wire
 from cap_companion.core.grid import GeoOrigin
@@ -128,8 +129,11 @@ def _read(path: Path) -> list[tuple[str, object]]:
 def test_udp_link_drop_keeps_heartbeats_and_hellos_and_the_search_resumes(tmp_path):
     port = _free_udp_port()
     relay = UdpRelay(companion_port=port).start()
+    # No GCS failsafe: the vehicle circles its last target while cut, as a real ArduPlane
+    # does with FS_GCS_ENABL 0 (with it, the companion would find it in RTL and leave it).
     with Sim(count=1, speedup=SPEEDUP,
-             args=("--out", f"udp:127.0.0.1:{relay.sim_side_port}")) as sim:
+             args=("--out", f"udp:127.0.0.1:{relay.sim_side_port}",
+                   "--param", "FS_GCS_ENABL=0")) as sim:
         cfg_path = _config(tmp_path, sim.instance)
         hellos = _hello_listener(cfg_path)
         swarm_id = load_live_config(cfg_path).swarm_id
@@ -176,7 +180,7 @@ def _target_ints(origin: GeoOrigin, target_enu_m) -> tuple[int, int]:
 
 @pytest.mark.slow
 def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
-    with Sim(count=1, speedup=SPEEDUP) as sim:
+    with Sim(count=1, speedup=SPEEDUP, args=("--param", "FS_GCS_ENABL=0")) as sim:
         relay = TcpRelay(sim.port()).start()
         cfg_path = _config(tmp_path, sim.instance)
         comp = CompanionProc(cfg_path, f"tcp:127.0.0.1:{relay.port}", tmp_path)
@@ -219,6 +223,11 @@ def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
         later = [i for i, t in enumerate(issued) if t == target and i >= newest]
         assert later, f"{target} sent after a newer target (command {newest})"
         newest = later[0]
+    # The log holds both directions of the link: the repositions as they left.
+    parser = mavlink.MAVLink(None)
+    logged = [m for t, raw in records if t == "/uav0/mavlink"
+              for m in parser.parse_buffer(raw) or [] if m.get_srcComponent() == 191]
+    assert sum(m.get_type() == "COMMAND_INT" for m in logged) >= len(issued)
     outcomes = [r for t, r in records if t == "/uav0/command_outcome" and r["kind"] == "goto"]
     assert any(o["superseded"] for o in outcomes)
     assert any(o["attempts"] >= 2 and o["result"] == 0 for o in outcomes)

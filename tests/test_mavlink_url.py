@@ -2,46 +2,35 @@
 
 from __future__ import annotations
 
+import asyncio
 import os
 import select
-import time
 import tty
 
 import pytest
-from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from cap_companion.adapters.mavlink_transport import Transport
 from cap_companion.adapters.mavlink_url import MavlinkUrl, parse_mavlink_url
 
 VALID = [
-    # url, parsed, (pymavlink device, baud)
-    ("tcp:127.0.0.1:5760", MavlinkUrl("tcp", host="127.0.0.1", port=5760),
-     ("tcp:127.0.0.1:5760", 115200)),
-    ("tcp:localhost:5770", MavlinkUrl("tcp", host="localhost", port=5770),
-     ("tcp:localhost:5770", 115200)),
-    ("tcpin:0.0.0.0:5760", MavlinkUrl("tcpin", host="0.0.0.0", port=5760),
-     ("tcpin:0.0.0.0:5760", 115200)),
-    ("udpin:0.0.0.0:14550", MavlinkUrl("udpin", host="0.0.0.0", port=14550),
-     ("udpin:0.0.0.0:14550", 115200)),
-    ("udpout:127.0.0.2:14550", MavlinkUrl("udpout", host="127.0.0.2", port=14550),
-     ("udpout:127.0.0.2:14550", 115200)),
+    # url, parsed
+    ("tcp:127.0.0.1:5760", MavlinkUrl("tcp", host="127.0.0.1", port=5760)),
+    ("tcp:localhost:5770", MavlinkUrl("tcp", host="localhost", port=5770)),
+    ("tcpin:0.0.0.0:5760", MavlinkUrl("tcpin", host="0.0.0.0", port=5760)),
+    ("udpin:0.0.0.0:14550", MavlinkUrl("udpin", host="0.0.0.0", port=14550)),
+    ("udpout:127.0.0.2:14550", MavlinkUrl("udpout", host="127.0.0.2", port=14550)),
     # pymavlink reads a bare udp: as a listener
-    ("udp:127.0.0.1:14551", MavlinkUrl("udpin", host="127.0.0.1", port=14551),
-     ("udpin:127.0.0.1:14551", 115200)),
-    ("UDPIN:127.0.0.1:65535", MavlinkUrl("udpin", host="127.0.0.1", port=65535),
-     ("udpin:127.0.0.1:65535", 115200)),
-    ("  tcp:127.0.0.1:1  ", MavlinkUrl("tcp", host="127.0.0.1", port=1),
-     ("tcp:127.0.0.1:1", 115200)),
-    ("/dev/ttyAMA0,921600", MavlinkUrl("serial", device="/dev/ttyAMA0", baud=921600),
-     ("/dev/ttyAMA0", 921600)),
-    ("/dev/ttyUSB0", MavlinkUrl("serial", device="/dev/ttyUSB0", baud=115200),
-     ("/dev/ttyUSB0", 115200)),
-    ("/dev/pts/3,57600", MavlinkUrl("serial", device="/dev/pts/3", baud=57600),
-     ("/dev/pts/3", 57600)),
+    ("udp:127.0.0.1:14551", MavlinkUrl("udpin", host="127.0.0.1", port=14551)),
+    ("UDPIN:127.0.0.1:65535", MavlinkUrl("udpin", host="127.0.0.1", port=65535)),
+    ("  tcp:127.0.0.1:1  ", MavlinkUrl("tcp", host="127.0.0.1", port=1)),
+    ("/dev/ttyAMA0,921600", MavlinkUrl("serial", device="/dev/ttyAMA0", baud=921600)),
+    ("/dev/ttyUSB0", MavlinkUrl("serial", device="/dev/ttyUSB0", baud=115200)),
+    ("/dev/pts/3,57600", MavlinkUrl("serial", device="/dev/pts/3", baud=57600)),
     ("/dev/serial/by-id/usb-ArduPilot_fmuv3-if00,115200",
-     MavlinkUrl("serial", device="/dev/serial/by-id/usb-ArduPilot_fmuv3-if00", baud=115200),
-     ("/dev/serial/by-id/usb-ArduPilot_fmuv3-if00", 115200)),
-    ("COM3", MavlinkUrl("serial", device="COM3", baud=115200), ("COM3", 115200)),
-    ("COM12,57600", MavlinkUrl("serial", device="COM12", baud=57600), ("COM12", 57600)),
+     MavlinkUrl("serial", device="/dev/serial/by-id/usb-ArduPilot_fmuv3-if00", baud=115200)),
+    ("COM3", MavlinkUrl("serial", device="COM3", baud=115200)),
+    ("COM12,57600", MavlinkUrl("serial", device="COM12", baud=57600)),
 ]
 
 INVALID = [
@@ -71,11 +60,10 @@ INVALID = [
 ]
 
 
-@pytest.mark.parametrize(("url", "parsed", "pymavlink"), VALID, ids=[v[0] for v in VALID])
-def test_accepted_forms(url: str, parsed: MavlinkUrl, pymavlink: tuple[str, int]) -> None:
+@pytest.mark.parametrize(("url", "parsed"), VALID, ids=[v[0] for v in VALID])
+def test_accepted_forms(url: str, parsed: MavlinkUrl) -> None:
     got = parse_mavlink_url(url)
     assert got == parsed
-    assert got.pymavlink() == pymavlink
     # The canonical form parses back to the same address.
     assert parse_mavlink_url(str(got)) == got
 
@@ -87,33 +75,48 @@ def test_rejected_forms_name_the_problem(url: str, reason: str) -> None:
     assert reason in str(err.value), str(err.value)
 
 
-def test_a_parsed_serial_url_opens_a_real_pty_through_pymavlink() -> None:
-    """What the companion will do with it: pymavlink opens the device at that baud, and
+def test_a_parsed_serial_url_opens_a_real_pty_through_the_companions_transport() -> None:
+    """What the companion does with it: its transport opens the device at that baud, and
     MAVLink crosses the line both ways."""
     master_fd, slave_fd = os.openpty()
-    try:
-        tty.setraw(slave_fd)
-        url = parse_mavlink_url(f"{os.ttyname(slave_fd)},57600")
-        device, baud = url.pymavlink()
-        conn = mavutil.mavlink_connection(device, baud=baud, source_system=7,
-                                          source_component=191)
+    tty.setraw(slave_fd)
+    url = parse_mavlink_url(f"{os.ttyname(slave_fd)},57600")
+    got: list[bytes] = []
+
+    async def main() -> None:
+        link = Transport(url, got.append)
+        task = asyncio.create_task(link.run())
         try:
-            assert conn.port.baudrate == 57600
-            conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-                                    mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            peer = mavutil.mavlink.MAVLink(None)
-            got: list = []
-            deadline = time.monotonic() + 5.0
-            while not got and time.monotonic() < deadline:
-                if select.select([master_fd], [], [], 0.1)[0]:
-                    got = peer.parse_buffer(os.read(master_fd, 280)) or []
-            assert got[0].get_type() == "HEARTBEAT" and got[0].get_srcSystem() == 7
-            vehicle = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+            for _ in range(200):
+                if link.connected:
+                    break
+                await asyncio.sleep(0.02)
+            assert link._serial.baudrate == 57600
+            own = mavlink.MAVLink(None, srcSystem=7, srcComponent=191)
+            assert link.write(own.heartbeat_encode(18, 8, 0, 0, 4).pack(own))
+            peer = mavlink.MAVLink(None)
+            heard: list = []
+            for _ in range(250):
+                if select.select([master_fd], [], [], 0)[0]:
+                    heard += peer.parse_buffer(os.read(master_fd, 280)) or []
+                if heard:
+                    break
+                await asyncio.sleep(0.02)
+            assert heard[0].get_type() == "HEARTBEAT" and heard[0].get_srcSystem() == 7
+            vehicle = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
             os.write(master_fd, vehicle.heartbeat_encode(1, 3, 0, 0, 3).pack(vehicle))
-            msg = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
-            assert msg is not None and msg.get_srcSystem() == 1
+            for _ in range(250):
+                if got:
+                    break
+                await asyncio.sleep(0.02)
+            msgs = mavlink.MAVLink(None).parse_buffer(b"".join(got)) or []
+            assert msgs and msgs[0].get_srcSystem() == 1
         finally:
-            conn.close()
+            link.close()
+            task.cancel()
+
+    try:
+        asyncio.run(main())
     finally:
         os.close(master_fd)
         os.close(slave_fd)

@@ -39,6 +39,7 @@ FLAVOUR_OF_AUTOPILOT = {mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: modes.FLAVOUR_ARDUP
                         mavlink.MAV_AUTOPILOT_PX4: modes.FLAVOUR_PX4}
 PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 REBOOT_BACKSTEP_S = 10.0
+NULL_ISLAND_E7 = 100_000  # 0.01 deg
 # HEARTBEAT types that are not an autopilot (pymavlink's wait_heartbeat skips the same).
 NOT_AUTOPILOT_TYPES = {mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                        mavlink.MAV_TYPE_GIMBAL, mavlink.MAV_TYPE_ADSB}
@@ -106,6 +107,7 @@ def param_value(msg: Any, flavour: str) -> float:
 @dataclass
 class ViewCounts:
     position_out_of_order: int = 0
+    no_position: int = 0
     reboots: int = 0
     heartbeats: int = 0
 
@@ -200,6 +202,11 @@ class AutopilotView:
         self.status = dataclasses.replace(self.status, prearm_ok=ok and ready)
 
     def _on_global_position_int(self, msg: Any) -> bool:
+        if abs(msg.lat) < NULL_ISLAND_E7 and abs(msg.lon) < NULL_ISLAND_E7:
+            # Until it has a GPS fix and an EKF origin ArduPilot reports 0, 0 or a few metres
+            # of local offset from it: not a position (nobody flies within 1 km of 0 N 0 E).
+            self.counts.no_position += 1
+            return False
         t_s = msg.time_boot_ms / 1000.0
         if self.telemetry is not None and t_s < self.telemetry.t_s:
             if self.telemetry.t_s - t_s <= REBOOT_BACKSTEP_S:
@@ -213,9 +220,11 @@ class AutopilotView:
             t_s=t_s, pos_enu_m=(float(e), float(n)), alt_m=msg.relative_alt / 1000.0,
             # NED cm/s: vy is east, vx is north.
             vel_enu_m_s=(msg.vy / 100.0, msg.vx / 100.0))
-        if self.home_amsl_m is None:
-            # alt is AMSL and relative_alt is above home, both as the autopilot sees them.
-            self.home_amsl_m = (msg.alt - msg.relative_alt) / 1000.0
+        # alt is AMSL and relative_alt is above home, both as the autopilot has them now
+        # (PX4 resets home at arming, ArduPlane too, without a HOME_POSITION on every link).
+        known = self.home_amsl_m is not None
+        self.home_amsl_m = (msg.alt - msg.relative_alt) / 1000.0
+        if not known:
             self._update_readiness()
         return True
 

@@ -25,7 +25,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ..companion import Command
 
-RESULT_NAMES = {value: entry.name for value, entry in mavlink.enums["MAV_RESULT"].items()}
+# pymavlink's dialect predates the newer results (a real PX4 answers 9 to a reposition in
+# an unsupported frame).
+RESULT_NAMES = {value: entry.name for value, entry in mavlink.enums["MAV_RESULT"].items()
+                if not entry.name.endswith("ENUM_END")} | {
+    9: "MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME", 10: "MAV_RESULT_COMMAND_INT_ONLY",
+    11: "MAV_RESULT_COMMAND_LONG_ONLY"}
 
 
 @dataclass

@@ -36,7 +36,8 @@ from ..companion import Command, Telemetry, VehicleStatus
 from ..core.grid import GeoOrigin
 from .autopilot_view import AutopilotView
 from .mavlink_commands import CommandChannel, CommandOutcome
-from .mavlink_transport import Transport, parse_mavlink_url
+from .mavlink_transport import Transport
+from .mavlink_url import parse_mavlink_url
 
 log = logging.getLogger("cap.mavlink")
 
@@ -87,12 +88,12 @@ class VehicleLink:
         self._sink = _Sink()
         self.mav = mavlink.MAVLink(self._sink, target_system, COMPANION_COMPONENT)
         self.mav.robust_parsing = True
-        self.mav.send_callback = self._sent
+        self.mav.set_send_callback(self._sent)
         if signing_key is not None:
             self.mav.signing.secret_key = signing_key[:32].ljust(32, b"\0")
             self.mav.signing.sign_outgoing = True
             self.mav.signing.timestamp = int((time.time() - SIGNING_EPOCH_UNIX_S) * 1e5)
-        self.transport = Transport(self.url, self._bytes)
+        self.transport = Transport(self.url, self.receive)
         self._sink.transport = self.transport
         self.last_heartbeat_wall = -math.inf
         self._telemetry_event = asyncio.Event()
@@ -102,7 +103,8 @@ class VehicleLink:
         self._param_rounds = 0
         self._params_done = False
         self.counts = {"rx": 0, "tx": 0, "ignored_other_system": 0, "bad_frames": 0,
-                       "acks_for_others": 0, "timesync_answered": 0, "stream_requests": 0}
+                       "acks_for_others": 0, "timesync_requests": 0, "timesync_answered": 0,
+                       "stream_requests": 0}
 
     # --- the Vehicle interface -----------------------------------------------------------
 
@@ -161,7 +163,9 @@ class VehicleLink:
 
     # --- receiving -----------------------------------------------------------------------
 
-    def _bytes(self, data: bytes) -> None:
+    def receive(self, data: bytes) -> None:
+        """Bytes from the autopilot: the transport's callback, and how a recording replays
+        through the same decoding."""
         try:
             msgs = self.mav.parse_buffer(data) or []
         except mavlink.MAVError:
@@ -200,8 +204,9 @@ class VehicleLink:
             self._on_ack(msg)
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             # A request: answer with our clock (ns) and its stamp, as the protocol asks.
-            self._send(self.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
-            self.counts["timesync_answered"] += 1
+            self.counts["timesync_requests"] += 1
+            if self._send(self.mav.timesync_encode(time.monotonic_ns(), msg.ts1)):
+                self.counts["timesync_answered"] += 1
         self._seen(msg)
 
     def _on_ack(self, msg: Any) -> None:
@@ -245,22 +250,29 @@ class VehicleLink:
         task.add_done_callback(self._tasks.discard)
         self.counts["stream_requests"] += 1
 
-    def _check_streams(self) -> None:
-        """Ask for each needed stream that arrives at under 80 % of the needed rate, judged
-        over the vehicle time since the last check (no position at all yet: ask for it)."""
+    def streams_short(self, restart: bool = False) -> list[int]:
+        """The needed streams that arrived at under 80 % of the needed rate over the vehicle
+        time since the last check (no position at all yet: that one); `restart` begins the
+        next count."""
         tel = self.view.telemetry
         if tel is None:
-            self._interval(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                           1e6 / self.position_rate_hz)
-            return
+            return [mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT]
+        short = []
         for msg_id, rate_hz in self._needed().items():
             first, n = self._stream_seen.get(msg_id, [tel.t_s, 0])
             span = tel.t_s - first
             if span < 3.0 / rate_hz:
                 continue  # too early to tell
             if n / span < 0.8 * rate_hz:
-                self._interval(msg_id, 1e6 / rate_hz)
-            self._stream_seen[msg_id] = [tel.t_s, 0]
+                short.append(msg_id)
+            if restart:
+                self._stream_seen[msg_id] = [tel.t_s, 0]
+        return short
+
+    def _check_streams(self) -> None:
+        """Ask for each needed stream the autopilot sends too slowly, at the rate needed."""
+        for msg_id in self.streams_short(restart=True):
+            self._interval(msg_id, 1e6 / self._needed()[msg_id])
 
     def _request_params(self) -> None:
         """Ask for every parameter not read yet, by all its names at once (the current

@@ -1,4 +1,5 @@
-"""Bytes to and from an autopilot for asyncio: TCP (connect), UDP (listen and reply
+"""Bytes to and from an autopilot for asyncio: TCP (connect, or listen for one autopilot or
+router), UDP (listen and reply
 to the last sender, or send to a fixed address) and serial ports.
 
 This is the transport only; MAVLink framing is pymavlink's parser on top (mavlink_link.py),
@@ -15,64 +16,14 @@ import contextlib
 import logging
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+
+from .mavlink_url import MavlinkUrl
 
 log = logging.getLogger("cap.mavlink")
 
-KINDS = ("tcp", "udpin", "udpout", "serial")
 # A peer that stops reading must not grow our memory without bound: past this many buffered
 # bytes, writes are dropped until it drains.
 MAX_BUFFERED_BYTES = 1 << 20
-
-
-@dataclass(frozen=True)
-class MavlinkUrl:
-    """Where the autopilot is. `kind` is one of KINDS; host/port for the network kinds,
-    device/baud for a serial port."""
-
-    kind: str
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 0
-
-    def __str__(self) -> str:
-        if self.kind == "serial":
-            return f"{self.device},{self.baud}"
-        return f"{self.kind}:{self.host}:{self.port}"
-
-
-def _port(text: str, url: str) -> int:
-    if not text.isdigit():
-        raise ValueError(f"mavlink url {url!r}: port {text!r} is not a number")
-    port = int(text)
-    if not 0 < port < 65536:
-        raise ValueError(f"mavlink url {url!r}: port {port} is not in 1..65535")
-    return port
-
-
-def parse_mavlink_url(url: str, default_baud: int = 115200) -> MavlinkUrl:
-    """The URL forms ArduPilot's tools use for a companion: tcp:HOST:PORT (connect),
-    udpin:HOST:PORT or udp:HOST:PORT (listen), udpout:HOST:PORT (send), and a serial
-    device with an optional baud rate, /dev/ttyAMA0,921600 or COM3,57600."""
-    text = url.strip()
-    head, sep, rest = text.partition(":")
-    if sep and head in ("tcp", "udp", "udpin", "udpout"):
-        host, sep2, port = rest.rpartition(":")
-        if not sep2 or not host:
-            raise ValueError(f"mavlink url {url!r}: expected {head}:HOST:PORT")
-        kind = "udpin" if head == "udp" else head
-        return MavlinkUrl(kind, host=host, port=_port(port, url))
-    if text.startswith("/") or text.upper().startswith("COM"):
-        device, _, baud = text.partition(",")
-        if baud and not baud.isdigit():
-            raise ValueError(f"mavlink url {url!r}: baud rate {baud!r} is not a number")
-        rate = int(baud) if baud else default_baud
-        if rate <= 0:
-            raise ValueError(f"mavlink url {url!r}: baud rate must be positive")
-        return MavlinkUrl("serial", device=device, baud=rate)
-    raise ValueError(f"mavlink url {url!r}: expected tcp:, udpin:, udpout: or udp:HOST:PORT "
-                     "or a serial device such as /dev/ttyAMA0,921600")
 
 
 class _Datagrams(asyncio.DatagramProtocol):
@@ -112,6 +63,8 @@ class Transport:
         self._serial = None
         self._out = bytearray()
         self._reading: asyncio.Task | None = None
+        self._server: asyncio.AbstractServer | None = None
+        self._accepted: asyncio.Queue = asyncio.Queue()
 
     @property
     def connected(self) -> bool:
@@ -129,7 +82,11 @@ class Transport:
         while not self._closing:
             self._lost = asyncio.Event()
             try:
-                await asyncio.wait_for(self._open(), self.connect_timeout_s)
+                if self.url.kind == "tcpin":
+                    await self._listen()
+                    await self._open()  # waiting for the autopilot to connect is no failure
+                else:
+                    await asyncio.wait_for(self._open(), self.connect_timeout_s)
             except (OSError, TimeoutError, ValueError) as exc:
                 self.counts["open_failures"] += 1
                 self._note_error(f"cannot open {self.url}: {exc or type(exc).__name__}")
@@ -147,6 +104,17 @@ class Transport:
                 self.counts["losses"] += 1
                 log.warning("link %s lost (%s); reopening", self.url, self.last_error)
 
+    async def _listen(self) -> None:
+        """tcpin: one listening socket for the link's life; one connection served at a time
+        (a second one waits until the first is gone)."""
+        if self._server is not None:
+            return
+
+        def accepted(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+            self._accepted.put_nowait((reader, writer))
+
+        self._server = await asyncio.start_server(accepted, self.url.host, self.url.port)
+
     def _note_error(self, text: str) -> None:
         if text != self.last_error:
             log.warning("%s", text)
@@ -156,6 +124,9 @@ class Transport:
         kind, loop = self.url.kind, asyncio.get_running_loop()
         if kind == "tcp":
             reader, self._writer = await asyncio.open_connection(self.url.host, self.url.port)
+            self._reading = loop.create_task(self._read_stream(reader))
+        elif kind == "tcpin":
+            reader, self._writer = await self._accepted.get()
             self._reading = loop.create_task(self._read_stream(reader))
         elif kind in ("udpin", "udpout"):
             addr = {"local_addr" if kind == "udpin" else "remote_addr":
@@ -237,6 +208,9 @@ class Transport:
         self._closing = True
         self._lose("closed")
         self._teardown()
+        if self._server is not None:
+            self._server.close()
+            self._server = None
 
     # --- sending --------------------------------------------------------------------------
 

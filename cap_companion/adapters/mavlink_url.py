@@ -1,10 +1,10 @@
-"""The companion's `--mavlink` URL, checked before pymavlink sees it.
+"""The companion's `--mavlink` URL, checked at start-up (mavlink_transport.py opens it).
 
-pymavlink guesses from the string's shape and fails late or misleadingly: `tcp:HOST:notaport`
-raises a bare int() error, `/dev/ttyUSB0:57600` (a colon for the comma) is opened as a UDP
-socket bound to host "/dev/ttyUSB0" and fails as a name lookup, which looks like an
-unreachable autopilot and is retried, and `HOST:PORT` without a scheme silently becomes a
-UDP listener. Parsing here names the problem at start-up instead.
+pymavlink's own connection guesses from the string's shape and fails late or misleadingly:
+`tcp:HOST:notaport` raises a bare int() error, `/dev/ttyUSB0:57600` (a colon for the comma)
+is opened as a UDP socket bound to host "/dev/ttyUSB0" and fails as a name lookup, which
+looks like an unreachable autopilot and is retried, and `HOST:PORT` without a scheme
+silently becomes a UDP listener. Parsing here names the problem at start-up instead.
 
 Accepted forms:
   tcp:HOST:PORT       TCP client (ArduPilot SITL, sim-vehicle)
@@ -45,15 +45,6 @@ class MavlinkUrl:
     port: int | None = None
     device: str | None = None
     baud: int | None = None
-
-    def pymavlink(self) -> tuple[str, int]:
-        """(device, baud) for `mavutil.mavlink_connection(device, baud=baud)`. A serial
-        device goes without its ",BAUD": pymavlink would split it off itself only when no
-        file of the whole name exists, and would keep the baud as a string."""
-        if self.kind == "serial":
-            assert self.device is not None and self.baud is not None
-            return self.device, self.baud
-        return f"{self.kind}:{self.host}:{self.port}", DEFAULT_BAUD
 
     def __str__(self) -> str:
         if self.kind == "serial":

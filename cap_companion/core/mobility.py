@@ -301,7 +301,9 @@ class Timing:
     A decision is due when the UAV reaches its waypoint. How near is "reached" (`reach_rule`):
       - "loiter" (default): a fixed-wing autopilot circles a target at its loiter radius and
         never comes closer (ArduPlane in GUIDED, PX4 in Hold), so the waypoint is reached
-        within loiter radius + `reach_margin_m` (never less than `waypoint_capture_m`); the
+        within `reach_factor` x loiter radius + `reach_margin_m` (never less than
+        `waypoint_capture_m`; ArduPlane flies its circle wider than WP_LOITER_RAD: 95 m for
+        80 m in the recording of a real one, PX4 80 m for NAV_LOITER_RAD 80); the
         hop is lengthened when needed so that the next waypoint lies beyond that reach even
         from the far edge of the UAV's cell. A vehicle that flies through its waypoints
         (loiter radius None) reaches it within `waypoint_capture_m`.
@@ -314,13 +316,16 @@ class Timing:
     waypoint_capture_m: float = 50.0
     decision_timeout_factor: float = 3.0
     reach_rule: str = "loiter"
-    reach_margin_m: float = 20.0
+    reach_factor: float = 1.2
+    reach_margin_m: float = 10.0
 
     def __post_init__(self) -> None:
         if self.reach_rule not in REACH_RULES:
             raise ValueError(f"timing.reach_rule must be one of {', '.join(REACH_RULES)}")
-        if not (self.waypoint_capture_m > 0 and self.reach_margin_m >= 0):
-            raise ValueError("timing.waypoint_capture_m must be > 0, reach_margin_m >= 0")
+        if not (self.waypoint_capture_m > 0 and self.reach_margin_m >= 0
+                and self.reach_factor >= 1):
+            raise ValueError("timing: waypoint_capture_m must be > 0, reach_margin_m >= 0 "
+                             "and reach_factor >= 1")
 
     def interval_s(self, speed_m_s: float) -> float:
         if self.decision_interval_s is not None:
@@ -332,7 +337,8 @@ class Timing:
         `loiter_radius_m` (None: one that flies through them)."""
         if self.reach_rule == "capture" or loiter_radius_m is None:
             return self.waypoint_capture_m
-        return max(self.waypoint_capture_m, abs(loiter_radius_m) + self.reach_margin_m)
+        return max(self.waypoint_capture_m,
+                   self.reach_factor * abs(loiter_radius_m) + self.reach_margin_m)
 
     def hop(self, speed_m_s: float, cell_size_m: float,
             loiter_radius_m: float | None = None) -> int:

@@ -1,0 +1,97 @@
+"""The companion's link decoding fed the autopilot side of recordings of REAL autopilots (a
+real ArduPlane 4.7 SITL and a real PX4 SIH airplane, ../shared/traces): what it concludes
+about flavour, modes, readiness, clock, home and streams must be what they really did."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from cap_companion.adapters.mavlink_link import VehicleLink
+from cap_companion.core.grid import GeoOrigin
+from tests.recordings import recorded_frames, trace_path
+
+
+def _replay(path, target_system: int, origin: GeoOrigin):
+    """Feed every autopilot frame of a recording to a VehicleLink (no socket: the link's
+    own receive()), recording what it concluded after each message."""
+    link = VehicleLink("udpout:127.0.0.1:9", target_system, origin)
+    seen = {"modes": [], "labels": [], "t_s": [], "prearm_at": None, "armed_at": None,
+            "types": Counter()}
+    for frame in recorded_frames(path):
+        if frame.outgoing:
+            continue
+        link.receive(frame.data)
+        st, tel = link.view.status, link.view.telemetry
+        if st.connected and (not seen["modes"] or seen["modes"][-1] != st.mode):
+            seen["modes"].append(st.mode)
+            seen["labels"].append(link.view.mode_label)
+        if tel is not None and (not seen["t_s"] or seen["t_s"][-1] != tel.t_s):
+            seen["t_s"].append(tel.t_s)
+        if st.prearm_ok and seen["prearm_at"] is None and tel is not None:
+            seen["prearm_at"] = tel.t_s
+        if st.armed and seen["armed_at"] is None and tel is not None:
+            seen["armed_at"] = tel.t_s
+    return link, seen
+
+
+def test_a_real_arduplane_is_read_as_the_recording_shows_it():
+    origin = GeoOrigin(-35.36596598790788, 149.15423382920963, 584.0)
+    link, seen = _replay(trace_path("arduplane-4.7-sitl", "companion-serial0.mcap"), 1, origin)
+    view = link.view
+    assert view.flavour == "ardupilot" and view.status.fixed_wing_autopilot
+    # Boot in INITIALISING, then MANUAL, the companion's TAKEOFF, GUIDED, and RTL at the end.
+    assert seen["modes"][:2] == ["INITIALISING", "MANUAL"]
+    assert [m for m in seen["modes"] if m in ("TAKEOFF", "GUIDED", "RTL")] == [
+        "TAKEOFF", "GUIDED", "RTL"]
+    # Ready only once its own pre-arm checks pass (health bit set between 22 and 23.5 s),
+    # and never before it has a position: GLOBAL_POSITION_INT is near 0 N 0 E until about 9.5 s.
+    assert 22.0 <= seen["prearm_at"] <= 23.6
+    assert min(seen["t_s"]) >= 9.0 and view.counts.no_position > 0
+    assert seen["t_s"] == sorted(seen["t_s"]) and view.counts.position_out_of_order == 0
+    assert view.home_amsl_m == pytest.approx(584.14, abs=0.02)
+    # It asks for a TIMESYNC every 10 s, and the link answers each (here: would, no socket).
+    assert link.counts["timesync_requests"] >= 70
+    # Its unsolicited PARAM_VALUEs are taken, but it never names its loiter radius unasked.
+    assert "STAT_FLTTIME" in view.params and view.param("loiter_radius_m") is None
+    # Position at 2 Hz and status at 1 Hz of vehicle time: nothing to ask for.
+    assert link.streams_short() == []
+    assert link.counts["ignored_other_system"] == 0
+
+
+def test_a_real_px4_is_read_as_the_recording_shows_it():
+    origin = GeoOrigin(47.39504363761842, 8.532347843503684, 488.0)
+    path = trace_path("px4-sih-airplane", "companion-global-int-frames.mcap")
+    link, seen = _replay(path, 8, origin)
+    view = link.view
+    # PX4 from the HEARTBEAT alone (no flavour configured).
+    assert view.flavour == "px4" and view.status.fixed_wing_autopilot
+    assert view.status.arm_before_takeoff and view.status.takeoff_ends_itself
+    # Hold is AUTO.LOITER, which is where a reposition flies: the companion's GUIDED.
+    assert seen["labels"][0] == "AUTO.LOITER" and seen["modes"][0] == "GUIDED"
+    assert "TAKEOFF" in seen["modes"] and seen["modes"][-1] == "RTL"
+    assert "MODE0" not in seen["modes"]
+    # PX4 never marks the pre-arm bit present; readiness comes from its sensors, GPS fix
+    # and STANDBY, and it was armable at its first heartbeat (its ARM was accepted).
+    assert view.prearm_bit[0] is False
+    assert seen["prearm_at"] is not None and seen["prearm_at"] <= seen["armed_at"]
+    # Other messages' time_boot_ms run backwards across types; the clock never does.
+    assert seen["t_s"] == sorted(seen["t_s"])
+    assert math.isclose(view.home_amsl_m, 489.5, abs_tol=0.5)  # HOME_POSITION: 489.4-490.0
+    # 10 Hz TIMESYNC requests, about 260 messages per vehicle second in all.
+    assert link.counts["timesync_requests"] > 5000
+    span = seen["t_s"][-1] - seen["t_s"][0]
+    assert 200 < link.counts["rx"] / span < 320
+    # The loiter radius PX4 flies (ORBIT_EXECUTION_STATUS says 80 m) is NAV_LOITER_RAD's
+    # default, which the companion assumes when it is not reported.
+    assert link.streams_short() == []
+
+
+def test_px4_result_9_is_named():
+    from cap_companion.adapters.mavlink_commands import RESULT_NAMES
+
+    assert RESULT_NAMES[9] == "MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME"
+    assert RESULT_NAMES[mavlink.MAV_RESULT_ACCEPTED] == "MAV_RESULT_ACCEPTED"
