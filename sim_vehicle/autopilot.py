@@ -56,6 +56,9 @@ class Result(IntEnum):
     DENIED = 2
     UNSUPPORTED = 3
     FAILED = 4
+    # MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME (newer than some pymavlink dialects, which
+    # still call 9 ENUM_END): PX4's answer to a location command in a frame it refuses.
+    UNSUPPORTED_MAV_FRAME = 9
 
 
 class Severity(IntEnum):
@@ -161,11 +164,17 @@ NAV_LEVEL = 2  # wings level, heading held
 NAV_TRACK = 3  # follow the line origin -> target
 NAV_LOITER = 4  # hold a circle
 NAV_CLIMB = 5  # takeoff climb-out: level below TKOFF_LVL_ALT, then head for the loiter point
+NAV_SINK = 6  # PX4: a takeoff cut short by a mode change; wings level, sinking to the ground
+NAV_TAXI = 7  # PX4: a takeoff to an altitude it is already at; rolls on, never rotates
 
 _FAR_M = 10_000.0  # "straight ahead" point for takeoffs without a distance limit
 _ARRIVE_SLACK_M = 10.0
 _TAKEOFF_ALT_SLACK_M = 2.0
 MIN_TAKEOFF_ALT_M = 10.0
+# PX4's fixed-wing takeoff is complete once the altitude exceeds the takeoff altitude; the
+# simulated altitude loop approaches its target without overshoot, so allow this much.
+PX4_TAKEOFF_ALT_SLACK_M = 1.0
+TAXI_SPEED_M_S = 8.0  # the real PX4 rolled at 6-9 m/s on the runway after a failed takeoff
 
 
 class Autopilot:
@@ -378,6 +387,9 @@ class Autopilot:
         self.center_enu_m[i] = pos + ahead * np.array([math.sin(heading), math.cos(heading)])
         self.radius_override_m[i] = math.nan
         self.loiter_dir[i] = 0.0
+        if self.flavour == FLAVOUR_PX4 and alt_m <= float(self.state.alt_m[i]):
+            self._px4_takeoff_already_high(i)
+            return
         if self.landed[i] == Landed.ON_GROUND:
             self.nav[i] = NAV_ROLL
             self.landed[i] = Landed.TAKEOFF
@@ -388,6 +400,32 @@ class Autopilot:
             self.nav[i] = NAV_CLIMB
             self.alt_target_m[i] = alt_m
             self._event(i, "takeoff", f"Climbing to {alt_m:.0f}m then loitering", alt_m=alt_m)
+
+    def _px4_takeoff_already_high(self, i: int) -> None:
+        """PX4 clamps a takeoff altitude below the vehicle to where it is ("Already higher
+        than takeoff altitude"): on the runway the plane rolls on without ever climbing (as
+        the real one did), in the air the takeoff is complete at once."""
+        self._event(i, "takeoff", "Already higher than takeoff altitude", Severity.WARNING)
+        self.takeoff_alt_m[i] = float(self.state.alt_m[i])
+        if self.landed[i] == Landed.ON_GROUND:
+            self.nav[i] = NAV_TAXI
+            self.alt_target_m[i] = 0.0
+            return
+        self._takeoff_complete(i)
+
+    def _fail_takeoff(self, i: int) -> None:
+        """PX4: a mode change before the takeoff is complete. The real plane (SIH airframe,
+        runway takeoff cut at 20 m by a switch to Hold) lost speed and sank back onto the
+        runway at about 4 m/s; here it flies on wings level at minimum speed, sinks at the
+        airframe's sink limit and is parked once down. Commands for the new mode are taken
+        but not flown until a new takeoff."""
+        self.landed[i] = Landed.IN_AIR
+        self.nav[i] = NAV_SINK
+        self.alt_target_m[i] = 0.0
+        self.fs_pending[i] = False
+        self.takeoff_alt_request_m[i] = math.nan
+        self._event(i, "takeoff_failed", "Takeoff interrupted before it completed: sinking "
+                    f"from {self.state.alt_m[i]:.0f}m", Severity.WARNING)
 
     def _rtl(self, i: int) -> None:
         rtl_alt = self.params.value("RTL_ALTITUDE", i)
@@ -410,6 +448,11 @@ class Autopilot:
         if self._on_ground(i):
             self._enter_on_ground(i, mode)
             return
+        if self.nav[i] == NAV_SINK and mode != Mode.TAKEOFF:
+            return  # a failed PX4 takeoff: still sinking, whatever the mode
+        if self.flavour == FLAVOUR_PX4 and self.landed[i] == Landed.TAKEOFF and changed:
+            self._fail_takeoff(i)
+            return
         if self.landed[i] == Landed.TAKEOFF:
             self.landed[i] = Landed.IN_AIR  # a mode change ends the takeoff climb
             self.fs_pending[i] = False
@@ -423,7 +466,7 @@ class Autopilot:
             self._rtl(i)
         elif mode == Mode.TAKEOFF:
             alt = self._takeoff_alt(i)
-            if alt_now >= alt:
+            if alt_now >= alt and self.flavour != FLAVOUR_PX4:
                 self._event(i, "takeoff", "Above TKOFF alt - loitering")
                 self._loiter_here(i)
             else:
@@ -542,7 +585,7 @@ class Autopilot:
             self.set_mode(i, Mode.GUIDED)
         alt = float(self.alt_target_m[i]) if math.isnan(alt_rel_m) else alt_rel_m
         direction = -1.0 if ccw else 0.0
-        if self._on_ground(i):
+        if self._on_ground(i) or self.nav[i] == NAV_SINK:
             self.center_enu_m[i] = pos
             self.radius_override_m[i] = radius_m
             self.loiter_dir[i] = direction
@@ -556,10 +599,14 @@ class Autopilot:
         """MAV_CMD_NAV_TAKEOFF as PX4 handles it: switch to TAKEOFF (to `alt_rel_m` or
         TKOFF_ALT); the takeoff starts now if armed, else on arming. A plane does not take
         off to a few metres (MAVSDK asks for 2 m by default): below MIN_TAKEOFF_ALT_M it
-        climbs to TKOFF_ALT instead."""
+        climbs to TKOFF_ALT instead. PX4 flavour: an altitude at or below the vehicle's means
+        no climb at all (PX4 clamps it to the current altitude; on the runway the real plane
+        just rolled on), and the finished takeoff switches to AUTO.LOITER by itself."""
         if not math.isnan(alt_rel_m) and alt_rel_m > 5000.0:
             return Outcome(Result.DENIED, f"takeoff altitude {alt_rel_m:.0f} m out of range")
-        if not math.isnan(alt_rel_m) and alt_rel_m < MIN_TAKEOFF_ALT_M:
+        already_high = (self.flavour == FLAVOUR_PX4 and not math.isnan(alt_rel_m)
+                        and alt_rel_m <= float(self.state.alt_m[i]))
+        if not math.isnan(alt_rel_m) and alt_rel_m < MIN_TAKEOFF_ALT_M and not already_high:
             alt_rel_m = math.nan
         self.takeoff_alt_request_m[i] = alt_rel_m
         if self.mode[i] == Mode.TAKEOFF:
@@ -573,7 +620,7 @@ class Autopilot:
         what SET_POSITION_TARGET_GLOBAL_INT and DO_CHANGE_ALTITUDE do on ArduPlane."""
         if not math.isfinite(alt_rel_m) or alt_rel_m < 0:
             return Outcome(Result.DENIED, f"altitude {alt_rel_m:g} m above home is invalid")
-        if self._on_ground(i):
+        if self._on_ground(i) or self.nav[i] == NAV_SINK:
             return Outcome(Result.FAILED, "altitude change needs a flying vehicle")
         self.alt_target_m[i] = alt_rel_m
         return ACCEPTED
@@ -884,11 +931,20 @@ class Autopilot:
                 self.alt_target_m[i] = self.takeoff_alt_m[i]
         climbing = nav == NAV_CLIMB
         if climbing.any():
-            dist = np.hypot(*(st.pos_enu_m - self.takeoff_start_m).T)
-            done = climbing & ((st.alt_m >= self.takeoff_alt_m - _TAKEOFF_ALT_SLACK_M)
-                               | (dist >= self.takeoff_dist_m))
+            if self.flavour == FLAVOUR_PX4:  # PX4: altitude only
+                done = climbing & (st.alt_m >= self.takeoff_alt_m - PX4_TAKEOFF_ALT_SLACK_M)
+            else:
+                dist = np.hypot(*(st.pos_enu_m - self.takeoff_start_m).T)
+                done = climbing & ((st.alt_m >= self.takeoff_alt_m - _TAKEOFF_ALT_SLACK_M)
+                                   | (dist >= self.takeoff_dist_m))
             for i in np.flatnonzero(done):
                 self._takeoff_complete(i)
+        sinking = self.nav == NAV_SINK
+        if sinking.any():
+            for i in np.flatnonzero(sinking & (st.alt_m <= 0.0)):
+                self._park(i)
+                self._event(i, "takeoff_failed", "Takeoff failed: back on the ground",
+                            Severity.WARNING)
         tracking = self.nav == NAV_TRACK
         if tracking.any():
             radius = np.where(np.isnan(self.accept_radius_m), self.params.array("WP_RADIUS"),
@@ -932,6 +988,13 @@ class Autopilot:
         if self.mode[i] == Mode.AUTO:
             self.nav[i] = NAV_LEVEL
             self._item_done(i)
+        elif self.flavour == FLAVOUR_PX4:
+            # PX4's commander switches a finished takeoff to AUTO.LOITER (Hold), which
+            # circles the takeoff waypoint (the start of the roll) at the takeoff altitude.
+            self.mode[i] = Mode.LOITER
+            self._event(i, "mode", "Mode LOITER", statustext=False, mode=int(Mode.LOITER),
+                        name="LOITER", reason="takeoff complete")
+            self._loiter(i, self.takeoff_start_m[i].copy(), float(self.takeoff_alt_m[i]))
         else:
             self._loiter(i, self.center_enu_m[i].copy(), float(self.takeoff_alt_m[i]))
         if self.fs_pending[i]:
@@ -964,26 +1027,47 @@ class Autopilot:
         limit = self._roll_limit_rad()
         bank = np.clip(bank, -limit, limit)
         alt = np.where(nav == NAV_PARKED, 0.0, self.alt_target_m)
-        return VehicleCommand(bank_rad=bank, airspeed_m_s=self.airspeed_target_m_s(), alt_m=alt)
+        airspeed = self.airspeed_target_m_s()
+        sinking = nav == NAV_SINK
+        if sinking.any():  # no lift left: the slowest speed, the steepest sink
+            airspeed = np.where(sinking, af.airspeed_min_m_s, airspeed)
+            alt = np.where(sinking, -1000.0, alt)
+        return VehicleCommand(bank_rad=bank, airspeed_m_s=airspeed, alt_m=alt)
 
     def _hold_on_ground(self, prev: VehicleState, new: VehicleState,
                         dt_s: float) -> VehicleState:
-        """Parked vehicles do not move; a ground roll runs on the runway, not in the wind."""
-        parked = self.nav == NAV_PARKED
-        rolling = self.nav == NAV_ROLL
-        if not (parked.any() or rolling.any()):
+        """Parked vehicles do not move; a ground roll runs on the runway, not in the wind; a
+        taxiing vehicle rolls at TAXI_SPEED_M_S; a sinking one stops at the ground."""
+        nav = self.nav
+        parked = nav == NAV_PARKED
+        rolling = nav == NAV_ROLL
+        taxiing = nav == NAV_TAXI
+        sinking = nav == NAV_SINK
+        if not (parked.any() or rolling.any() or taxiing.any() or sinking.any()):
             return new
-        ground = parked | rolling
+        ground = parked | rolling | taxiing
         wind = np.asarray(self.airframe.wind_enu_m_s) * dt_s
         pos = np.where(parked[:, None], prev.pos_enu_m,
                        new.pos_enu_m - np.where(rolling[:, None], wind, 0.0))
+        airspeed = np.where(parked, 0.0, new.airspeed_m_s)
+        if taxiing.any():
+            step = TAXI_SPEED_M_S * dt_s * np.stack(
+                [np.sin(prev.heading_rad), np.cos(prev.heading_rad)], axis=-1)
+            pos = np.where(taxiing[:, None], prev.pos_enu_m + step, pos)
+            airspeed = np.where(taxiing, TAXI_SPEED_M_S, airspeed)
+        alt = np.where(ground, 0.0, new.alt_m)
+        climb = np.where(ground, 0.0, new.climb_m_s)
+        if sinking.any():
+            down = sinking & (alt <= 0.0)
+            alt = np.where(down, 0.0, alt)
+            climb = np.where(down, 0.0, climb)
         return VehicleState(
             pos_enu_m=pos,
-            alt_m=np.where(ground, 0.0, new.alt_m),
+            alt_m=alt,
             heading_rad=np.where(ground, prev.heading_rad, new.heading_rad),
-            airspeed_m_s=np.where(parked, 0.0, new.airspeed_m_s),
+            airspeed_m_s=airspeed,
             bank_rad=np.where(ground, 0.0, new.bank_rad),
-            climb_m_s=np.where(ground, 0.0, new.climb_m_s),
+            climb_m_s=climb,
         )
 
     # --- views for telemetry --------------------------------------------------------------

@@ -54,6 +54,33 @@ FRAME_GLOBAL_INT = 5
 FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 FRAME_LOCAL_OFFSET_NED = 7
 
+# Messages PX4 streams (or not) but refuses SET_MESSAGE_INTERVAL for (FAILED, as recorded).
+PX4_FIXED_INTERVAL_MESSAGES = frozenset({mavlink.MAVLINK_MSG_ID_MISSION_CURRENT,
+                                         mavlink.MAVLINK_MSG_ID_FENCE_STATUS})
+
+# Messages ArduPilot can schedule (GCS_MAVLINK::mavlink_id_to_ap_message_id): it accepts
+# SET_MESSAGE_INTERVAL for any of these, streamed by the simulator or not, and answers any
+# other id with DENIED and "No ap_message for mavlink id (N)".
+ARDUPILOT_SCHEDULABLE = frozenset(
+    getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
+        "HEARTBEAT", "ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT",
+        "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "SYS_STATUS", "POWER_STATUS", "MCU_STATUS",
+        "MEMINFO", "NAV_CONTROLLER_OUTPUT", "MISSION_CURRENT", "VFR_HUD", "SERVO_OUTPUT_RAW",
+        "RC_CHANNELS", "RC_CHANNELS_RAW", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2",
+        "SCALED_IMU3", "SCALED_PRESSURE", "SCALED_PRESSURE2", "SCALED_PRESSURE3",
+        "GPS_RAW_INT", "GPS_RTK", "GPS2_RAW", "GPS2_RTK", "SYSTEM_TIME", "RC_CHANNELS_SCALED",
+        "PARAM_VALUE", "FENCE_STATUS", "AHRS", "SIMSTATE", "SIM_STATE", "AHRS2", "HWSTATUS",
+        "WIND", "RANGEFINDER", "DISTANCE_SENSOR", "TERRAIN_REQUEST", "BATTERY2",
+        "CAMERA_FEEDBACK", "GIMBAL_DEVICE_ATTITUDE_STATUS",
+        "AUTOPILOT_STATE_FOR_GIMBAL_DEVICE", "OPTICAL_FLOW", "MAG_CAL_PROGRESS",
+        "MAG_CAL_REPORT", "EKF_STATUS_REPORT", "LOCAL_POSITION_NED", "PID_TUNING",
+        "VIBRATION", "RPM", "MISSION_ITEM_REACHED", "ATTITUDE_TARGET",
+        "POSITION_TARGET_GLOBAL_INT", "POSITION_TARGET_LOCAL_NED", "ADSB_VEHICLE",
+        "BATTERY_STATUS", "AOA_SSA", "DEEPSTALL", "EXTENDED_SYS_STATE", "AUTOPILOT_VERSION",
+        "EFI_STATUS", "GENERATOR_STATUS", "WINCH_STATUS", "ESC_TELEMETRY_1_TO_4",
+        "HIGH_LATENCY2", "AIS_VESSEL", "UAVIONIX_ADSB_OUT_STATUS")
+    if hasattr(mavlink, f"MAVLINK_MSG_ID_{name}"))
+
 FTP_OPCODE_ACK = 128
 FTP_OPCODE_NAK = 129
 FTP_ERR_INVALID_SESSION = 4
@@ -358,8 +385,17 @@ class Protocol:
             interval = None
         else:
             interval = interval_us * 1e-6
-        if not self.schedule.set_interval(i, int(msg_id), interval):
-            return Outcome(Result.FAILED, f"message {int(msg_id)} is not streamed")
+        msg_id = int(msg_id)
+        if self.flavour == FLAVOUR_PX4 and msg_id in PX4_FIXED_INTERVAL_MESSAGES:
+            return Outcome(Result.FAILED, f"PX4 has no configurable stream for {msg_id}")
+        if not self.schedule.set_interval(i, msg_id, interval):
+            if self.flavour == FLAVOUR_PX4:
+                return Outcome(Result.FAILED, f"message {msg_id} is not streamed")
+            if msg_id not in ARDUPILOT_SCHEDULABLE:
+                return Outcome(Result.DENIED, f"No ap_message for mavlink id ({msg_id})")
+            # ArduPilot would send it at that rate; the simulator has nothing to send.
+            self.sink.note(i, "info", f"SET_MESSAGE_INTERVAL for message {msg_id}: accepted, "
+                           "but the simulator does not send it", key=f"interval-{i}-{msg_id}")
         return ACCEPTED
 
     def _cmd_get_interval(self, i: int, link: object, cmd: Command) -> Outcome:
@@ -376,6 +412,13 @@ class Protocol:
         return ACCEPTED
 
     def _cmd_reposition(self, i: int, link: object, cmd: Command) -> Outcome:
+        if (self.flavour == FLAVOUR_PX4 and cmd.msg_type == "COMMAND_INT"
+                and cmd.frame != FRAME_GLOBAL_INT):
+            # PX4 takes a reposition only in MAV_FRAME_GLOBAL_INT (altitude AMSL); the real
+            # one answered frame 6 (relative altitude) with result 9 and did not move.
+            return Outcome(Result.UNSUPPORTED_MAV_FRAME,
+                           f"DO_REPOSITION frame {cmd.frame} unsupported: PX4 takes only "
+                           f"{FRAME_GLOBAL_INT} (GLOBAL_INT, altitude AMSL)")
         target = self._target(i, cmd)
         if isinstance(target, Outcome):
             return target

@@ -45,6 +45,7 @@ class Stream:
     msg_class: type
     group: str | None  # SR0_* parameter giving the rate, or None for a fixed rate
     fixed_hz: float = 0.0
+    px4_hz: float | None = None  # PX4 flavour: this fixed default rate instead (0 = never)
 
 
 STREAMS: tuple[Stream, ...] = (
@@ -52,13 +53,15 @@ STREAMS: tuple[Stream, ...] = (
     Stream("SYS_STATUS", mavlink.MAVLink_sys_status_message, "SR0_EXT_STAT"),
     Stream("GPS_RAW_INT", mavlink.MAVLink_gps_raw_int_message, "SR0_EXT_STAT"),
     Stream("MISSION_CURRENT", mavlink.MAVLink_mission_current_message, "SR0_EXT_STAT"),
-    Stream("FENCE_STATUS", mavlink.MAVLink_fence_status_message, "SR0_EXT_STAT"),
+    # PX4 has no FENCE_STATUS stream (none in the recordings).
+    Stream("FENCE_STATUS", mavlink.MAVLink_fence_status_message, "SR0_EXT_STAT", px4_hz=0.0),
     Stream("GLOBAL_POSITION_INT", mavlink.MAVLink_global_position_int_message, "SR0_POSITION"),
     Stream("ATTITUDE", mavlink.MAVLink_attitude_message, "SR0_EXTRA1"),
     Stream("VFR_HUD", mavlink.MAVLink_vfr_hud_message, "SR0_EXTRA2"),
     Stream("SYSTEM_TIME", mavlink.MAVLink_system_time_message, "SR0_EXTRA3"),
     Stream("EXTENDED_SYS_STATE", mavlink.MAVLink_extended_sys_state_message, "SR0_EXTRA3"),
-    Stream("HOME_POSITION", mavlink.MAVLink_home_position_message, "SR0_EXTRA3"),
+    # PX4 streams HOME_POSITION at 0.5 Hz on every link.
+    Stream("HOME_POSITION", mavlink.MAVLink_home_position_message, "SR0_EXTRA3", px4_hz=0.5),
 )
 STREAM_INDEX = {s.msg_class.id: k for k, s in enumerate(STREAMS)}
 
@@ -117,9 +120,12 @@ class StreamSchedule:
 
     def _intervals(self) -> np.ndarray:
         params = self.ap.params
+        px4 = self.ap.flavour == FLAVOUR_PX4
         out = np.empty_like(self.interval_s)
         for k, stream in enumerate(STREAMS):
-            if stream.group is None:
+            if px4 and stream.px4_hz is not None:
+                out[k] = 1.0 / stream.px4_hz if stream.px4_hz > 0 else np.inf
+            elif stream.group is None:
                 out[k] = 1.0 / stream.fixed_hz
             else:
                 rate = params.array(stream.group)

@@ -90,8 +90,12 @@ def test_identity_streams_and_services() -> None:
         stamps = [m.time_boot_ms for m in messages(conn, "GLOBAL_POSITION_INT", 1.0)]
         rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
         assert 1.5 < rate < 2.5
+        # ArduPilot: any message it can schedule is accepted (even one the simulator does
+        # not send), an id it has no ap_message for is DENIED.
+        assert command(conn, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                       mav.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT, 1e6) == mav.MAV_RESULT_ACCEPTED
         assert command(conn, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == \
-            mav.MAV_RESULT_FAILED
+            mav.MAV_RESULT_DENIED
         assert command(conn, 31999, 1) == mav.MAV_RESULT_UNSUPPORTED
 
         # TIMESYNC answers with simulated nanoseconds.
@@ -468,11 +472,17 @@ def test_px4_flavour_speaks_px4_modes_and_needs_change_mode() -> None:
                        HOME[2] + 60) == 0
         assert command(conn, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
         heartbeat_mode(conn, (4 << 16) | (2 << 24))
-        wait_until(conn, lambda m: m.relative_alt > 55_000, 30)
+        # PX4 ends a finished takeoff in AUTO.LOITER by itself, at the takeoff altitude.
+        heartbeat_mode(conn, (4 << 16) | (3 << 24), 30)
+        assert position(conn).relative_alt > 58_000
         target = offset(HOME[0], HOME[1], 500, 500)
         assert command(conn, mav.MAV_CMD_DO_SET_MODE, 1, 4, 5) == 0  # AUTO.RTL
         assert command_int(conn, mav.MAV_CMD_DO_REPOSITION, mav.MAV_FRAME_GLOBAL_INT,
                            (-1, 0, 0, math.nan), *target, HOME[2] + 80) == mav.MAV_RESULT_DENIED
+        # Only frame GLOBAL_INT: a relative-altitude frame is result 9, as the real PX4 says.
+        assert command_int(conn, mav.MAV_CMD_DO_REPOSITION, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                           (-1, 1, 0, math.nan), *target, 80) == 9
+        heartbeat_mode(conn, (4 << 16) | (5 << 24))  # still AUTO.RTL: not flown
         assert command_int(conn, mav.MAV_CMD_DO_REPOSITION, mav.MAV_FRAME_GLOBAL_INT,
                            (-1, 1, 0, math.nan), *target, HOME[2] + 80) == 0
         heartbeat_mode(conn, (4 << 16) | (3 << 24))  # AUTO.LOITER

@@ -1,0 +1,289 @@
+"""PX4 flavour: the rules the recordings of a real PX4 (SIH airplane) show, checked on the
+autopilot and on the message handling without sockets."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from cap_companion.core.grid import GeoOrigin
+from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, custom_mode
+from sim_vehicle.autopilot import NAV_PARKED, NAV_TAXI, Autopilot, FenceBox, Landed, Mode
+from sim_vehicle.params import ParamTable
+from sim_vehicle.protocol import Protocol
+from sim_vehicle.telemetry import StreamSchedule, TelemetryEncoder
+from sim_vehicle.wire import Framer
+
+HOME_AMSL = 489.4
+GEO = GeoOrigin(47.397742, 8.545594, HOME_AMSL)
+DT = 0.05
+SYSID = 8
+GCS = (SYSID, 191)  # the companion: the vehicle's system id, component 191
+
+
+class FakeSink:
+    """Collects what the protocol sends, decoded."""
+
+    def __init__(self) -> None:
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.sent: list = []
+        self.notes: list[str] = []
+
+    def send(self, link: object, frame: bytes) -> None:
+        self.sent.extend(self.parser.parse_buffer(frame) or [])
+
+    def broadcast(self, vehicle: int, frame: bytes) -> None:
+        self.send(None, frame)
+
+    def note(self, vehicle: int, level: str, text: str, key: str | None = None) -> None:
+        self.notes.append(text)
+
+    def record(self, vehicle: int, kind: str, data: dict) -> None:
+        pass
+
+    def take(self, mtype: str) -> list:
+        out = [m for m in self.sent if m.get_type() == mtype]
+        self.sent = [m for m in self.sent if m.get_type() != mtype]
+        return out
+
+
+class Rig:
+    """One vehicle: autopilot, streams and protocol, driven by hand."""
+
+    def __init__(self, flavour: str = FLAVOUR_PX4, fence: FenceBox | None = None,
+                 **params: float) -> None:
+        table = ParamTable(1, {"FENCE_ENABLE": 1 if fence else 0, **params})
+        self.ap = Autopilot(table, GEO, np.zeros((1, 2)), np.array([HOME_AMSL]), 0.0,
+                            fence=fence, flavour=flavour, boot_s=1.0)
+        self.framers = [Framer(SYSID, 1, None)]
+        self.schedule = StreamSchedule(self.ap)
+        self.telemetry = TelemetryEncoder(self.ap, self.framers, flavour, 0.0)
+        self.sink = FakeSink()
+        self.protocol = Protocol(self.ap, self.schedule, self.telemetry, self.framers,
+                                 self.sink, flavour, [SYSID])
+        self._gcs = mavlink.MAVLink(None, srcSystem=GCS[0], srcComponent=GCS[1])
+
+    def fly(self, seconds: float) -> None:
+        for _ in range(round(seconds / DT)):
+            self.ap.step(DT)
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        decoded = mavlink.MAVLink(None).decode(bytearray(msg.pack(self._gcs)))
+        self.protocol.handle(0, "link", decoded, 0.0)
+
+    def command_long(self, command: int, *params: float) -> int:
+        p = [*params, *([0.0] * (7 - len(params)))]
+        self.send(mavlink.MAVLink_command_long_message(SYSID, 1, command, 0, *p))
+        return self.sink.take("COMMAND_ACK")[-1].result
+
+    def command_int(self, command: int, frame: int, params: tuple, lat: float, lon: float,
+                    alt: float) -> int:
+        p = [*params, *([0.0] * (4 - len(params)))]
+        self.send(mavlink.MAVLink_command_int_message(
+            SYSID, 1, frame, command, 0, 0, *p, round(lat * 1e7), round(lon * 1e7), alt))
+        return self.sink.take("COMMAND_ACK")[-1].result
+
+    def hold(self) -> int:  # DO_SET_MODE AUTO.LOITER, as MAVSDK and the companion send it
+        return self.command_long(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3)
+
+    def takeoff_amsl(self, alt_amsl: float) -> None:
+        self.fly(1.1)
+        assert self.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, math.nan, 0, 0, math.nan,
+                                 math.nan, math.nan, alt_amsl) == 0
+        assert self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+
+    def latlon(self, east_m: float, north_m: float) -> tuple[float, float]:
+        lat, lon = GEO.to_lat_lon_deg(np.array([east_m, north_m]))
+        return float(lat), float(lon)
+
+    @property
+    def rel_alt(self) -> float:
+        return float(self.ap.state.alt_m[0])
+
+
+def until(rig: Rig, predicate, limit_s: float) -> float:
+    """Fly until predicate(rig) holds; returns the simulated time it took."""
+    t0 = rig.ap.t_s
+    while not predicate(rig):
+        rig.ap.step(DT)
+        assert rig.ap.t_s - t0 < limit_s, "condition not reached in time"
+    return rig.ap.t_s - t0
+
+
+def test_px4_takeoff_ends_in_auto_loiter_by_itself_at_the_takeoff_altitude() -> None:
+    rig = Rig()
+    rig.takeoff_amsl(HOME_AMSL + 50.6)  # the recording: param7 540 AMSL, home 489.4
+    assert rig.ap.mode[0] == Mode.TAKEOFF
+    until(rig, lambda r: r.rel_alt >= 49.0, 120)
+    assert rig.ap.mode[0] == Mode.TAKEOFF  # not done yet a metre and a half below
+    until(rig, lambda r: r.ap.mode[0] != Mode.TAKEOFF, 30)
+    # Done at the takeoff altitude (within 1 m), and PX4 picks Hold by itself.
+    assert rig.rel_alt >= 49.6
+    assert rig.ap.mode[0] == Mode.LOITER and rig.ap.landed[0] == Landed.IN_AIR
+    assert custom_mode(int(rig.ap.mode[0]), FLAVOUR_PX4) == 0x03040000
+    rig.fly(120)
+    assert rig.ap.mode[0] == Mode.LOITER and abs(rig.rel_alt - 50.6) < 1.0
+    # Circling the takeoff waypoint (where the roll started) at the loiter radius.
+    d = float(np.hypot(*rig.ap.state.pos_enu_m[0]))
+    assert abs(d - rig.ap.params.value("WP_LOITER_RAD", 0)) < 15
+
+
+def test_px4_takeoff_cut_short_by_hold_sinks_back_and_never_reaches_the_hold_altitude() -> None:
+    rig = Rig()
+    rig.takeoff_amsl(HOME_AMSL + 50.6)
+    until(rig, lambda r: r.rel_alt >= 20, 60)  # the companion's "airborne" at 20 m
+    assert rig.hold() == 0
+    # The hold target 100 m up is accepted (as PX4 did, frame 5) but not flown.
+    lat, lon = rig.latlon(0, 1000)
+    assert rig.command_int(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_FRAME_GLOBAL_INT,
+                           (-1, 1, 0, math.nan), lat, lon, HOME_AMSL + 100) == 0
+    assert custom_mode(int(rig.ap.mode[0]), FLAVOUR_PX4) == 0x03040000  # AUTO.LOITER
+    alts = []
+    took = until(rig, lambda r: alts.append(r.rel_alt) or r.ap.landed[0] == Landed.ON_GROUND,
+                 30)
+    assert max(alts) < 22 and took < 10  # sank at about 4 m/s, as the real one did
+    assert rig.ap.nav[0] == NAV_PARKED and rig.ap.armed[0]
+    texts = [e.text for e in rig.ap.drain_events()]
+    assert any("Takeoff interrupted" in t for t in texts)
+    assert any("Takeoff failed" in t for t in texts)
+    rig.fly(60)
+    assert rig.rel_alt == 0 and custom_mode(int(rig.ap.mode[0]), FLAVOUR_PX4) == 0x03040000
+    # A new NAV_TAKEOFF is the way back up.
+    assert rig.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, math.nan, 0, 0, math.nan, math.nan,
+                            math.nan, HOME_AMSL + 50) == 0
+    until(rig, lambda r: r.ap.mode[0] == Mode.LOITER and r.rel_alt > 45, 120)
+
+
+def test_ardupilot_mode_change_during_takeoff_flies_on() -> None:
+    rig = Rig(FLAVOUR_ARDUPILOT)
+    rig.fly(1.1)
+    assert rig.ap.set_mode(0, Mode.TAKEOFF).ok and rig.ap.arm(0).ok
+    until(rig, lambda r: r.rel_alt >= 20, 60)
+    lat, lon = rig.latlon(0, 1000)
+    assert rig.command_int(mavlink.MAV_CMD_DO_REPOSITION,
+                           mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (-1, 1, 0, 0), lat, lon,
+                           100) == 0
+    until(rig, lambda r: r.rel_alt > 95, 60)
+
+
+def test_px4_takeoff_below_current_altitude_rolls_on_the_runway_without_climbing() -> None:
+    rig = Rig()
+    rig.takeoff_amsl(50.0)  # a relative altitude sent as if it were AMSL
+    assert rig.ap.mode[0] == Mode.TAKEOFF
+    texts = [e.text for e in rig.ap.drain_events()]
+    assert "Already higher than takeoff altitude" in texts
+    rig.fly(30)
+    assert rig.ap.mode[0] == Mode.TAKEOFF and rig.ap.nav[0] == NAV_TAXI
+    assert rig.rel_alt == 0 and rig.ap.landed[0] == Landed.ON_GROUND
+    north = float(rig.ap.state.pos_enu_m[0, 1])
+    assert 200 < north < 260  # along the runway heading at taxi speed (8 m/s)
+
+
+def test_px4_in_air_takeoff_below_current_altitude_completes_at_once() -> None:
+    rig = Rig()
+    rig.takeoff_amsl(HOME_AMSL + 60)
+    until(rig, lambda r: r.ap.mode[0] == Mode.LOITER, 120)
+    assert rig.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, math.nan, 0, 0, math.nan, math.nan,
+                            math.nan, HOME_AMSL + 30) == 0
+    assert rig.ap.mode[0] == Mode.LOITER and rig.ap.landed[0] == Landed.IN_AIR
+
+
+def test_px4_reposition_only_in_frame_global_int() -> None:
+    rig = Rig()
+    rig.takeoff_amsl(HOME_AMSL + 60)
+    until(rig, lambda r: r.ap.mode[0] == Mode.LOITER, 120)
+    center = rig.ap.center_enu_m[0].copy()
+    lat, lon = rig.latlon(400, 900)
+    for frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL,
+                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
+        assert rig.command_int(mavlink.MAV_CMD_DO_REPOSITION, frame, (-1, 1, 0, math.nan), lat,
+                               lon, 100) == 9  # MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME
+        assert np.allclose(rig.ap.center_enu_m[0], center)  # not flown
+    assert rig.command_int(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_FRAME_GLOBAL_INT,
+                           (-1, 1, 0, math.nan), lat, lon, HOME_AMSL + 100) == 0
+    assert np.allclose(rig.ap.center_enu_m[0], [400, 900], atol=0.5)
+    assert rig.ap.alt_target_m[0] == pytest.approx(100)
+    # COMMAND_LONG has no frame field; PX4 reads it as AMSL and takes it.
+    lat, lon = rig.latlon(-300, 600)
+    assert rig.command_long(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon,
+                            HOME_AMSL + 90) == 0
+    assert np.allclose(rig.ap.center_enu_m[0], [-300, 600], atol=0.5)
+
+
+def test_ardupilot_reposition_still_takes_relative_frames() -> None:
+    rig = Rig(FLAVOUR_ARDUPILOT)
+    rig.fly(1.1)
+    assert rig.ap.set_mode(0, Mode.TAKEOFF).ok and rig.ap.arm(0).ok
+    rig.fly(40)
+    lat, lon = rig.latlon(400, 900)
+    assert rig.command_int(mavlink.MAV_CMD_DO_REPOSITION,
+                           mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (-1, 1, 0, 0), lat, lon,
+                           100) == 0
+
+
+def test_set_message_interval_px4_refuses_mission_current_and_fence_status() -> None:
+    rig = Rig()
+    for msg_id, result in ((mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 4),
+                           (mavlink.MAVLINK_MSG_ID_FENCE_STATUS, 4),
+                           (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0),
+                           (mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0),
+                           (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 0)):
+        assert rig.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1) == result
+
+
+def test_set_message_interval_ardupilot_accepts_any_message() -> None:
+    rig = Rig(FLAVOUR_ARDUPILOT)
+    for msg_id in (mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, mavlink.MAVLINK_MSG_ID_FENCE_STATUS,
+                   mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_RC_CHANNELS,
+                   mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT):
+        assert rig.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6) == 0
+    # ... but not one it has no ap_message for.
+    assert rig.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                            mavlink.MAVLINK_MSG_ID_STATUSTEXT, 1e6) == 2
+    assert any("No ap_message for mavlink id (253)" in m.text
+               for m in rig.sink.take("STATUSTEXT"))
+
+
+def _stream_counts(flavour: str, seconds: float = 20.0) -> dict[str, int]:
+    fence = FenceBox(-1000.0, -1000.0, 1000.0, 1000.0)
+    rig = Rig(flavour, fence=fence)
+    counts: dict[str, int] = {}
+    t = 0.0
+    while t < seconds - 1e-9:
+        rig.ap.step(DT)
+        t += DT
+        due = rig.schedule.due(rig.ap.t_s)
+        for data in rig.telemetry.encode_due(due, np.ones(1, dtype=bool)).values():
+            for m in rig.sink.parser.parse_buffer(data) or []:
+                counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    return counts
+
+
+def test_px4_streams_home_position_at_half_a_hertz_and_no_fence_status() -> None:
+    px4 = _stream_counts(FLAVOUR_PX4)
+    assert px4["HOME_POSITION"] == 10
+    assert "FENCE_STATUS" not in px4
+    ardupilot = _stream_counts(FLAVOUR_ARDUPILOT)
+    assert ardupilot["HOME_POSITION"] == 20  # SR0_EXTRA3 = 1 Hz
+    assert ardupilot["FENCE_STATUS"] == 40
+
+
+def test_px4_rtl_stays_armed_loitering_over_home() -> None:
+    rig = Rig()
+    rig.takeoff_amsl(HOME_AMSL + 60)
+    until(rig, lambda r: r.ap.mode[0] == Mode.LOITER, 120)
+    lat, lon = rig.latlon(800, 800)
+    assert rig.command_int(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_FRAME_GLOBAL_INT,
+                           (-1, 1, 0, math.nan), lat, lon, HOME_AMSL + 100) == 0
+    rig.fly(90)
+    assert rig.command_long(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 5) == 0  # AUTO.RTL
+    rig.fly(240)
+    assert rig.ap.mode[0] == Mode.RTL and rig.ap.armed[0]
+    assert rig.ap.landed[0] == Landed.IN_AIR
+    d = float(np.hypot(*rig.ap.state.pos_enu_m[0]))
+    radius = rig.ap.params.value("WP_LOITER_RAD", 0)
+    assert abs(d - radius) < 15 and abs(rig.rel_alt - 100) < 2  # recorded: r 80, ~100 m
