@@ -253,14 +253,19 @@ class Autopilot:
 
     @property
     def airframe(self) -> AirframeParams:
-        """The airframe in the current SIM_WIND_* wind (cached per parameter version)."""
+        """The airframe in the current SIM_WIND_* wind, able to bank as far as the largest
+        ROLL_LIMIT_DEG (each vehicle's own limit is applied to its command); cached per
+        parameter version."""
         version = self.params.version
         if self._airframe_cache is None or self._airframe_cache[0] != version:
             speed = self.params.value("SIM_WIND_SPD", 0)
             from_rad = math.radians(self.params.value("SIM_WIND_DIR", 0))
             # The wind blows *from* SIM_WIND_DIR, so it pushes toward the opposite bearing.
             wind = (-speed * math.sin(from_rad), -speed * math.cos(from_rad))
-            self._airframe_cache = (version, dynamics.with_wind(self._base_airframe, wind))
+            bank = float(np.max(self.params.array("ROLL_LIMIT_DEG")))
+            airframe = replace(dynamics.with_wind(self._base_airframe, wind),
+                               bank_limit_deg=bank)
+            self._airframe_cache = (version, airframe)
         return self._airframe_cache[1]
 
     def _roll_limit_rad(self) -> np.ndarray:
@@ -308,15 +313,18 @@ class Autopilot:
         return self.state.pos_enu_m[i].copy()
 
     def prearm_ok(self) -> np.ndarray:
-        """(N,) pre-arm checks pass (the SYS_STATUS PREARM_CHECK health bit)."""
+        """(N,) pre-arm checks pass (the SYS_STATUS PREARM_CHECK health bit); ARMING_CHECK
+        0 skips them."""
         ok = np.full(self.n, self.t_s >= self.boot_s)
         if self.fence is not None:
             ok &= ~self.fence_enabled() | self.fence.contains(
                 self.state.pos_enu_m, self.params.array("FENCE_MARGIN"))
-        return ok
+        return ok | (self.params.array("ARMING_CHECK") == 0)
 
     def prearm_failures(self, i: int) -> list[str]:
-        problems = []
+        problems: list[str] = []
+        if self.params.value("ARMING_CHECK", i) == 0:
+            return problems
         if self.t_s < self.boot_s:
             problems.append("waiting for GPS and AHRS to settle")
         if not self.inside_fence(self.state.pos_enu_m[i], i):
@@ -626,14 +634,17 @@ class Autopilot:
         return ACCEPTED
 
     def change_speed(self, i: int, airspeed_m_s: float) -> Outcome:
+        """DO_CHANGE_SPEED: as ArduPlane, only within [AIRSPEED_MIN, AIRSPEED_MAX] (and
+        within what the simulated airframe flies)."""
         af = self._base_airframe
         if airspeed_m_s == -1 or airspeed_m_s == -2:
             self.airspeed_override_m_s[i] = math.nan  # -1: no change / -2: back to cruise
             return ACCEPTED
-        if not (math.isfinite(airspeed_m_s)
-                and af.airspeed_min_m_s <= airspeed_m_s <= af.airspeed_max_m_s):
+        lo = max(af.airspeed_min_m_s, self.params.value("AIRSPEED_MIN", i))
+        hi = min(af.airspeed_max_m_s, self.params.value("AIRSPEED_MAX", i))
+        if not (math.isfinite(airspeed_m_s) and lo <= airspeed_m_s <= hi):
             return Outcome(Result.DENIED, f"airspeed {airspeed_m_s:g} m/s outside "
-                           f"[{af.airspeed_min_m_s:g}, {af.airspeed_max_m_s:g}]")
+                           f"[{lo:g}, {hi:g}] (AIRSPEED_MIN/AIRSPEED_MAX)")
         if self.mode[i] not in (Mode.GUIDED, Mode.AUTO):
             return Outcome(Result.FAILED, "speed change only in GUIDED or AUTO")
         self.airspeed_override_m_s[i] = airspeed_m_s

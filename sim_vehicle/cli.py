@@ -83,6 +83,48 @@ def _param(text: str) -> tuple[str, float]:
             from None
 
 
+class DefaultsError(ValueError):
+    """A bad line of a --defaults file; the message names the file and line."""
+
+
+def read_parm_file(path: str | Path) -> dict[str, float]:
+    """An ArduPilot .parm file: one `NAME VALUE` per line (comma or whitespace between),
+    `#` starts a comment. Every name must be a simulator parameter and every value valid for
+    it; the first problem raises DefaultsError naming the file and line. MAV_SYSID (or
+    SYSID_THISMAV) is refused: the system ids come from --instance."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise DefaultsError(f"{path}: {exc.strerror or exc}") from None
+    table = ParamTable(1)
+    values: dict[str, float] = {}
+    for number, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        where = f"{path}:{number}"
+        parts = [p for p in line.replace(",", " ").split() if p]
+        if len(parts) != 2:
+            raise DefaultsError(f"{where}: expected NAME VALUE, got {raw.strip()!r}")
+        name, value_text = parts[0].upper(), parts[1]
+        try:
+            value = float(value_text)
+        except ValueError:
+            raise DefaultsError(f"{where}: {name} value {value_text!r} is not a number") \
+                from None
+        try:
+            spec = table.spec(name)
+            if spec.name == "MAV_SYSID":
+                raise ParamError(f"{name} cannot be set here: the system ids come from "
+                                 "--instance (vehicle i is --instance + i + 1)")
+            table.set(0, name, value)
+        except ParamError as exc:
+            raise DefaultsError(f"{where}: {exc}") from None
+        values[name] = value
+    return values
+
+
 def _positive(text: str) -> float:
     try:
         v = float(text)
@@ -129,6 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ground-truth samples per simulated second in sim.mcap (default 2)")
     p.add_argument("--duration-s", type=_positive, default=math.inf,
                    help="stop after this many simulated seconds")
+    p.add_argument("--defaults", metavar="FILE.parm", action="append", default=[],
+                   help="ArduPilot parameter file (NAME VALUE lines, # comments) applied to "
+                        "every vehicle at start, before --param (repeatable)")
     p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="initial parameter value for every vehicle (repeatable)")
     p.add_argument("--boot-s", type=float, default=3.0,
@@ -168,12 +213,20 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     if args.fence_origin is not None:
         fence = Fence(args.fence_origin[0], args.fence_origin[1], args.fence_size_m[0],
                       args.fence_size_m[1], args.fence_margin_m)
-    params = dict(args.param)
+    params: dict[str, float] = {}
+    for path in args.defaults:
+        try:
+            params.update(read_parm_file(path))
+        except DefaultsError as exc:
+            parser.error(f"--defaults {exc}")
+    params.update(dict(args.param))
     try:  # check --param values now, with the same messages PARAM_SET would give
         table = ParamTable(1)
         for name, value in params.items():
             if name == "FENCE_ENABLE" and value and fence is None:
                 raise ParamError("FENCE_ENABLE=1 needs --fence-origin and --fence-size-m")
+            if table.spec(name).name == "MAV_SYSID":
+                raise ParamError(f"{name} cannot be set: the system ids come from --instance")
             table.set(0, name, value)
     except ParamError as exc:
         parser.error(f"--param {exc}")
@@ -204,6 +257,7 @@ def _recorder(cfg: SimConfig, args: argparse.Namespace) -> SimRecorder:
             "outs": [f"udp:{h}:{p}" for h, p in cfg.outs],
             "fence": None if cfg.fence is None else vars(cfg.fence).copy(),
             "truth_hz": cfg.truth_hz, "boot_s": cfg.boot_s, "params": cfg.params,
+            "defaults_files": list(args.defaults),
             "argv": sys.argv[1:],
         }
     }

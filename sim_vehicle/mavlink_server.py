@@ -157,7 +157,8 @@ class SimServer:
             lambda v: "no fence rectangle (start with --fence-origin and --fence-size-m)"
             if v else None)
         self.params = ParamTable(n, defaults,
-                                 constraints={"FENCE_ENABLE": no_fence} if no_fence else None)
+                                 constraints={"FENCE_ENABLE": no_fence} if no_fence else None,
+                                 sysids=self.sysids)
         self.ap = Autopilot(self.params, geo, homes_enu, home_alts,
                             math.radians(cfg.heading_deg), fence=fence_box,
                             flavour=cfg.flavour, boot_s=cfg.boot_s)

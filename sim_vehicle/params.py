@@ -1,12 +1,14 @@
 """Autopilot parameters of the simulated vehicles: names, ranges, per-vehicle values.
 
-Names and units follow ArduPlane 4.5 where ArduPlane has the parameter (AIRSPEED_CRUISE,
-ROLL_LIMIT_DEG, WP_LOITER_RAD, TKOFF_ALT, RTL_ALTITUDE, FS_LONG_TIMEOUT, SR0_* ...); the
-simulator's own knobs start with SIM_. Every parameter here changes the simulation: there
-are no decorative entries. Values are floats in numpy arrays with one entry per vehicle so
-the batched autopilot reads a whole column at once; a `sim`-scope parameter (speedup, wind)
-is one value shared by every vehicle of the process, so setting it on any vehicle sets it
-on all of them.
+Names, defaults, units and types follow ArduPlane 4.7 where ArduPlane has the parameter
+(AIRSPEED_CRUISE, ROLL_LIMIT_DEG, WP_LOITER_RAD, TKOFF_ALT, RTL_ALTITUDE, FS_LONG_TIMEOUT,
+MAV_SYSID, MAV_GCS_SYSID, MAV1_* ...); names ArduPilot used before 4.7 (SYSID_THISMAV,
+SYSID_MYGCS, SR0_*) are aliases that read and write the same value. The simulator's own
+knobs start with SIM_. Every parameter here changes the simulation (or, like MAV_SYSID,
+reports a fixed fact of it): there are no decorative entries. Values are floats in numpy
+arrays with one entry per vehicle so the batched autopilot reads a whole column at once;
+a `sim`-scope parameter (speedup, wind) is one value shared by every vehicle of the
+process, so setting it on any vehicle sets it on all of them.
 
 Pure: no I/O. The MAVLink adapter maps PARAM_SET / PARAM_REQUEST_* onto `ParamTable`.
 """
@@ -14,7 +16,7 @@ Pure: no I/O. The MAVLink adapter maps PARAM_SET / PARAM_REQUEST_* onto `ParamTa
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +24,7 @@ import numpy as np
 # MAV_PARAM_TYPE numbering, so the adapter can report values without a lookup table.
 MAV_PARAM_TYPE_INT8 = 2
 MAV_PARAM_TYPE_INT16 = 4
+MAV_PARAM_TYPE_INT32 = 6
 MAV_PARAM_TYPE_REAL32 = 9
 
 SCOPE_VEHICLE = "vehicle"
@@ -40,6 +43,8 @@ class ParamSpec:
     units: str
     description: str
     scope: str = SCOPE_VEHICLE
+    aliases: tuple[str, ...] = ()  # older names of the same value
+    readonly: str = ""  # non-empty: why it cannot be changed (a set to its value is a no-op)
 
     @property
     def integer(self) -> bool:
@@ -52,19 +57,38 @@ def _f(name: str, default: float, lo: float, hi: float, units: str, text: str,
 
 
 def _i(name: str, default: float, lo: float, hi: float, units: str, text: str,
-       mav_type: int = MAV_PARAM_TYPE_INT16) -> ParamSpec:
-    return ParamSpec(name, default, lo, hi, mav_type, units, text)
+       mav_type: int = MAV_PARAM_TYPE_INT16, aliases: tuple[str, ...] = (),
+       readonly: str = "") -> ParamSpec:
+    return ParamSpec(name, default, lo, hi, mav_type, units, text, aliases=aliases,
+                     readonly=readonly)
 
 
-# Stream groups as ArduPilot's SRn_ parameters name them; rates in simulated Hz.
-STREAM_GROUPS = ("SR0_EXT_STAT", "SR0_POSITION", "SR0_EXTRA1", "SR0_EXTRA2", "SR0_EXTRA3")
+# Stream groups as ArduPilot 4.7 names them (MAVn_, n = 1 for the first MAVLink port,
+# SERIAL0; SR0_ before 4.7); rates in simulated Hz.
+STREAM_GROUPS = ("MAV1_EXT_STAT", "MAV1_POSITION", "MAV1_EXTRA1", "MAV1_EXTRA2",
+                 "MAV1_EXTRA3")
+# MAV_SYSID is the vehicle's system id, fixed by --instance: ArduPilot, too, only applies a
+# new value after a reboot, which a simulated vehicle does not have.
+SYSID_FIXED = "the system id is fixed by --instance (ArduPilot applies it after a reboot)"
 
 SPECS: tuple[ParamSpec, ...] = (
-    _f("AIRSPEED_CRUISE", 20.0, 12.0, 45.0, "m/s", "cruise airspeed target"),
-    _f("ROLL_LIMIT_DEG", 45.0, 10.0, 45.0, "deg", "bank angle limit of the autopilot"),
-    _i("WP_LOITER_RAD", 60, -5000, 5000, "m",
+    _i("MAV_SYSID", 1, 1, 255, "", "this vehicle's MAVLink system id", aliases=(
+        "SYSID_THISMAV",), readonly=SYSID_FIXED),
+    _i("MAV_GCS_SYSID", 255, 1, 255, "",
+       "system id of the ground station: only its HEARTBEATs feed the GCS failsafe",
+       aliases=("SYSID_MYGCS",)),
+    _f("AIRSPEED_CRUISE", 22.0, 12.0, 45.0, "m/s", "cruise airspeed target"),
+    _i("AIRSPEED_MIN", 9, 5, 100, "m/s",
+       "lowest airspeed DO_CHANGE_SPEED may ask for (the airframe flies no slower than 12)"),
+    _i("AIRSPEED_MAX", 22, 5, 100, "m/s",
+       "highest airspeed DO_CHANGE_SPEED may ask for (the airframe flies no faster than 45)"),
+    _f("ROLL_LIMIT_DEG", 65.0, 10.0, 80.0, "deg", "bank angle limit of the autopilot"),
+    _i("WP_LOITER_RAD", 80, -5000, 5000, "m",
        "loiter radius, negative = counter-clockwise; never below the minimum turn radius"),
-    _i("WP_RADIUS", 90, 1, 1000, "m", "waypoint acceptance radius"),
+    _i("WP_RADIUS", 50, 1, 1000, "m", "waypoint acceptance radius"),
+    _i("ARMING_CHECK", 1, 0, 0x7FFFFFFF, "",
+       "pre-arm checks: 0 = none (arm at once, even during --boot-s or outside the fence), "
+       "any other value = all", MAV_PARAM_TYPE_INT32),
     _i("TKOFF_ALT", 50, 5, 1000, "m", "TAKEOFF mode target altitude above home"),
     _i("TKOFF_DIST", 200, 10, 5000, "m",
        "distance ahead of the takeoff point where TAKEOFF mode loiters"),
@@ -72,8 +96,10 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("RTL_ALTITUDE", 100.0, -1.0, 5000.0, "m",
        "RTL altitude above home, -1 = keep the current altitude"),
     _i("RTL_RADIUS", 0, -5000, 5000, "m", "loiter radius at home, 0 = WP_LOITER_RAD"),
-    _i("FS_GCS_ENABL", 1, 0, 1, "",
-       "1 = link-loss failsafe on missing GCS/companion HEARTBEAT", MAV_PARAM_TYPE_INT8),
+    _i("RTL_AUTOLAND", 0, 0, 3, "",
+       "0 = loiter at home after RTL; landing (1-3) is not simulated", MAV_PARAM_TYPE_INT8),
+    _i("FS_GCS_ENABL", 0, 0, 1, "",
+       "1 = link-loss failsafe on missing HEARTBEAT from MAV_GCS_SYSID", MAV_PARAM_TYPE_INT8),
     _f("FS_LONG_TIMEOUT", 5.0, 1.0, 300.0, "s", "simulated seconds without HEARTBEAT"),
     _i("FS_LONG_ACTN", 1, 0, 2, "",
        "failsafe action: 0 continue, 1 RTL, 2 LOITER (ArduPlane's 2 is GLIDE)",
@@ -85,17 +111,26 @@ SPECS: tuple[ParamSpec, ...] = (
        MAV_PARAM_TYPE_INT8),
     _i("FENCE_ACTION", 1, 0, 1, "", "on breach: 0 report only, 1 RTL", MAV_PARAM_TYPE_INT8),
     _f("FENCE_MARGIN", 100.0, 0.0, 10000.0, "m", "fence = search rectangle grown by this"),
-    _i("SR0_EXT_STAT", 2, 0, 50, "Hz", "SYS_STATUS, GPS_RAW_INT, MISSION_CURRENT, FENCE_STATUS"),
-    _i("SR0_POSITION", 4, 0, 50, "Hz", "GLOBAL_POSITION_INT"),
-    _i("SR0_EXTRA1", 4, 0, 50, "Hz", "ATTITUDE"),
-    _i("SR0_EXTRA2", 2, 0, 50, "Hz", "VFR_HUD"),
-    _i("SR0_EXTRA3", 1, 0, 50, "Hz", "SYSTEM_TIME, EXTENDED_SYS_STATE, HOME_POSITION"),
+    _i("MAV1_EXT_STAT", 2, 0, 50, "Hz",
+       "SYS_STATUS, GPS_RAW_INT, MISSION_CURRENT, FENCE_STATUS", aliases=("SR0_EXT_STAT",)),
+    _i("MAV1_POSITION", 4, 0, 50, "Hz", "GLOBAL_POSITION_INT", aliases=("SR0_POSITION",)),
+    _i("MAV1_EXTRA1", 4, 0, 50, "Hz", "ATTITUDE", aliases=("SR0_EXTRA1",)),
+    _i("MAV1_EXTRA2", 2, 0, 50, "Hz", "VFR_HUD", aliases=("SR0_EXTRA2",)),
+    _i("MAV1_EXTRA3", 1, 0, 50, "Hz", "SYSTEM_TIME, EXTENDED_SYS_STATE, HOME_POSITION",
+       aliases=("SR0_EXTRA3",)),
     _f("SIM_SPEEDUP", 1.0, 0.1, 1000.0, "", "simulated seconds per wall second", SCOPE_SIM),
     _f("SIM_WIND_SPD", 0.0, 0.0, 30.0, "m/s", "constant wind speed", SCOPE_SIM),
     _f("SIM_WIND_DIR", 0.0, 0.0, 360.0, "deg", "direction the wind blows from", SCOPE_SIM),
 )
 
 _BY_NAME = {s.name: s for s in SPECS}
+_BY_NAME.update({alias: s for s in SPECS for alias in s.aliases})
+ALIASES = {alias: s.name for s in SPECS for alias in s.aliases}
+
+_CONSTRAINTS = {
+    "RTL_AUTOLAND": lambda v: "landing is not simulated: after RTL the vehicle loiters at home"
+    if v else None,
+}
 
 
 class ParamError(ValueError):
@@ -113,18 +148,25 @@ class ParamTable:
     def __init__(
         self, n_vehicles: int, defaults: Mapping[str, float] | None = None,
         constraints: Mapping[str, Callable[[float], str | None]] | None = None,
+        sysids: Sequence[int] | None = None,
     ) -> None:
         if n_vehicles < 1:
             raise ValueError("ParamTable needs at least one vehicle")
         self.n = n_vehicles
-        self.names: tuple[str, ...] = tuple(s.name for s in SPECS)
+        self.names: tuple[str, ...] = tuple(s.name for s in SPECS)  # aliases are not listed
         self._index = {name: k for k, name in enumerate(self.names)}
-        self._constraints = dict(constraints or {})
+        self._constraints = {**_CONSTRAINTS, **(constraints or {})}
         self._values = {s.name: np.full(n_vehicles, float(s.default)) for s in SPECS}
+        if sysids is not None:
+            self._values["MAV_SYSID"][:] = np.asarray(sysids, dtype=np.float64)
+        for alias, name in ALIASES.items():  # the same array under both names
+            self._values[alias] = self._values[name]
         self.version = 0  # bumped on every change, so readers can cache derived values
         for name, value in (defaults or {}).items():
             spec = self.spec(name)
             checked = self._check(spec, value)
+            if spec.readonly:
+                self._check_readonly(spec, checked, range(n_vehicles))
             self._values[spec.name][:] = checked
 
     # --- lookup ------------------------------------------------------------------------
@@ -140,13 +182,15 @@ class ParamTable:
         return spec
 
     def index_of(self, name: str) -> int | None:
-        return self._index.get(name.upper())
+        """List index of a parameter (an alias gives the index of the name it stands for)."""
+        name = name.upper()
+        return self._index.get(ALIASES.get(name, name))
 
     def name_at(self, index: int) -> str | None:
         return self.names[index] if 0 <= index < len(self.names) else None
 
     def array(self, name: str) -> np.ndarray:
-        """The (N,) column of a parameter; callers must not modify it."""
+        """The (N,) column of a parameter (or alias); callers must not modify it."""
         return self._values[name]
 
     def value(self, name: str, vehicle: int) -> float:
@@ -175,11 +219,19 @@ class ParamTable:
             raise ParamError(f"{spec.name}={v:g} rejected: {problem}")
         return v
 
+    def _check_readonly(self, spec: ParamSpec, v: float, vehicles: Iterable[int]) -> None:
+        for i in vehicles:
+            if v != self._values[spec.name][i]:
+                raise ParamError(f"{spec.name}={v:g} rejected: {spec.readonly}")
+
     def set(self, vehicle: int, name: str, value: float) -> float:
         """Set a parameter of one vehicle (all vehicles for sim scope); returns the stored
         value. Raises ParamError, leaving every value unchanged, if the value is invalid."""
         spec = self.spec(name)
         v = self._check(spec, value)
+        if spec.readonly:
+            self._check_readonly(spec, v, (vehicle,))
+            return v
         column = self._values[spec.name]
         if spec.scope == SCOPE_SIM:
             column[:] = v

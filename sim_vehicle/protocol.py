@@ -29,7 +29,7 @@ from mavlink_vocab.modes import (
 
 from . import missions
 from .autopilot import ACCEPTED, Autopilot, Outcome, Result, Severity
-from .params import ParamError, ParamTable
+from .params import ALIASES, ParamError, ParamTable
 from .telemetry import (
     DATA_STREAM_GROUPS,
     STREAM_INDEX,
@@ -39,9 +39,6 @@ from .telemetry import (
 )
 from .wire import Framer, statustext_chunks
 
-MAV_TYPE_GCS = 6
-MAV_TYPE_ONBOARD_CONTROLLER = 18
-HEARTBEAT_SOURCES = frozenset({MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER})
 FORCE_ARM_MAGIC = 2989
 FORCE_DISARM_MAGIC = 21196
 INT32_MAX = 2**31 - 1
@@ -248,7 +245,10 @@ class Protocol:
 
     def _heartbeat(self, i: int, link: object, msg: mavlink.MAVLink_message,
                    wall_s: float) -> None:
-        if msg.type in HEARTBEAT_SOURCES:
+        # As ArduPlane: only the ground station's system id (MAV_GCS_SYSID, per vehicle)
+        # feeds the GCS failsafe, whatever component or type the heartbeat comes from. A
+        # companion that should keep it alive sets MAV_GCS_SYSID to its own system id.
+        if msg.get_srcSystem() == int(self.params.value("MAV_GCS_SYSID", i)):
             self.ap.heartbeat(i, wall_s)
 
     def _timesync(self, i: int, link: object, msg: mavlink.MAVLink_message,
@@ -499,10 +499,13 @@ class Protocol:
     # --- parameters -------------------------------------------------------------------------
 
     def _param_value(self, i: int, name: str) -> mavlink.MAVLink_param_value_message:
+        """PARAM_VALUE under `name`; an alias (an old name) is answered under that name with
+        index 65535, as ArduPilot marks values that are not entries of its list."""
         p = self.params
+        name = name.upper()
+        index = 65535 if name in ALIASES else p.index_of(name)
         return mavlink.MAVLink_param_value_message(
-            name.encode("ascii"), p.value(name, i), p.spec(name).mav_type, p.count,
-            p.index_of(name))
+            name.encode("ascii"), p.value(name, i), p.spec(name).mav_type, p.count, index)
 
     def _param_request_list(self, i: int, link: object, msg: mavlink.MAVLink_message,
                             wall_s: float) -> None:
@@ -523,7 +526,7 @@ class Protocol:
             self.sink.note(i, "warning", text)
             self.statustext(i, Severity.WARNING, text, link)
             return
-        self._reply(i, link, self._param_value(i, self.params.spec(name).name))
+        self._reply(i, link, self._param_value(i, name))
 
     def _param_set(self, i: int, link: object, msg: mavlink.MAVLink_message,
                    wall_s: float) -> None:
@@ -539,7 +542,7 @@ class Protocol:
             if reply:  # else the command's ACK carries the reason
                 if self.params.index_of(name) is not None:
                     # The unchanged value tells the client that the set failed ...
-                    self._reply(i, link, self._param_value(i, self.params.spec(name).name))
+                    self._reply(i, link, self._param_value(i, name))
                 self.statustext(i, Severity.WARNING, str(exc), link)  # ... and this why
             self.sink.record(i, "param", {"name": name, "value": value, "ok": False,
                                           "reason": str(exc)})
@@ -547,6 +550,8 @@ class Protocol:
         vehicles = range(self.ap.n) if spec.scope == "sim" else (i,)
         for v in vehicles:
             self.sink.broadcast(v, self.framers[v].message(self._param_value(v, spec.name)))
+        if reply and name.upper() in ALIASES:  # the asker waits for the name it used
+            self._reply(i, link, self._param_value(i, name))
         self.sink.record(i, "param", {"name": spec.name, "value": self.params.value(
             spec.name, i), "ok": True})
         return ACCEPTED

@@ -1,9 +1,10 @@
 """Telemetry of the simulated vehicles: which stream message is due when, and its bytes.
 
-Rates are in simulated time, set per vehicle by the SR0_* parameters (ArduPilot's stream
-groups, which REQUEST_DATA_STREAM changes) and per message by SET_MESSAGE_INTERVAL. All due
-messages of one tick are computed from one batched snapshot of the autopilot state and packed
-with the struct layout pymavlink publishes, so the per-message cost is a struct pack and a CRC.
+Rates are in simulated time, set per vehicle by the MAV1_* parameters (ArduPilot's stream
+groups, SR0_* before 4.7, which REQUEST_DATA_STREAM changes) and per message by
+SET_MESSAGE_INTERVAL. All due messages of one tick are computed from one batched snapshot of
+the autopilot state and packed with the struct layout pymavlink publishes, so the per-message
+cost is a struct pack and a CRC.
 """
 
 from __future__ import annotations
@@ -43,33 +44,33 @@ _VERSIONS = {"ardupilot": (4, 5, 7), "px4": (1, 15, 0)}
 class Stream:
     name: str
     msg_class: type
-    group: str | None  # SR0_* parameter giving the rate, or None for a fixed rate
+    group: str | None  # MAV1_* parameter giving the rate, or None for a fixed rate
     fixed_hz: float = 0.0
     px4_hz: float | None = None  # PX4 flavour: this fixed default rate instead (0 = never)
 
 
 STREAMS: tuple[Stream, ...] = (
     Stream("HEARTBEAT", mavlink.MAVLink_heartbeat_message, None, 1.0),
-    Stream("SYS_STATUS", mavlink.MAVLink_sys_status_message, "SR0_EXT_STAT"),
-    Stream("GPS_RAW_INT", mavlink.MAVLink_gps_raw_int_message, "SR0_EXT_STAT"),
-    Stream("MISSION_CURRENT", mavlink.MAVLink_mission_current_message, "SR0_EXT_STAT"),
+    Stream("SYS_STATUS", mavlink.MAVLink_sys_status_message, "MAV1_EXT_STAT"),
+    Stream("GPS_RAW_INT", mavlink.MAVLink_gps_raw_int_message, "MAV1_EXT_STAT"),
+    Stream("MISSION_CURRENT", mavlink.MAVLink_mission_current_message, "MAV1_EXT_STAT"),
     # PX4 has no FENCE_STATUS stream (none in the recordings).
-    Stream("FENCE_STATUS", mavlink.MAVLink_fence_status_message, "SR0_EXT_STAT", px4_hz=0.0),
-    Stream("GLOBAL_POSITION_INT", mavlink.MAVLink_global_position_int_message, "SR0_POSITION"),
-    Stream("ATTITUDE", mavlink.MAVLink_attitude_message, "SR0_EXTRA1"),
-    Stream("VFR_HUD", mavlink.MAVLink_vfr_hud_message, "SR0_EXTRA2"),
-    Stream("SYSTEM_TIME", mavlink.MAVLink_system_time_message, "SR0_EXTRA3"),
-    Stream("EXTENDED_SYS_STATE", mavlink.MAVLink_extended_sys_state_message, "SR0_EXTRA3"),
+    Stream("FENCE_STATUS", mavlink.MAVLink_fence_status_message, "MAV1_EXT_STAT", px4_hz=0.0),
+    Stream("GLOBAL_POSITION_INT", mavlink.MAVLink_global_position_int_message, "MAV1_POSITION"),
+    Stream("ATTITUDE", mavlink.MAVLink_attitude_message, "MAV1_EXTRA1"),
+    Stream("VFR_HUD", mavlink.MAVLink_vfr_hud_message, "MAV1_EXTRA2"),
+    Stream("SYSTEM_TIME", mavlink.MAVLink_system_time_message, "MAV1_EXTRA3"),
+    Stream("EXTENDED_SYS_STATE", mavlink.MAVLink_extended_sys_state_message, "MAV1_EXTRA3"),
     # PX4 streams HOME_POSITION at 0.5 Hz on every link.
-    Stream("HOME_POSITION", mavlink.MAVLink_home_position_message, "SR0_EXTRA3", px4_hz=0.5),
+    Stream("HOME_POSITION", mavlink.MAVLink_home_position_message, "MAV1_EXTRA3", px4_hz=0.5),
 )
 STREAM_INDEX = {s.msg_class.id: k for k, s in enumerate(STREAMS)}
 
-# REQUEST_DATA_STREAM stream ids -> the SR0_* groups they set (MAV_DATA_STREAM numbering).
-DATA_STREAM_GROUPS = {0: ("SR0_EXT_STAT", "SR0_POSITION", "SR0_EXTRA1", "SR0_EXTRA2",
-                          "SR0_EXTRA3"),
-                      2: ("SR0_EXT_STAT",), 6: ("SR0_POSITION",), 10: ("SR0_EXTRA1",),
-                      11: ("SR0_EXTRA2",), 12: ("SR0_EXTRA3",)}
+# REQUEST_DATA_STREAM stream ids -> the MAV1_* groups they set (MAV_DATA_STREAM numbering).
+DATA_STREAM_GROUPS = {0: ("MAV1_EXT_STAT", "MAV1_POSITION", "MAV1_EXTRA1", "MAV1_EXTRA2",
+                          "MAV1_EXTRA3"),
+                      2: ("MAV1_EXT_STAT",), 6: ("MAV1_POSITION",), 10: ("MAV1_EXTRA1",),
+                      11: ("MAV1_EXTRA2",), 12: ("MAV1_EXTRA3",)}
 
 # The field order the packers below use; checked against pymavlink at import so a change in
 # the message definitions fails loudly instead of sending garbage.

@@ -81,7 +81,7 @@ def test_takeoff_climbs_to_tkoff_alt_then_loiters_ahead() -> None:
     assert ap.landed[0] == Landed.IN_AIR
     assert abs(ap.state.alt_m[0] - 50) < 1
     lo, hi, _ = circle_radius(ap, np.array([0.0, 200.0]), 30)
-    assert lo > 50 and hi < 75  # WP_LOITER_RAD 60 around the point TKOFF_DIST ahead
+    assert lo > 70 and hi < 95  # WP_LOITER_RAD 80 around the point TKOFF_DIST ahead
     kinds = [e.kind for e in ap.drain_events()]
     assert "takeoff" in kinds and "takeoff_complete" in kinds
 
@@ -89,7 +89,7 @@ def test_takeoff_climbs_to_tkoff_alt_then_loiters_ahead() -> None:
 @pytest.mark.parametrize(("speed", "expected"), [(20.0, 40.8), (40.0, 163.1)])
 def test_loiter_radius_never_below_minimum_turn_radius(speed: float, expected: float) -> None:
     assert speed**2 / (G_M_S2 * math.tan(math.radians(45))) == pytest.approx(expected, abs=0.1)
-    ap = airborne(make(1, AIRSPEED_CRUISE=speed, WP_LOITER_RAD=10))
+    ap = airborne(make(1, AIRSPEED_CRUISE=speed, WP_LOITER_RAD=10, ROLL_LIMIT_DEG=45))
     target = np.array([0.0, 1500.0])
     assert ap.reposition(0, target, 80.0, change_mode=True).ok
     fly(ap, 200)
@@ -105,7 +105,7 @@ def test_guided_reposition_converges_and_loiters_until_the_next_one() -> None:
     assert ap.mode[0] == Mode.GUIDED
     fly(ap, 120)
     lo, hi, _ = circle_radius(ap, first, 30)
-    assert lo > 50 and hi < 70 and abs(ap.state.alt_m[0] - 120) < 1
+    assert lo > 70 and hi < 90 and abs(ap.state.alt_m[0] - 120) < 1  # WP_LOITER_RAD 80
     second = np.array([-500.0, 900.0])
     assert ap.reposition(0, second, 80.0, radius_m=150.0, ccw=True).ok  # already GUIDED
     fly(ap, 120)
@@ -184,7 +184,7 @@ def test_fence_denies_targets_outside_and_breach_triggers_rtl() -> None:
 
 
 def test_link_loss_failsafe_rtl_or_loiter_and_recovery() -> None:
-    ap = airborne(make(2, FS_LONG_TIMEOUT=5, SIM_FS_WALL_S=0))
+    ap = airborne(make(2, FS_GCS_ENABL=1, FS_LONG_TIMEOUT=5, SIM_FS_WALL_S=0))
     ap.params.set(1, "FS_LONG_ACTN", 2)
     for i in range(2):
         assert ap.reposition(i, np.array([600.0, 600.0]), 80.0, change_mode=True).ok
@@ -205,7 +205,7 @@ def test_link_loss_failsafe_rtl_or_loiter_and_recovery() -> None:
 
 
 def test_failsafe_waits_for_wall_time_floor_and_first_heartbeat() -> None:
-    ap = airborne(make(1, FS_LONG_TIMEOUT=2, SIM_FS_WALL_S=2.5))
+    ap = airborne(make(1, FS_GCS_ENABL=1, FS_LONG_TIMEOUT=2, SIM_FS_WALL_S=2.5))
     fly(ap, 10)  # never heard a GCS: no failsafe (ArduPlane does the same)
     assert not ap.fs_active[0]
     ap.heartbeat(0, wall_s=100.0)
@@ -233,13 +233,13 @@ def test_rtl_returns_home_and_loiters_at_rtl_altitude() -> None:
     assert ap.set_mode(0, Mode.RTL).ok
     fly(ap, 200)
     lo, hi, _ = circle_radius(ap, ap.home_enu_m[0], 30)
-    assert lo > 50 and hi < 70 and abs(ap.state.alt_m[0] - 120) < 1
+    assert lo > 70 and hi < 90 and abs(ap.state.alt_m[0] - 120) < 1
 
 
 def test_params_range_integer_and_sim_scope() -> None:
     table = ParamTable(3)
-    assert table.set(1, "WP_LOITER_RAD", 80) == 80
-    assert table.array("WP_LOITER_RAD").tolist() == [60, 80, 60]
+    assert table.set(1, "WP_LOITER_RAD", 60) == 60
+    assert table.array("WP_LOITER_RAD").tolist() == [80, 60, 80]
     with pytest.raises(ParamError, match=r"AIRSPEED_CRUISE=500 out of range \[12, 45\]"):
         table.set(0, "AIRSPEED_CRUISE", 500)
     with pytest.raises(ParamError, match="must be an integer"):
@@ -248,7 +248,7 @@ def test_params_range_integer_and_sim_scope() -> None:
         table.set(0, "TKOFF_ALT", math.nan)
     with pytest.raises(ParamError, match="unknown parameter"):
         table.set(0, "NO_SUCH", 1)
-    assert table.value("AIRSPEED_CRUISE", 0) == 20
+    assert table.value("AIRSPEED_CRUISE", 0) == 22
     table.set(2, "SIM_SPEEDUP", 7)
     assert table.array("SIM_SPEEDUP").tolist() == [7, 7, 7]
     fenced = ParamTable(1, constraints={"FENCE_ENABLE": lambda v: "no fence" if v else None})
@@ -257,7 +257,7 @@ def test_params_range_integer_and_sim_scope() -> None:
 
 
 def test_roll_limit_parameter_widens_the_loiter() -> None:
-    ap = airborne(make(1, ROLL_LIMIT_DEG=20, WP_LOITER_RAD=10))
+    ap = airborne(make(1, ROLL_LIMIT_DEG=20, WP_LOITER_RAD=10, AIRSPEED_CRUISE=20))
     target = np.array([0.0, 1200.0])
     assert ap.reposition(0, target, 80.0, change_mode=True).ok
     fly(ap, 200)

@@ -127,12 +127,20 @@ def test_parameter_protocol_list_read_set_and_range_checks() -> None:
                 count = pv.param_count
                 values[pv.param_id] = (pv.param_value, pv.param_index)
         assert count and len(values) == count
-        assert values["AIRSPEED_CRUISE"][0] == pytest.approx(20.0)
+        # ArduPlane 4.7 names and defaults; the pre-4.7 names are not listed.
+        assert values["AIRSPEED_CRUISE"][0] == pytest.approx(22.0)
+        assert values["MAV_SYSID"][0] == sim.sysid() and values["MAV_GCS_SYSID"][0] == 255
+        assert values["FS_GCS_ENABL"][0] == 0 and values["MAV1_POSITION"][0] == 4
+        assert "SYSID_THISMAV" not in values and "SR0_POSITION" not in values
         index = values["WP_LOITER_RAD"][1]
 
         conn.mav.param_request_read_send(sim.sysid(), 1, b"", index)
         pv = recv(conn, "PARAM_VALUE", cond=lambda m: m.param_index == index)
-        assert pv.param_id == "WP_LOITER_RAD" and pv.param_value == 60
+        assert pv.param_id == "WP_LOITER_RAD" and pv.param_value == 80
+        # An old name reads (and writes) the same value, answered under the name asked for.
+        conn.mav.param_request_read_send(sim.sysid(), 1, b"SYSID_THISMAV", -1)
+        pv = recv(conn, "PARAM_VALUE", cond=lambda m: m.param_id == "SYSID_THISMAV")
+        assert pv.param_value == sim.sysid()
 
         conn.mav.param_set_send(sim.sysid(), 1, b"WP_LOITER_RAD", 90.0,
                                 mav.MAV_PARAM_TYPE_INT16)
@@ -142,7 +150,7 @@ def test_parameter_protocol_list_read_set_and_range_checks() -> None:
         conn.mav.param_set_send(sim.sysid(), 1, b"AIRSPEED_CRUISE", 500.0,
                                 mav.MAV_PARAM_TYPE_REAL32)
         pv = recv(conn, "PARAM_VALUE", cond=lambda m: m.param_id == "AIRSPEED_CRUISE")
-        assert pv.param_value == pytest.approx(20.0)  # unchanged: the set was refused
+        assert pv.param_value == pytest.approx(22.0)  # unchanged: the set was refused
         text = recv(conn, "STATUSTEXT", cond=lambda m: "AIRSPEED_CRUISE" in m.text).text
         assert "out of range" in text
         conn.mav.param_set_send(sim.sysid(), 1, b"NO_SUCH_PARAM", 1.0, 9)
@@ -196,12 +204,12 @@ def test_takeoff_reposition_converges_loiters_and_refusals() -> None:
         assert command_int(conn, mav.MAV_CMD_DO_REPOSITION,
                            mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (-1, 0, 0, 0), *target, 80) \
             == mav.MAV_RESULT_ACCEPTED
-        near = wait_until(conn, lambda m: distance_m(m.lat * 1e-7, m.lon * 1e-7, *target) < 65,
+        near = wait_until(conn, lambda m: distance_m(m.lat * 1e-7, m.lon * 1e-7, *target) < 95,
                           30)
         assert abs(near.relative_alt / 1000 - 80) < 15
         sim_span(conn, 40)  # ArduPlane-style entry: over the point, then onto the circle
         dists = [distance_m(m.lat * 1e-7, m.lon * 1e-7, *target) for m in sim_span(conn, 40)]
-        assert min(dists) > 45 and max(dists) < 75  # loitering at WP_LOITER_RAD 60
+        assert min(dists) > 65 and max(dists) < 95  # loitering at WP_LOITER_RAD 80
 
         # COMMAND_LONG, altitude AMSL (MAV_FRAME_GLOBAL), with a loiter radius of 120 m.
         second = offset(HOME[0], HOME[1], 200, -400)
@@ -359,6 +367,13 @@ def test_link_loss_failsafe_after_companion_heartbeats_stop() -> None:
         def beat() -> None:
             companion.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER,
                                          mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        # As the companion will: its own system id becomes the GCS id, and the failsafe on
+        # (ArduPlane's defaults are MAV_GCS_SYSID 255 and FS_GCS_ENABL 0).
+        for name, value in ((b"MAV_GCS_SYSID", sim.sysid()), (b"FS_GCS_ENABL", 1)):
+            companion.mav.param_set_send(sim.sysid(), 1, name, float(value),
+                                         mav.MAV_PARAM_TYPE_INT16)
+            pv = recv(companion, "PARAM_VALUE", cond=lambda m, n=name: m.param_id == n.decode())
+            assert pv.param_value == value
         wait_armable(conn)
         assert set_mode(conn, TAKEOFF) == 0
         assert command(conn, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
@@ -391,7 +406,7 @@ def test_fence_breach_switches_to_rtl() -> None:
         assert set_mode(conn, GUIDED) == 0
         assert command_int(conn, mav.MAV_CMD_DO_REPOSITION,
                            mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, (-1, 0, 0, 0), *edge, 80) == 0
-        wait_until(conn, lambda m: distance_m(m.lat * 1e-7, m.lon * 1e-7, *edge) < 70, 30)
+        wait_until(conn, lambda m: distance_m(m.lat * 1e-7, m.lon * 1e-7, *edge) < 95, 30)
         conn.mav.param_set_send(sim.sysid(), 1, b"FENCE_MARGIN", 0.0, 9)  # now it's outside
         text = recv(conn, "STATUSTEXT", 15, lambda m: "Fence" in m.text).text
         assert "breached" in text

@@ -65,7 +65,7 @@ def test_mavsdk_connects_streams_arms_flies_goto_and_moves_missions() -> None:
             target = offset(HOME[0], HOME[1], 700, -500)
             action.goto_location(target[0], target[1], HOME[2] + 90, 0.0)
             wait_for(lambda: distance_m(fixes[-1].latitude_deg, fixes[-1].longitude_deg,
-                                        *target) < 65, 40, "goto_location to arrive")
+                                        *target) < 95, 40, "goto_location to arrive")
             # Waits in simulated time (read on a second, pymavlink, client of the same port),
             # however loaded the host: 30 s to get over the point and onto the circle (as
             # ArduPlane does), then 30 s of loiter.
@@ -76,7 +76,7 @@ def test_mavsdk_connects_streams_arms_flies_goto_and_moves_missions() -> None:
             with lock:
                 around = [distance_m(p.latitude_deg, p.longitude_deg, *target)
                           for p in fixes[start:]]
-            assert min(around) > 40 and max(around) < 80
+            assert min(around) > 60 and max(around) < 100  # WP_LOITER_RAD 80
             assert fixes[-1].relative_altitude_m == pytest.approx(90, abs=8)
         finally:
             sdk.destroy()

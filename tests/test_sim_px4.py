@@ -56,7 +56,7 @@ class Rig:
 
     def __init__(self, flavour: str = FLAVOUR_PX4, fence: FenceBox | None = None,
                  **params: float) -> None:
-        table = ParamTable(1, {"FENCE_ENABLE": 1 if fence else 0, **params})
+        table = ParamTable(1, {"FENCE_ENABLE": 1 if fence else 0, **params}, sysids=[SYSID])
         self.ap = Autopilot(table, GEO, np.zeros((1, 2)), np.array([HOME_AMSL]), 0.0,
                             fence=fence, flavour=flavour, boot_s=1.0)
         self.framers = [Framer(SYSID, 1, None)]
@@ -86,6 +86,20 @@ class Rig:
         self.send(mavlink.MAVLink_command_int_message(
             SYSID, 1, frame, command, 0, 0, *p, round(lat * 1e7), round(lon * 1e7), alt))
         return self.sink.take("COMMAND_ACK")[-1].result
+
+    def heartbeat(self, sysid: int, component: int = 191, wall_s: float = 0.0) -> None:
+        sender = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=component)
+        msg = mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)
+        decoded = mavlink.MAVLink(None).decode(bytearray(msg.pack(sender)))
+        self.protocol.handle(0, "link", decoded, wall_s)
+
+    def param_set(self, name: str, value: float) -> list:
+        self.send(mavlink.MAVLink_param_set_message(SYSID, 1, name.encode(), value, 9))
+        return self.sink.take("PARAM_VALUE")
+
+    def param_read(self, name: str) -> list:
+        self.send(mavlink.MAVLink_param_request_read_message(SYSID, 1, name.encode(), -1))
+        return self.sink.take("PARAM_VALUE")
 
     def hold(self) -> int:  # DO_SET_MODE AUTO.LOITER, as MAVSDK and the companion send it
         return self.command_long(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3)
