@@ -32,12 +32,13 @@ MAV_STATE_CRITICAL = 5
 _SENSORS = (0x01 | 0x02 | 0x04 | 0x08 | 0x10 | 0x20 | 0x400 | 0x800 | 0x1000 | 0x2000
             | 0x4000 | 0x8000 | 0x200000 | 0x2000000)
 SENSOR_GPS = 0x20
+SENSOR_GEOFENCE = 0x100000  # MAV_SYS_STATUS_GEOFENCE
 SENSOR_PREARM_CHECK = 0x10000000
 
 # AUTOPILOT_VERSION.capabilities: MISSION_FLOAT | PARAM_FLOAT | MISSION_INT | COMMAND_INT |
 # MAVLINK2. No FTP bit: FTP requests are refused at once.
 CAPABILITIES = 1 | 2 | 4 | 8 | 8192
-_VERSIONS = {"ardupilot": (4, 5, 7), "px4": (1, 15, 0)}
+_VERSIONS = {"ardupilot": (4, 7, 0), "px4": (1, 15, 0)}  # ArduPlane 4.7 as recorded
 
 
 @dataclass(frozen=True)
@@ -188,6 +189,7 @@ class TelemetryEncoder:
         self.autopilot_type = MAV_AUTOPILOT_PX4 if flavour == FLAVOUR_PX4 else \
             MAV_AUTOPILOT_ARDUPILOTMEGA
         self._snap: dict[str, list] | None = None
+        self._fence_on: list[bool] = []
         self._snap_t = math.nan
         self._packers = {
             "HEARTBEAT": self._heartbeat, "SYS_STATUS": self._sys_status,
@@ -255,6 +257,7 @@ class TelemetryEncoder:
             "home_alt_mm": np.rint(ap.home_alt_amsl_m * 1000).astype(np.int64).tolist(),
             "prearm": ap.prearm_ok().tolist(),
         }
+        self._fence_on = ap.fence_enabled().tolist()
         self._snap_t = ap.t_s
         return self._snap
 
@@ -304,9 +307,16 @@ class TelemetryEncoder:
         health = _SENSORS | (SENSOR_PREARM_CHECK if s["prearm"][i] else 0)
         if self.ap.t_s < self.ap.boot_s:
             health &= ~SENSOR_GPS
-        present = _SENSORS | SENSOR_PREARM_CHECK
+        present = enabled = _SENSORS | SENSOR_PREARM_CHECK
+        if self._fence_on[i]:
+            # As ArduPilot: the geofence is present and enabled while on, healthy unless
+            # breached (MAVProxy reports "fence breach" when it is present but unhealthy).
+            present |= SENSOR_GEOFENCE
+            enabled |= SENSOR_GEOFENCE
+            if not self.ap.fence_breached[i]:
+                health |= SENSOR_GEOFENCE
         return self.framers[i].pack(
-            mavlink.MAVLink_sys_status_message, present, present, health, 100, 12600, 1000,
+            mavlink.MAVLink_sys_status_message, present, enabled, health, 100, 12600, 1000,
             0, 0, 0, 0, 0, 0, 100, 0, 0, 0)
 
     def _gps_raw_int(self, i: int) -> bytes:

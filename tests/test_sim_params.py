@@ -262,3 +262,29 @@ def test_sim_process_flies_the_defaults_file(tmp_path: Path) -> None:
 def test_until_helper_is_shared() -> None:  # keeps the import of `until` honest
     rig = Rig(FLAVOUR_ARDUPILOT)
     assert until(rig, lambda r: r.ap.t_s >= 1.0, 2.0) >= 1.0
+
+
+# --- SYS_STATUS geofence bit, AUTOPILOT_VERSION ---------------------------------------------
+
+def test_sys_status_geofence_bit_and_autopilot_version_47() -> None:
+    from sim_vehicle.autopilot import FenceBox
+
+    fence_bit = mavlink.MAV_SYS_STATUS_GEOFENCE
+    rig = Rig(FLAVOUR_ARDUPILOT, fence=FenceBox(-2000.0, -2000.0, 2000.0, 2000.0))
+
+    def sys_status():
+        rig.sink.parser.parse_buffer(b"")
+        (msg,) = rig.sink.parser.parse_buffer(rig.telemetry.pack("SYS_STATUS", 0))
+        return msg
+
+    msg = sys_status()
+    assert msg.onboard_control_sensors_present & fence_bit
+    assert msg.onboard_control_sensors_enabled & fence_bit
+    assert msg.onboard_control_sensors_health & fence_bit
+    rig.ap.fence_breached[0] = True  # (what _check_fence sets on a breach in flight)
+    assert not sys_status().onboard_control_sensors_health & fence_bit
+    rig.ap.params.set(0, "FENCE_ENABLE", 0)
+    rig.ap.step(DT)
+    assert not sys_status().onboard_control_sensors_present & fence_bit
+    (version,) = rig.sink.parser.parse_buffer(rig.telemetry.autopilot_version(0))
+    assert version.flight_sw_version >> 8 == (4 << 16) | (7 << 8) | 0
