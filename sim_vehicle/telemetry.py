@@ -1,9 +1,10 @@
 """Telemetry of the simulated vehicles: which stream message is due when, and its bytes.
 
-Rates are in simulated time, set per vehicle by the SR0_* parameters (ArduPilot's stream
-groups, which REQUEST_DATA_STREAM changes) and per message by SET_MESSAGE_INTERVAL. All due
-messages of one tick are computed from one batched snapshot of the autopilot state and packed
-with the struct layout pymavlink publishes, so the per-message cost is a struct pack and a CRC.
+Rates are in simulated time, set per vehicle by the MAV1_* parameters (ArduPilot's stream
+groups, SR0_* before 4.7, which REQUEST_DATA_STREAM changes) and per message by
+SET_MESSAGE_INTERVAL. All due messages of one tick are computed from one batched snapshot of
+the autopilot state and packed with the struct layout pymavlink publishes, so the per-message
+cost is a struct pack and a CRC.
 """
 
 from __future__ import annotations
@@ -31,42 +32,46 @@ MAV_STATE_CRITICAL = 5
 _SENSORS = (0x01 | 0x02 | 0x04 | 0x08 | 0x10 | 0x20 | 0x400 | 0x800 | 0x1000 | 0x2000
             | 0x4000 | 0x8000 | 0x200000 | 0x2000000)
 SENSOR_GPS = 0x20
+SENSOR_GEOFENCE = 0x100000  # MAV_SYS_STATUS_GEOFENCE
 SENSOR_PREARM_CHECK = 0x10000000
 
 # AUTOPILOT_VERSION.capabilities: MISSION_FLOAT | PARAM_FLOAT | MISSION_INT | COMMAND_INT |
 # MAVLINK2. No FTP bit: FTP requests are refused at once.
 CAPABILITIES = 1 | 2 | 4 | 8 | 8192
-_VERSIONS = {"ardupilot": (4, 5, 7), "px4": (1, 15, 0)}
+_VERSIONS = {"ardupilot": (4, 7, 0), "px4": (1, 15, 0)}  # ArduPlane 4.7 as recorded
 
 
 @dataclass(frozen=True)
 class Stream:
     name: str
     msg_class: type
-    group: str | None  # SR0_* parameter giving the rate, or None for a fixed rate
+    group: str | None  # MAV1_* parameter giving the rate, or None for a fixed rate
     fixed_hz: float = 0.0
+    px4_hz: float | None = None  # PX4 flavour: this fixed default rate instead (0 = never)
 
 
 STREAMS: tuple[Stream, ...] = (
     Stream("HEARTBEAT", mavlink.MAVLink_heartbeat_message, None, 1.0),
-    Stream("SYS_STATUS", mavlink.MAVLink_sys_status_message, "SR0_EXT_STAT"),
-    Stream("GPS_RAW_INT", mavlink.MAVLink_gps_raw_int_message, "SR0_EXT_STAT"),
-    Stream("MISSION_CURRENT", mavlink.MAVLink_mission_current_message, "SR0_EXT_STAT"),
-    Stream("FENCE_STATUS", mavlink.MAVLink_fence_status_message, "SR0_EXT_STAT"),
-    Stream("GLOBAL_POSITION_INT", mavlink.MAVLink_global_position_int_message, "SR0_POSITION"),
-    Stream("ATTITUDE", mavlink.MAVLink_attitude_message, "SR0_EXTRA1"),
-    Stream("VFR_HUD", mavlink.MAVLink_vfr_hud_message, "SR0_EXTRA2"),
-    Stream("SYSTEM_TIME", mavlink.MAVLink_system_time_message, "SR0_EXTRA3"),
-    Stream("EXTENDED_SYS_STATE", mavlink.MAVLink_extended_sys_state_message, "SR0_EXTRA3"),
-    Stream("HOME_POSITION", mavlink.MAVLink_home_position_message, "SR0_EXTRA3"),
+    Stream("SYS_STATUS", mavlink.MAVLink_sys_status_message, "MAV1_EXT_STAT"),
+    Stream("GPS_RAW_INT", mavlink.MAVLink_gps_raw_int_message, "MAV1_EXT_STAT"),
+    Stream("MISSION_CURRENT", mavlink.MAVLink_mission_current_message, "MAV1_EXT_STAT"),
+    # PX4 has no FENCE_STATUS stream (none in the recordings).
+    Stream("FENCE_STATUS", mavlink.MAVLink_fence_status_message, "MAV1_EXT_STAT", px4_hz=0.0),
+    Stream("GLOBAL_POSITION_INT", mavlink.MAVLink_global_position_int_message, "MAV1_POSITION"),
+    Stream("ATTITUDE", mavlink.MAVLink_attitude_message, "MAV1_EXTRA1"),
+    Stream("VFR_HUD", mavlink.MAVLink_vfr_hud_message, "MAV1_EXTRA2"),
+    Stream("SYSTEM_TIME", mavlink.MAVLink_system_time_message, "MAV1_EXTRA3"),
+    Stream("EXTENDED_SYS_STATE", mavlink.MAVLink_extended_sys_state_message, "MAV1_EXTRA3"),
+    # PX4 streams HOME_POSITION at 0.5 Hz on every link.
+    Stream("HOME_POSITION", mavlink.MAVLink_home_position_message, "MAV1_EXTRA3", px4_hz=0.5),
 )
 STREAM_INDEX = {s.msg_class.id: k for k, s in enumerate(STREAMS)}
 
-# REQUEST_DATA_STREAM stream ids -> the SR0_* groups they set (MAV_DATA_STREAM numbering).
-DATA_STREAM_GROUPS = {0: ("SR0_EXT_STAT", "SR0_POSITION", "SR0_EXTRA1", "SR0_EXTRA2",
-                          "SR0_EXTRA3"),
-                      2: ("SR0_EXT_STAT",), 6: ("SR0_POSITION",), 10: ("SR0_EXTRA1",),
-                      11: ("SR0_EXTRA2",), 12: ("SR0_EXTRA3",)}
+# REQUEST_DATA_STREAM stream ids -> the MAV1_* groups they set (MAV_DATA_STREAM numbering).
+DATA_STREAM_GROUPS = {0: ("MAV1_EXT_STAT", "MAV1_POSITION", "MAV1_EXTRA1", "MAV1_EXTRA2",
+                          "MAV1_EXTRA3"),
+                      2: ("MAV1_EXT_STAT",), 6: ("MAV1_POSITION",), 10: ("MAV1_EXTRA1",),
+                      11: ("MAV1_EXTRA2",), 12: ("MAV1_EXTRA3",)}
 
 # The field order the packers below use; checked against pymavlink at import so a change in
 # the message definitions fails loudly instead of sending garbage.
@@ -117,9 +122,12 @@ class StreamSchedule:
 
     def _intervals(self) -> np.ndarray:
         params = self.ap.params
+        px4 = self.ap.flavour == FLAVOUR_PX4
         out = np.empty_like(self.interval_s)
         for k, stream in enumerate(STREAMS):
-            if stream.group is None:
+            if px4 and stream.px4_hz is not None:
+                out[k] = 1.0 / stream.px4_hz if stream.px4_hz > 0 else np.inf
+            elif stream.group is None:
                 out[k] = 1.0 / stream.fixed_hz
             else:
                 rate = params.array(stream.group)
@@ -181,6 +189,7 @@ class TelemetryEncoder:
         self.autopilot_type = MAV_AUTOPILOT_PX4 if flavour == FLAVOUR_PX4 else \
             MAV_AUTOPILOT_ARDUPILOTMEGA
         self._snap: dict[str, list] | None = None
+        self._fence_on: list[bool] = []
         self._snap_t = math.nan
         self._packers = {
             "HEARTBEAT": self._heartbeat, "SYS_STATUS": self._sys_status,
@@ -248,6 +257,7 @@ class TelemetryEncoder:
             "home_alt_mm": np.rint(ap.home_alt_amsl_m * 1000).astype(np.int64).tolist(),
             "prearm": ap.prearm_ok().tolist(),
         }
+        self._fence_on = ap.fence_enabled().tolist()
         self._snap_t = ap.t_s
         return self._snap
 
@@ -297,9 +307,16 @@ class TelemetryEncoder:
         health = _SENSORS | (SENSOR_PREARM_CHECK if s["prearm"][i] else 0)
         if self.ap.t_s < self.ap.boot_s:
             health &= ~SENSOR_GPS
-        present = _SENSORS | SENSOR_PREARM_CHECK
+        present = enabled = _SENSORS | SENSOR_PREARM_CHECK
+        if self._fence_on[i]:
+            # As ArduPilot: the geofence is present and enabled while on, healthy unless
+            # breached (MAVProxy reports "fence breach" when it is present but unhealthy).
+            present |= SENSOR_GEOFENCE
+            enabled |= SENSOR_GEOFENCE
+            if not self.ap.fence_breached[i]:
+                health |= SENSOR_GEOFENCE
         return self.framers[i].pack(
-            mavlink.MAVLink_sys_status_message, present, present, health, 100, 12600, 1000,
+            mavlink.MAVLink_sys_status_message, present, enabled, health, 100, 12600, 1000,
             0, 0, 0, 0, 0, 0, 100, 0, 0, 0)
 
     def _gps_raw_int(self, i: int) -> bytes:
