@@ -83,6 +83,9 @@ class SimParams:
     extra_args: tuple[str, ...] = ()
     # Companions run at this niceness on the simulator's machine, so they never starve it.
     companion_nice: int = 19
+    # cap-swarm's companions stop the streams they do not read (link.quiet_streams): N of
+    # them share the simulator's host and no ground station shares their links.
+    quiet_streams: bool = True
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from mavlink_vocab.ports import tcp_port
+from sim_vehicle import dynamics, guidance, params
 
 from . import replay
 from .config import ConfigError
@@ -168,10 +169,25 @@ def _reader(proc: subprocess.Popen, progress: Progress) -> None:
         progress.feed(line)
 
 
+def write_airframe_parm(cfg: LiveConfig, out_dir: Path) -> Path:
+    """out_dir/airframe.parm: the airframe the batch simulator flies (bank limit, loiter
+    radius, speeds), for sim-vehicle's --defaults, so the live swarm flies it too rather than
+    ArduPlane's defaults (65 deg bank)."""
+    values = params.airframe_parameters(dynamics.AirframeParams(), guidance.GuidanceParams(),
+                                        cfg.speed_m_s)
+    path = out_dir / "airframe.parm"
+    path.write_text(params.parm_text(values, "cap-swarm: the batch simulator's airframe"))
+    return path
+
+
 def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dict[str, Any]:
     out_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.sim.quiet_streams and not cfg.link.quiet_streams:
+        # N companions beside their simulator on one host: each stops what it does not read.
+        cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, quiet_streams=True))
     config_path = out_dir / "config.yaml"
     config_path.write_text(resolved_yaml(cfg))
+    airframe_path = write_airframe_parm(cfg, out_dir)
     homes = home_positions(cfg)
     g = cfg.swarm.grid
     origin = cfg.geo
@@ -181,7 +197,7 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
                "--log", str(out_dir), "--heading-deg", f"{cfg.swarm.start.heading_deg:g}",
                "--fence-origin", f"{origin.origin_lat_deg},{origin.origin_lon_deg}",
                "--fence-size-m", f"{g.width_m:g},{g.height_m:g}", "--fence-margin-m", "500",
-               "--quiet", *cfg.sim.extra_args]
+               "--defaults", str(airframe_path), "--quiet", *cfg.sim.extra_args]
     for lat, lon, alt in homes:
         sim_cmd += ["--home", f"{lat:.8f},{lon:.8f},{alt:.1f}"]
     procs: list[subprocess.Popen] = []
@@ -267,18 +283,23 @@ def _progress_line(s: dict[str, Any], cfg: LiveConfig) -> str:
 
 
 def _stop_all(procs: list[subprocess.Popen]) -> None:
-    """SIGTERM the companions, then the simulator; SIGKILL whatever outlives the grace time."""
-    for p in procs[1:] + procs[:1]:
-        if p.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGTERM)
-    deadline = time.monotonic() + STOP_GRACE_S
-    for p in procs:
-        try:
-            p.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+    """SIGTERM the companions and let them finish their logs, then the simulator (so no
+    companion ever waits on a vehicle that is gone); SIGKILL only what outlives the grace
+    time."""
+    sim, companions = procs[:1], procs[1:]
+    for group in (companions, sim):
+        for p in group:
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for p in group:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,6 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .dynamics import AirframeParams
+from .guidance import GuidanceParams
+
 # MAV_PARAM_TYPE numbering, so the adapter can report values without a lookup table.
 MAV_PARAM_TYPE_INT8 = 2
 MAV_PARAM_TYPE_INT16 = 4
@@ -239,3 +242,25 @@ class ParamTable:
             column[vehicle] = v
         self.version += 1
         return v
+
+
+def airframe_parameters(airframe: AirframeParams, guidance: GuidanceParams,
+                        cruise_m_s: float) -> dict[str, float]:
+    """The parameters that make a simulated vehicle fly `airframe` with `guidance` at
+    `cruise_m_s`: what a launcher writes to the --defaults file, so that the live swarm
+    flies the airframe the batch simulator flies (its bank limit, loiter radius, speeds)
+    rather than ArduPlane's defaults."""
+    return {
+        "ROLL_LIMIT_DEG": float(airframe.bank_limit_deg),
+        "WP_LOITER_RAD": float(round(guidance.loiter_radius_m)),
+        "AIRSPEED_CRUISE": float(cruise_m_s),
+        "AIRSPEED_MIN": float(math.ceil(airframe.airspeed_min_m_s)),
+        "AIRSPEED_MAX": float(math.floor(airframe.airspeed_max_m_s)),
+    }
+
+
+def parm_text(values: Mapping[str, float], comment: str) -> str:
+    """ArduPilot .parm text (NAME VALUE lines) of `values`."""
+    lines = [f"# {line}" for line in comment.splitlines()]
+    lines += [f"{name} {value:g}" for name, value in values.items()]
+    return "\n".join(lines) + "\n"

@@ -100,8 +100,10 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
     run_dir = tmp_path / run_id
     run_dir.mkdir()
     homes = swarm.home_positions(cfg)
+    # The airframe cap-swarm gives its simulator: the batch simulator's.
     sim_cmd = [*_exe("sim-vehicle"), "--count", "5", "--instance", str(cfg.mavlink_instance),
-               "--speedup", "10", "--log", str(run_dir), "--quiet"]
+               "--speedup", "10", "--log", str(run_dir), "--quiet",
+               "--defaults", str(swarm.write_airframe_parm(cfg, tmp_path))]
     for lat, lon, alt in homes:
         sim_cmd += ["--home", f"{lat:.8f},{lon:.8f},{alt:.1f}"]
     sim_log = open(tmp_path / "sim.log", "w")  # noqa: SIM115
@@ -176,16 +178,26 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
     assert _read_all(run_dir / "sim.mcap")
 
     cfg_run, uav_logs = replay.read_run(run_dir)
-    # Every companion flew: decisions, and its vehicle went where they pointed.
+    # Every companion flew: decisions, and its vehicle went where they pointed: into the
+    # chosen cell or within the reach of its waypoint (the autopilot circles it at its
+    # WP_LOITER_RAD), before the next decision; seldom by the timeout.
+    # A collision escape replaces the waypoint: those decisions are not counted.
+    reach_m = cfg.swarm.timing.reach_m(80.0)
     for lg in uav_logs:
         assert len(lg.decisions) >= 10, lg.uav_id
-        reached = 0
+        reached = counted = 0
+        escapes = [e["t_s"] for e in lg.events if e.get("event") == "escape"]
         for i, d in enumerate(lg.decisions[:-1]):
             t_next = lg.decisions[i + 1]["t_s"]
+            if any(d["t_s"] <= t <= t_next for t in escapes):
+                continue
+            counted += 1
             cell = tuple(d["next_cell"])
-            reached += any((x, y) == cell for t, x, y in lg.cells if d["t_s"] < t <= t_next)
-            reached += math.dist(d["next_wp_enu_m"], d["inputs"]["pos_enu_m"]) < 1.0
-        assert reached / (len(lg.decisions) - 1) > 0.7, (lg.uav_id, reached)
+            flown = lg.pos_enu_m[(lg.t_s > d["t_s"]) & (lg.t_s <= t_next)]
+            near = flown.size and np.min(np.hypot(*(flown - d["next_wp_enu_m"]).T)) <= reach_m
+            entered = any((x, y) == cell for t, x, y in lg.cells if d["t_s"] < t <= t_next)
+            reached += bool(near or entered)
+        assert counted >= 5 and reached / counted > 0.8, (lg.uav_id, reached, counted)
     # Hellos: accepted exactly when within Tx of the receiver's position; some were not.
     fates = {"queued": 0, "range": 0}
     for name, msgs in logs.items():
