@@ -33,7 +33,7 @@ from .adapters.mavlink_commands import CommandOutcome
 from .adapters.mavlink_link import VehicleLink
 from .adapters.mcap_log import McapLog, grid_entry, location_fix, log_entry
 from .adapters.udp_hello import HelloTransport, HelloTransportConfig
-from .companion import Command, Companion, StepOutput, Telemetry, warm_up
+from .companion import Command, Companion, StepOutput, Telemetry, VehicleStatus, warm_up
 from .core import draws
 from .live_config import LiveConfig, resolved_yaml
 from .radio import loss_draw
@@ -77,6 +77,8 @@ class CompanionRuntime:
             quiet_streams=lk.quiet_streams, ack_timeout_s=lk.ack_timeout_s,
             ack_attempts=lk.ack_attempts, on_frame=self._frame, on_outcome=self._outcome)
         self.clock = VehicleClock()
+        self._loss: tuple[bool, str] | None = None  # (covered, why), once known
+        self._configured_at: float | None = None
         self.transport: HelloTransport | None = None
         self.t_s = 0.0  # vehicle time of the last telemetry
         self._last_heartbeat_s = -1.0
@@ -301,10 +303,37 @@ class CompanionRuntime:
         self.t_s = tel.t_s
         self._last_tel = tel
         self._heartbeat_due(tel.t_s)
-        out = self.companion.step(tel, self.link.current_status())
+        out = self.companion.step(tel, self._guard_loss(self.link.current_status()))
         self._apply(out)
         self._state(tel, self.companion.phase)
         self._progress()
+
+    def _guard_loss(self, st: VehicleStatus) -> VehicleStatus:
+        """Companion loss (link.loss_failsafe): once the link has read the autopilot's
+        parameters, say whether its failsafe watches this companion; "configure" sets it
+        up first (ArduPilot), "require" holds the takeoff back while it does not."""
+        policy = self.cfg.link.loss_failsafe
+        if not st.ready or self._loss is not None:
+            if self._loss is not None and not self._loss[0] and policy == "require":
+                return dataclasses.replace(st, prearm_ok=False)
+            return st if st.ready else dataclasses.replace(st, prearm_ok=False)
+        covered, why = self.link.loss_protection()
+        now = time.monotonic()
+        if not covered and policy == "configure":
+            if self._configured_at is None:
+                self._configured_at = now
+                self._event("info", "configuring the companion-loss failsafe",
+                            set=self.link.configure_loss_failsafe())
+            if now - self._configured_at < 3.0:
+                return dataclasses.replace(st, prearm_ok=False)  # its PARAM_VALUEs next
+        self._loss = (covered, why)
+        self._event("info" if covered else "warning", "companion loss protection",
+                    covered=covered, why=why, policy=policy)
+        if not covered and policy == "require":
+            self._event("error", "refusing to take off: the autopilot would not notice "
+                        "the companion's loss", why=why)
+            return dataclasses.replace(st, prearm_ok=False)
+        return st
 
     def _heartbeat_due(self, t_s: float) -> None:
         """One HEARTBEAT per second of vehicle time: what a link-loss failsafe counts."""

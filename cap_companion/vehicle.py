@@ -44,6 +44,12 @@ class Vehicle(Protocol):
     async def close(self) -> None:
         """Stop at once."""
 
+    def loss_protection(self) -> tuple[bool, str]:
+        """Whether the autopilot's link-loss failsafe watches the companion, and why."""
+
+    def configure_loss_failsafe(self) -> list[str]:
+        """Set the autopilot up so that it does, where it can; returns what was set."""
+
 
 class VehicleClock:
     """Vehicle time from the host's monotonic clock: the last (vehicle, host) pair and the

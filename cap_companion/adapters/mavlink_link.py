@@ -34,12 +34,13 @@ from mavlink_vocab import modes
 
 from ..companion import Command, Telemetry, VehicleStatus
 from ..core.grid import GeoOrigin
-from .autopilot_view import AutopilotView
+from .autopilot_view import PARAMS, AutopilotView
 from .mavlink_commands import CommandChannel, CommandOutcome
 from .mavlink_transport import Transport
 from .mavlink_url import parse_mavlink_url
 
 log = logging.getLogger("cap.mavlink")
+PARAMS_OF = PARAMS[modes.FLAVOUR_ARDUPILOT]
 
 COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 LOST_AFTER_S = 3.0  # wall seconds without an autopilot heartbeat (MAVSDK: about 3 s)
@@ -303,6 +304,57 @@ class VehicleLink:
             if now - last_stream_check >= STREAM_CHECK_S:
                 last_stream_check = now
                 self._check_streams()
+
+    # --- companion loss --------------------------------------------------------------------
+
+    def loss_protection(self) -> tuple[bool, str]:
+        """Whether the autopilot's link-loss failsafe watches this companion's HEARTBEAT,
+        and why (from the parameters read at connection). ArduPlane's GCS failsafe counts
+        heartbeats from MAV_GCS_SYSID only, and acts only with FS_GCS_ENABL set and an
+        FS_LONG_ACTN other than 0 (continue); PX4 has no action on an onboard computer's
+        loss at all (COM_OBC_LOSS_T only warns)."""
+        v = self.view
+        if v.flavour == modes.FLAVOUR_PX4:
+            return False, ("PX4 takes no action when its onboard computer goes silent: "
+                           "bound the flight with COM_FLT_TIME_MAX and a geofence")
+        enable, sysid = v.param("gcs_failsafe_enable"), v.param("gcs_sysid")
+        action = v.param("long_failsafe_action")
+        if enable is None or sysid is None:
+            return False, "the autopilot did not report FS_GCS_ENABL / MAV_GCS_SYSID"
+        if int(sysid) != self.target_system:
+            return False, (f"MAV_GCS_SYSID is {int(sysid)}, the companion sends as "
+                           f"{self.target_system}: its heartbeat does not feed the failsafe")
+        if int(enable) == 0:
+            return False, "FS_GCS_ENABL is 0: no GCS failsafe"
+        if action is not None and int(action) == 0:
+            return False, "FS_LONG_ACTN is 0: the failsafe continues in GUIDED"
+        timeout = v.param("long_failsafe_timeout_s")
+        return True, (f"GCS failsafe on the companion's heartbeat (MAV_GCS_SYSID "
+                      f"{int(sysid)}, FS_GCS_ENABL {int(enable)}, FS_LONG_ACTN "
+                      f"{'?' if action is None else int(action)}, FS_LONG_TIMEOUT "
+                      f"{'?' if timeout is None else f'{timeout:g}'} s)")
+
+    def configure_loss_failsafe(self) -> list[str]:
+        """ArduPilot: set the parameters that make its GCS failsafe watch this companion
+        (MAV_GCS_SYSID = the companion's system id, FS_GCS_ENABL 1, FS_LONG_ACTN 1 = RTL
+        when it was 0). The autopilot answers each with its PARAM_VALUE, which the view
+        takes. Returns what was set. A ground station's heartbeats no longer feed it then."""
+        v = self.view
+        if v.flavour != modes.FLAVOUR_ARDUPILOT:
+            return []
+        wanted = {"gcs_sysid": float(self.target_system), "gcs_failsafe_enable": 1.0}
+        action = v.param("long_failsafe_action")
+        if action is None or int(action) == 0:
+            wanted["long_failsafe_action"] = 1.0
+        done = []
+        for key, value in wanted.items():
+            if v.param(key) == value:
+                continue
+            names = [n for n in PARAMS_OF[key] if n in v.params] or [PARAMS_OF[key][0]]
+            self._send(self.mav.param_set_encode(self.target_system, 1, names[0].encode(),
+                                                 value, mavlink.MAV_PARAM_TYPE_INT32))
+            done.append(f"{names[0]}={value:g}")
+        return done
 
     # --- sending -------------------------------------------------------------------------
 
