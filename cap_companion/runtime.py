@@ -23,6 +23,7 @@ import math
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +41,11 @@ from .radio import loss_draw
 from .vehicle import Vehicle, VehicleClock
 
 log = logging.getLogger("cap.companion")
+FrameSink = Callable[[bytes, bool], None]  # every frame to or from the vehicle (outgoing?)
+OutcomeSink = Callable[[CommandOutcome], None]
+# Builds the runtime's vehicle from its two log sinks: VehicleLink by default, any
+# `Vehicle` in tests.
+VehicleFactory = Callable[[FrameSink, OutcomeSink], Vehicle]
 
 
 def _ns(t_s: float) -> int:
@@ -48,7 +54,7 @@ def _ns(t_s: float) -> int:
 
 class CompanionRuntime:
     def __init__(self, cfg: LiveConfig, uav_id: int, mavlink_url: str, log_dir: Path,
-                 run_id: str) -> None:
+                 run_id: str, vehicle: VehicleFactory | None = None) -> None:
         self.cfg, self.uav_id, self.url = cfg, uav_id, mavlink_url
         self.run_id = run_id
         self.run_key = draws.run_key(cfg.seed)
@@ -69,13 +75,7 @@ class CompanionRuntime:
         self._register_topics()
         self.key = cfg.hello_key()
         self.inbox = wire.HelloInbox(swarm_id=cfg.swarm_id, own_id=uav_id, key=self.key)
-        lk = cfg.link
-        self.link: Vehicle = VehicleLink(
-            mavlink_url, cfg.system_id(uav_id), self.origin,
-            flavour=None if lk.flavour == "auto" else lk.flavour,
-            position_rate_hz=cfg.position_rate_hz, signing_key=cfg.signing_key(),
-            quiet_streams=lk.quiet_streams, ack_timeout_s=lk.ack_timeout_s,
-            ack_attempts=lk.ack_attempts, on_frame=self._frame, on_outcome=self._outcome)
+        self.link: Vehicle = (vehicle or self._mavlink_vehicle)(self._frame, self._outcome)
         self.clock = VehicleClock()
         self._loss: tuple[bool, str] | None = None  # (covered, why), once known
         self._configured_at: float | None = None
@@ -89,6 +89,16 @@ class CompanionRuntime:
         self.malformed = 0
         self._last_status_wall = 0.0
         self._last_tel: Telemetry | None = None
+
+    def _mavlink_vehicle(self, on_frame: FrameSink, on_outcome: OutcomeSink) -> Vehicle:
+        """The vehicle a companion flies: its autopilot over MAVLink at `self.url`."""
+        lk = self.cfg.link
+        return VehicleLink(
+            self.url, self.cfg.system_id(self.uav_id), self.origin,
+            flavour=None if lk.flavour == "auto" else lk.flavour,
+            position_rate_hz=self.cfg.position_rate_hz, signing_key=self.cfg.signing_key(),
+            quiet_streams=lk.quiet_streams, ack_timeout_s=lk.ack_timeout_s,
+            ack_attempts=lk.ack_attempts, on_frame=on_frame, on_outcome=on_outcome)
 
     # --- log ----------------------------------------------------------------------------
 

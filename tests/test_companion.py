@@ -199,3 +199,50 @@ def test_coasting_sends_hellos_with_the_last_known_time_and_decides_nothing():
     assert 9 <= len(sent) <= 11
     assert {h.t_s for h in sent} == {121.0}
     assert len({h.seq for h in sent}) == len(sent)
+
+
+def test_the_runtime_flies_any_vehicle_behind_the_vehicle_interface(tmp_path):
+    """CompanionRuntime against a fake vehicle (tests/fake_vehicle.py) instead of MAVLink:
+    the whole flight flow, decisions, a heartbeat per vehicle second, every command logged
+    with its outcome, and a finished MCAP file."""
+    import asyncio
+    import json
+    import random
+
+    from mcap.reader import make_reader
+
+    from cap_companion.live_config import load_live_config
+    from cap_companion.runtime import CompanionRuntime
+    from tests.fake_vehicle import FakeVehicle
+
+    cfg = load_live_config({
+        "n_uavs": 1, "mission": {"start_s": 40, "duration_s": 200},
+        "hello_transport": {"mode": "multicast", "port": random.randrange(20000, 40000)}})
+    fakes: list[FakeVehicle] = []
+
+    def fake(on_frame, on_outcome):
+        fakes.append(FakeVehicle(on_frame, on_outcome, speedup=100.0))
+        return fakes[-1]
+
+    async def main() -> int:
+        stop = asyncio.Event()
+        runtime = CompanionRuntime(cfg, 0, "fake", tmp_path, "run", vehicle=fake)
+        task = asyncio.create_task(runtime.run(stop))
+        while runtime.companion.phase not in ("RTL", "DONE"):
+            await asyncio.sleep(0.05)
+        stop.set()
+        return await asyncio.wait_for(task, 5)
+
+    assert asyncio.run(main()) == 0
+    vehicle = fakes[0]
+    span = vehicle.t_s - 1.0
+    assert 0.9 * span <= len(vehicle.heartbeats) <= span + 2
+    kinds_sent = [c.kind for c in vehicle.commands]
+    assert kinds_sent[:2] == ["set_mode", "arm"] and kinds_sent.count("goto") >= 10
+    with open(tmp_path / "run" / "uav0.mcap", "rb") as f:
+        reader = make_reader(f)
+        topics = [ch.topic for _, ch, _ in reader.iter_messages()]
+        outcomes = [json.loads(m.data) for _, ch, m in reader.iter_messages(
+            topics=["/uav0/command_outcome"])]
+    assert topics.count("/uav0/decision") >= 10
+    assert len(outcomes) == len(vehicle.commands) and all(o["result"] == 0 for o in outcomes)
