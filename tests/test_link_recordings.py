@@ -95,3 +95,53 @@ def test_px4_result_9_is_named():
 
     assert RESULT_NAMES[9] == "MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME"
     assert RESULT_NAMES[mavlink.MAV_RESULT_ACCEPTED] == "MAV_RESULT_ACCEPTED"
+
+
+@pytest.mark.parametrize(("parts", "system"), [
+    (("arduplane-4.7-sitl", "companion-serial0.mcap"), 1),
+    (("px4-sih-airplane", "companion-global-int-frames.mcap"), 8),
+])
+def test_the_reach_rule_holds_on_the_real_autopilots_guidance(parts, system):
+    """The decision rule against the real guidance: every reposition a real ArduPlane
+    (WP_LOITER_RAD 80, circled at ~95 m) or PX4 (NAV_LOITER_RAD 80) flew, it came within the
+    reach radius for a loiter radius of 80 m long before the decision timeout, where with
+    the old fixed 50 m capture most ended by the timeout."""
+    from cap_companion.core.mobility import Timing
+
+    timing = Timing()
+    reach_m, timeout_s = timing.reach_m(80.0), timing.timeout_s(20.0)
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    targets, track = [], []  # (vehicle t_s, lat, lon)
+    t_s = 0.0
+    for frame in recorded_frames(trace_path(*parts)):
+        for msg in parser.parse_buffer(frame.data) or []:
+            kind = msg.get_type()
+            if kind == "GLOBAL_POSITION_INT" and msg.get_srcSystem() == system:
+                t_s = msg.time_boot_ms / 1e3
+                track.append((t_s, msg.lat / 1e7, msg.lon / 1e7))
+            elif (kind == "COMMAND_INT" and frame.outgoing
+                  and msg.command == mavlink.MAV_CMD_DO_REPOSITION):
+                targets.append((t_s, msg.x / 1e7, msg.y / 1e7))
+
+    def within_s(target, radius_m=reach_m):
+        t0, lat, lon = target
+        for t, la, lo in track:
+            if t < t0:
+                continue
+            north = (la - lat) * 111_195.0
+            east = (lo - lon) * 111_195.0 * math.cos(math.radians(lat))
+            if math.hypot(north, east) <= radius_m:
+                return t - t0
+        return math.inf
+
+    # The search's repositions (the first ones hold the plane at its start point).
+    times = [within_s(tg) for tg in targets if tg[0] >= 150.0]
+    assert len(times) >= 40
+    late = sum(t >= timeout_s for t in times)
+    assert late <= 0.1 * len(times), (late, len(times))
+    assert max(times) < 0.8 * timeout_s, max(times)
+    # ... while the old rule's 50 m was reached in time for fewer than half of them.
+    capture_m = Timing(reach_rule="capture").reach_m(80.0)
+    old = [within_s(tg, capture_m) for tg in targets if tg[0] >= 150.0]
+    assert sum(t < timeout_s for t in old) < 0.5 * len(old)
