@@ -42,6 +42,9 @@ from .core.mobility import DEFAULT_LOITER_RADIUS_M, Decision, Model, heading_deg
 from .core.params import SwarmParams
 from .radio import DelayLine, RadioModel
 
+# An autopilot that ends its takeoff itself (PX4 switches to Hold) and has not done so after
+# this long at the takeoff altitude is taken over anyway.
+TAKEOFF_GRACE_S = 60.0
 PHASES = ("WAIT_VEHICLE", "PREFLIGHT", "TAKEOFF", "HOLD", "SEARCH", "RTL", "OVERRIDE", "DONE")
 
 
@@ -239,6 +242,7 @@ class Companion:
         self._last_tel: Telemetry | None = None
         self._last_coast_hello_s = -math.inf
         self._guided_seen = False
+        self._at_takeoff_alt_s = math.inf
         self._loiter_radius_m = DEFAULT_LOITER_RADIUS_M
         self.counts = {"hello_rx": 0, "hello_dropped_range": 0, "hello_dropped_loss": 0,
                        "hello_rejected": 0, "decisions": 0, "escapes": 0, "entries": 0}
@@ -323,8 +327,8 @@ class Companion:
             self._enter("TAKEOFF", tel, out, "pre-arm checks passed")
         if self.phase == "TAKEOFF":
             climbing_out = airborne and st.takeoff_ends_itself and st.mode == "TAKEOFF"
-            if climbing_out and tel.alt_m < m.takeoff_alt_m - 5.0:
-                pass  # any mode change now would cut the takeoff short
+            if climbing_out and tel.t_s - self._takeoff_alt_since(tel) < TAKEOFF_GRACE_S:
+                pass  # any mode change now would cut the takeoff short (PX4 ends it)
             elif airborne:
                 self._enter("HOLD", tel, out, "airborne" if not st.takeoff_ends_itself
                             else f"takeoff complete ({st.mode}, {tel.alt_m:.0f} m)")
@@ -339,6 +343,12 @@ class Companion:
                     if not done:
                         self._ask(command.kind, tel.t_s, command, out)
                         break
+        if (self.phase in ("HOLD", "SEARCH") and st.armed
+                and tel.alt_m < 0.5 * m.airborne_alt_m):
+            # Armed but on the ground again (a takeoff that failed, as PX4's does when cut
+            # short): take off again rather than "search" on the runway.
+            self._enter("TAKEOFF", tel, out, f"back on the ground ({tel.alt_m:.0f} m)")
+            return
         if self.phase in ("HOLD", "SEARCH"):
             if st.mode == "GUIDED":
                 self._guided_seen = True
@@ -378,6 +388,15 @@ class Companion:
                 self._ask("mode", tel.t_s, Command("set_mode", mode="RTL"), out)
             if not st.armed:
                 self._enter("DONE", tel, out, "disarmed")
+
+    def _takeoff_alt_since(self, tel: Telemetry) -> float:
+        """Vehicle time since when the vehicle has been at its takeoff altitude (inf while
+        below it): an autopilot that ends its takeoff itself gets TAKEOFF_GRACE_S there."""
+        if tel.alt_m < self.mission.takeoff_alt_m - 1.0:
+            self._at_takeoff_alt_s = math.inf
+        elif self._at_takeoff_alt_s == math.inf:
+            self._at_takeoff_alt_s = tel.t_s
+        return self._at_takeoff_alt_s if self._at_takeoff_alt_s != math.inf else tel.t_s
 
     def _take_over_or_wait(self, tel: Telemetry, st: VehicleStatus, out: StepOutput,
                            why: str) -> None:

@@ -43,9 +43,10 @@ from .vehicle import Vehicle, VehicleClock
 log = logging.getLogger("cap.companion")
 FrameSink = Callable[[bytes, bool], None]  # every frame to or from the vehicle (outgoing?)
 OutcomeSink = Callable[[CommandOutcome], None]
-# Builds the runtime's vehicle from its two log sinks: VehicleLink by default, any
-# `Vehicle` in tests.
-VehicleFactory = Callable[[FrameSink, OutcomeSink], Vehicle]
+EventSink = Callable[..., None]  # (level, message, **fields) -> /uavK/events
+# Builds the runtime's vehicle from its log sinks: VehicleLink by default, any `Vehicle`
+# in tests.
+VehicleFactory = Callable[[FrameSink, OutcomeSink, EventSink], Vehicle]
 
 
 def _ns(t_s: float) -> int:
@@ -75,7 +76,8 @@ class CompanionRuntime:
         self._register_topics()
         self.key = cfg.hello_key()
         self.inbox = wire.HelloInbox(swarm_id=cfg.swarm_id, own_id=uav_id, key=self.key)
-        self.link: Vehicle = (vehicle or self._mavlink_vehicle)(self._frame, self._outcome)
+        self.link: Vehicle = (vehicle or self._mavlink_vehicle)(self._frame, self._outcome,
+                                                                self._event)
         self.clock = VehicleClock()
         self._loss: tuple[bool, str] | None = None  # (covered, why), once known
         self._configured_at: float | None = None
@@ -90,7 +92,8 @@ class CompanionRuntime:
         self._last_status_wall = 0.0
         self._last_tel: Telemetry | None = None
 
-    def _mavlink_vehicle(self, on_frame: FrameSink, on_outcome: OutcomeSink) -> Vehicle:
+    def _mavlink_vehicle(self, on_frame: FrameSink, on_outcome: OutcomeSink,
+                         on_event: EventSink) -> Vehicle:
         """The vehicle a companion flies: its autopilot over MAVLink at `self.url`."""
         lk = self.cfg.link
         return VehicleLink(
@@ -98,7 +101,8 @@ class CompanionRuntime:
             flavour=None if lk.flavour == "auto" else lk.flavour,
             position_rate_hz=self.cfg.position_rate_hz, signing_key=self.cfg.signing_key(),
             quiet_streams=lk.quiet_streams, ack_timeout_s=lk.ack_timeout_s,
-            ack_attempts=lk.ack_attempts, on_frame=on_frame, on_outcome=on_outcome)
+            ack_attempts=lk.ack_attempts, on_frame=on_frame, on_outcome=on_outcome,
+            on_event=on_event)
 
     # --- log ----------------------------------------------------------------------------
 

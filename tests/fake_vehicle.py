@@ -17,8 +17,8 @@ from cap_companion.companion import Command, Telemetry, VehicleStatus
 
 
 class FakeVehicle:
-    def __init__(self, on_frame, on_outcome, *, speedup: float = 50.0, speed_m_s: float = 20.0,
-                 start_enu_m: tuple[float, float] = (3000.0, 300.0),
+    def __init__(self, on_frame, on_outcome, on_event, *, speedup: float = 50.0,
+                 speed_m_s: float = 20.0, start_enu_m: tuple[float, float] = (3000.0, 300.0),
                  loiter_radius_m: float = 80.0, rate_hz: float = 2.0) -> None:
         self.on_outcome = on_outcome
         self.speedup, self.speed_m_s, self.rate_hz = speedup, speed_m_s, rate_hz

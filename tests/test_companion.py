@@ -132,9 +132,23 @@ def test_px4_takeoff_is_never_cut_short_by_a_mode_change():
     px4_done.phase = "TAKEOFF"
     out = px4_done.step(tel(45, alt=42), dataclasses.replace(st, mode="GUIDED"))
     assert px4_done.phase == "HOLD" and ("goto", "") in kinds(out)
-    # Or, should it stay in its takeoff, once the takeoff altitude is reached.
-    out = c.step(tel(45, alt=46), st)
-    assert c.phase == "HOLD" and ("goto", "") in kinds(out)
+    # Not even at the takeoff altitude (PX4 ends its takeoff there itself)...
+    for t in range(45, 105, 5):
+        assert kinds(c.step(tel(t, alt=50), st)) == [] and c.phase == "TAKEOFF"
+    # ... unless it stays in its takeoff there for a minute (here: and the search is on).
+    out = c.step(tel(106, alt=50), st)
+    whys = [r["why"] for topic, r in out.records if topic == "events" and "why" in r]
+    assert c.phase == "SEARCH" and whys[0].startswith("takeoff complete (TAKEOFF")
+
+
+def test_a_vehicle_back_on_the_ground_takes_off_again():
+    c = make()
+    st = VehicleStatus(connected=True, mode="GUIDED", armed=True, prearm_ok=True)
+    c.step(tel(50.0, alt=60), st)
+    assert c.phase == "HOLD"
+    out = c.step(tel(51.0, alt=2), st)
+    assert c.phase == "TAKEOFF" and kinds(out) == []
+    assert kinds(c.step(tel(52.0, alt=2), st)) == [("set_mode", "TAKEOFF")]
 
 
 def test_a_mode_changed_by_someone_else_is_respected_until_handed_back():
@@ -220,8 +234,8 @@ def test_the_runtime_flies_any_vehicle_behind_the_vehicle_interface(tmp_path):
         "hello_transport": {"mode": "multicast", "port": random.randrange(20000, 40000)}})
     fakes: list[FakeVehicle] = []
 
-    def fake(on_frame, on_outcome):
-        fakes.append(FakeVehicle(on_frame, on_outcome, speedup=100.0))
+    def fake(on_frame, on_outcome, on_event):
+        fakes.append(FakeVehicle(on_frame, on_outcome, on_event, speedup=100.0))
         return fakes[-1]
 
     async def main() -> int:

@@ -77,12 +77,16 @@ class VehicleLink:
         quiet_streams: bool = False, ack_timeout_s: float = 1.0, ack_attempts: int = 3,
         on_frame: Callable[[bytes, bool], None] | None = None,
         on_outcome: Callable[[CommandOutcome], None] | None = None,
+        on_event: Callable[..., None] | None = None,
     ) -> None:
         self.url = parse_mavlink_url(url)
         self.target_system, self.origin = target_system, origin
         self.position_rate_hz = position_rate_hz
         self.quiet_streams = quiet_streams
         self.on_frame = on_frame
+        # What the link learns or fears, for the companion's event log: on_event(level,
+        # message, **fields).
+        self.on_event = on_event or (lambda level, message, **fields: None)
         self.view = AutopilotView(target_system, origin, configured_flavour=flavour)
         self.commands = CommandChannel(ack_timeout_s=ack_timeout_s, attempts=ack_attempts,
                                        on_outcome=on_outcome)
@@ -190,12 +194,17 @@ class VehicleLink:
         changed = self.view.feed(msg)
         for text in self.view.take_warnings():
             log.warning("autopilot %d: %s", self.target_system, text)
+            self.on_event("warning", "autopilot", problem=text)
         if changed == "HEARTBEAT":
             self.last_heartbeat_wall = time.monotonic()
             if first:
+                v = self.view
                 log.info("autopilot %d connected (%s, type %d, mode %s)", self.target_system,
-                         self.view.flavour or f"autopilot {self.view.autopilot_id}",
-                         self.view.vehicle_type, self.view.mode_label)
+                         v.flavour or f"autopilot {v.autopilot_id}", v.vehicle_type,
+                         v.mode_label)
+                self.on_event("info", "autopilot connected", flavour=v.flavour,
+                              heartbeat_flavour=v.heartbeat_flavour, autopilot=v.autopilot_id,
+                              type=v.vehicle_type, mode=v.mode_label)
                 self._param_rounds = 0
                 self._params_done = False
                 self._request_params()
@@ -284,7 +293,11 @@ class VehicleLink:
             if missing:
                 log.warning("autopilot %d did not report %s", self.target_system,
                             ", ".join(names[0] for names in missing))
+                self.on_event("warning", "parameters not reported",
+                              names=[names[0] for names in missing])
             self._params_done = True
+            self.on_event("info", "autopilot parameters", **{
+                key: self.view.param(key) for key in PARAMS.get(self.view.flavour, {})})
             return
         for names in missing:
             for name in names:
