@@ -127,6 +127,9 @@ class VehicleStatus:
     # The autopilot's guidance, from its parameters (ArduPlane WP_LOITER_RAD, PX4
     # NAV_LOITER_RAD): the decision rule follows the radius it really circles a target at.
     loiter_radius_m: float | None = None
+    # Its bank limit (ArduPlane ROLL_LIMIT_DEG, PX4 FW_R_LIM): no circle is tighter than the
+    # turn it allows at the swarm's speed.
+    bank_limit_deg: float | None = None
     # The link has read what it reads at connection (parameters): the flight may start.
     ready: bool = True
 
@@ -241,9 +244,10 @@ class Companion:
         self._speed_asks, self._speed_given_up = 0, False
         self._last_tel: Telemetry | None = None
         self._last_coast_hello_s = -math.inf
-        self._guided_seen = False
+        self._own_mode_seen = self._armed_seen = False
         self._at_takeoff_alt_s = math.inf
         self._loiter_radius_m = DEFAULT_LOITER_RADIUS_M
+        self._bank_limit_deg: float | None = None  # unreported: DEFAULT_BANK_LIMIT_DEG
         self.counts = {"hello_rx": 0, "hello_dropped_range": 0, "hello_dropped_loss": 0,
                        "hello_rejected": 0, "decisions": 0, "escapes": 0, "entries": 0}
         self.cruise_alt_m = mission.cruise_alt_for(uav_id)
@@ -287,6 +291,8 @@ class Companion:
         out = StepOutput()
         if status.loiter_radius_m is not None:
             self._loiter_radius_m = status.loiter_radius_m
+        if status.bank_limit_deg is not None:
+            self._bank_limit_deg = status.bank_limit_deg
         self._flight_flow(tel, status, out)
         if self.phase == "SEARCH":
             self._search(tel, out)
@@ -305,7 +311,9 @@ class Companion:
                                        "to": phase, "why": why}))
         self.phase = phase
         self._last_ask.clear()
-        self._guided_seen = False
+        # Whether the phase's own mode (GUIDED, TAKEOFF, RTL) and arming were seen: a change
+        # away from them afterwards was made by someone else.
+        self._own_mode_seen = self._armed_seen = False
         self._speed_asks, self._speed_given_up = 0, False
 
     def _flight_flow(self, tel: Telemetry, st: VehicleStatus, out: StepOutput) -> None:
@@ -326,6 +334,15 @@ class Companion:
         elif self.phase == "PREFLIGHT" and st.prearm_ok:
             self._enter("TAKEOFF", tel, out, "pre-arm checks passed")
         if self.phase == "TAKEOFF":
+            # Disarmed, or taken out of its takeoff, by someone else: never armed again.
+            taken = (self._armed_seen and not st.armed) or (
+                self._own_mode_seen and st.mode != "TAKEOFF" and not airborne)
+            self._armed_seen |= st.armed
+            self._own_mode_seen |= st.mode == "TAKEOFF" and st.armed
+            if taken:
+                self._enter("OVERRIDE", tel, out, f"takeoff stopped by the autopilot or its "
+                            f"operator ({st.mode}, {'armed' if st.armed else 'disarmed'})")
+                return
             climbing_out = airborne and st.takeoff_ends_itself and st.mode == "TAKEOFF"
             if climbing_out and tel.t_s - self._takeoff_alt_since(tel) < TAKEOFF_GRACE_S:
                 pass  # any mode change now would cut the takeoff short (PX4 ends it)
@@ -351,15 +368,15 @@ class Companion:
             return
         if self.phase in ("HOLD", "SEARCH"):
             if st.mode == "GUIDED":
-                self._guided_seen = True
-            elif self._guided_seen:
+                self._own_mode_seen = True
+            elif self._own_mode_seen:
                 # Someone else changed the mode (a pilot, a ground station, a failsafe): the
                 # companion stops commanding until the vehicle is handed back in GUIDED.
                 self._enter("OVERRIDE", tel, out, f"mode changed to {st.mode} by the "
                             "autopilot or its operator")
                 return
         if self.phase == "OVERRIDE":
-            if st.mode in m.resume_from:
+            if st.mode in m.resume_from and airborne:
                 self._enter("HOLD" if tel.t_s < m.start_s else "SEARCH", tel, out,
                             f"handed back in {st.mode}")
             elif not st.armed:
@@ -384,10 +401,15 @@ class Companion:
                 self._ask("mode", tel.t_s, Command("set_mode", mode="GUIDED"), out)
             self._ask_speed(tel, out)
         if self.phase == "RTL":
-            if st.mode != "RTL":
-                self._ask("mode", tel.t_s, Command("set_mode", mode="RTL"), out)
             if not st.armed:
                 self._enter("DONE", tel, out, "disarmed")
+            elif st.mode == "RTL":
+                self._own_mode_seen = True
+            elif self._own_mode_seen:
+                self._enter("OVERRIDE", tel, out, f"mode changed to {st.mode} by the "
+                            "autopilot or its operator")
+            else:
+                self._ask("mode", tel.t_s, Command("set_mode", mode="RTL"), out)
 
     def _takeoff_alt_since(self, tel: Telemetry) -> float:
         """Vehicle time since when the vehicle has been at its takeoff altitude (inf while
@@ -445,11 +467,14 @@ class Companion:
             # The decision rule follows the radius the autopilot really circles a target at.
             self.agents = Agents(sw, self.model, self.speed_m_s, self.n_uavs,
                                  np.array([self.uav_id]), np.array([self.run_key]), pos,
-                                 loiter_radius_m=self._loiter_radius_m)
+                                 loiter_radius_m=self._loiter_radius_m,
+                                 bank_limit_deg=self._bank_limit_deg)
             self._last_tick = math.floor(tel.t_s / sw.pheromone.step_s) - 1
             out.records.append(("events", {
                 "t_s": tel.t_s, "event": "search_start", "pos_enu_m": list(tel.pos_enu_m),
-                "loiter_radius_m": self._loiter_radius_m, "reach_m": self.agents.reach_m,
+                "loiter_radius_m": self._loiter_radius_m,
+                "bank_limit_deg": self._bank_limit_deg,
+                "circled_radius_m": self.agents.loiter_radius_m, "reach_m": self.agents.reach_m,
                 "hop_cells": self.agents.rules.hop_cells}))
             entered = np.nonzero(self.agents.entries)[0]  # the start cell, if on the map
         else:
@@ -547,7 +572,7 @@ class Companion:
         nbrs = np.nonzero(valid)[0]
         inputs = {
             "pos_enu_m": _list(pos[0]), "course_deg": float(course[0]),
-            "loiter_radius_m": self._loiter_radius_m,
+            "loiter_radius_m": self._loiter_radius_m, "bank_limit_deg": self._bank_limit_deg,
             "decisions_before": decisions_before, "chaos_index": chaos_before,
             "neighbors": [{"id": int(j), "next_wp_enu_m": _list(ag.nbr_wp[0, j]),
                            "pos_enu_m": _list(ag.nbr_pos[0, j]),

@@ -27,7 +27,7 @@ from mcap.stream_reader import StreamReader
 
 from .core import connectivity, draws, metrics, pheromone
 from .core.grid import in_grid
-from .core.mobility import Observation, decide
+from .core.mobility import Observation, circled_radius_m, decide
 from .live_config import LiveConfig, load_live_config
 
 
@@ -197,7 +197,8 @@ def check_decisions(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
             inp = rec["inputs"]
             # The rules as the companion had them: its autopilot's loiter radius sets the hop
             # (logs from before it was recorded: the rule they were made with).
-            rules = cfg.swarm.rules(cfg.speed_m_s, inp.get("loiter_radius_m"))
+            rules = cfg.swarm.rules(cfg.speed_m_s, circled_radius_m(
+                inp.get("loiter_radius_m"), cfg.speed_m_s, inp.get("bank_limit_deg")))
             # The logged window into an empty map: merging into zeros writes it as it was.
             maps = pheromone.new_maps((1,), grid)
             win = rec["map_window"]

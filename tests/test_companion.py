@@ -260,3 +260,29 @@ def test_the_runtime_flies_any_vehicle_behind_the_vehicle_interface(tmp_path):
             topics=["/uav0/command_outcome"])]
     assert topics.count("/uav0/decision") >= 10
     assert len(outcomes) == len(vehicle.commands) and all(o["result"] == 0 for o in outcomes)
+
+
+def test_an_operator_who_disarms_on_the_runway_is_never_re_armed():
+    c = make()
+    st = VehicleStatus(connected=True, mode="MANUAL", prearm_ok=True)
+    c.step(tel(1), st)
+    st = dataclasses.replace(st, mode="TAKEOFF")
+    assert kinds(c.step(tel(2), st)) == [("arm", "")]
+    c.step(tel(3), dataclasses.replace(st, armed=True))
+    out = c.step(tel(4), st)  # disarmed again by its operator
+    assert c.phase == "OVERRIDE" and kinds(out) == []
+    for t in range(5, 60):
+        assert kinds(c.step(tel(float(t)), st)) == []
+    assert c.phase == "DONE"
+
+
+def test_a_mode_changed_after_the_mission_ends_is_not_undone():
+    c = make()
+    st = VehicleStatus(connected=True, mode="GUIDED", armed=True, prearm_ok=True)
+    c.step(tel(120.0, alt=100), st)
+    assert kinds(c.step(tel(150.0, alt=100), st)) == [("set_mode", "RTL")]
+    c.step(tel(151.0, alt=100), dataclasses.replace(st, mode="RTL"))
+    loiter = dataclasses.replace(st, mode="LOITER")
+    assert kinds(c.step(tel(152.0, alt=100), loiter)) == [] and c.phase == "OVERRIDE"
+    for t in range(153, 200):
+        assert kinds(c.step(tel(float(t), alt=100), loiter)) == []

@@ -228,6 +228,9 @@ def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
     logged = [m for t, raw in records if t == "/uav0/mavlink"
               for m in parser.parse_buffer(raw) or [] if m.get_srcComponent() == 191]
     assert sum(m.get_type() == "COMMAND_INT" for m in logged) >= len(issued)
-    outcomes = [r for t, r in records if t == "/uav0/command_outcome" and r["kind"] == "goto"]
-    assert any(o["superseded"] for o in outcomes)
-    assert any(o["attempts"] >= 2 and o["result"] == 0 for o in outcomes)
+    outcomes = [r for t, r in records if t == "/uav0/command_outcome"]
+    gotos = [o for o in outcomes if o["kind"] == "goto"]
+    assert any(o["superseded"] for o in gotos)
+    # Bounded retry, and once the ACKs come in time again, gotos are accepted at once.
+    assert all(o["attempts"] <= 3 for o in outcomes)
+    assert sum(o["result"] == 0 and o["attempts"] == 1 for o in gotos[-5:]) >= 3

@@ -85,9 +85,9 @@ def test_a_real_px4_is_read_as_the_recording_shows_it():
     assert link.counts["timesync_requests"] > 5000
     span = seen["t_s"][-1] - seen["t_s"][0]
     assert 200 < link.counts["rx"] / span < 320
-    # The loiter radius PX4 flies (ORBIT_EXECUTION_STATUS says 80 m) is NAV_LOITER_RAD's
-    # default, which the companion assumes when it is not reported.
-    assert link.streams_short() == []
+    # The companion that was recorded had switched GPS_RAW_INT off, which PX4's readiness
+    # needs (the fix): this one asks for it back, and for nothing else.
+    assert link.streams_short() == [mavlink.MAVLINK_MSG_ID_GPS_RAW_INT]
 
 
 def test_px4_result_9_is_named():

@@ -50,6 +50,7 @@ PARAMS = {
     modes.FLAVOUR_ARDUPILOT: {
         "loiter_radius_m": ("WP_LOITER_RAD",),
         "acceptance_radius_m": ("WP_RADIUS",),
+        "bank_limit_deg": ("ROLL_LIMIT_DEG",),
         "gcs_failsafe_enable": ("FS_GCS_ENABL",),
         "gcs_sysid": ("MAV_GCS_SYSID", "SYSID_MYGCS"),
         "long_failsafe_action": ("FS_LONG_ACTN",),
@@ -58,6 +59,7 @@ PARAMS = {
     modes.FLAVOUR_PX4: {
         "loiter_radius_m": ("NAV_LOITER_RAD",),
         "acceptance_radius_m": ("NAV_ACC_RAD",),
+        "bank_limit_deg": ("FW_R_LIM",),
         "datalink_loss_action": ("NAV_DLL_ACT",),
         "datalink_loss_timeout_s": ("COM_DL_LOSS_T",),
     },
@@ -236,10 +238,12 @@ class AutopilotView:
     def _on_param_value(self, msg: Any) -> bool:
         name = msg.param_id.rstrip("\0") if isinstance(msg.param_id, str) else msg.param_id
         self.params[name] = param_value(msg, self.flavour)
-        radius = self.param("loiter_radius_m")
+        radius, bank = self.param("loiter_radius_m"), self.param("bank_limit_deg")
         if radius is not None:
             # ArduPlane: a negative WP_LOITER_RAD means circling counter-clockwise.
             self.status = dataclasses.replace(self.status, loiter_radius_m=abs(radius))
+        if bank is not None:
+            self.status = dataclasses.replace(self.status, bank_limit_deg=bank)
         return True
 
     # --- what the companion reads ---------------------------------------------------------

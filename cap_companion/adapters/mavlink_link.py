@@ -246,8 +246,11 @@ class VehicleLink:
 
     def _needed(self) -> dict[int, float]:
         """msg id -> the rate (Hz of vehicle time) the companion needs."""
-        return {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.position_rate_hz,
-                mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0}
+        needed = {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.position_rate_hz,
+                  mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0}
+        if self.view.flavour == modes.FLAVOUR_PX4:
+            needed[mavlink.MAVLINK_MSG_ID_GPS_RAW_INT] = 1.0  # its readiness needs the fix
+        return needed
 
     def _interval(self, msg_id: int, interval_us: float) -> None:
         cmd = Command("message_interval", reason=f"{msg_id}:{interval_us}")
@@ -337,8 +340,9 @@ class VehicleLink:
         if int(sysid) != self.target_system:
             return False, (f"MAV_GCS_SYSID is {int(sysid)}, the companion sends as "
                            f"{self.target_system}: its heartbeat does not feed the failsafe")
-        if int(enable) == 0:
-            return False, "FS_GCS_ENABL is 0: no GCS failsafe"
+        if int(enable) not in (1, 2):
+            return False, (f"FS_GCS_ENABL is {int(enable)}: " + (
+                "no GCS failsafe" if int(enable) == 0 else "the failsafe acts in AUTO only"))
         if action is not None and int(action) == 0:
             return False, "FS_LONG_ACTN is 0: the failsafe continues in GUIDED"
         timeout = v.param("long_failsafe_timeout_s")

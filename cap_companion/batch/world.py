@@ -137,7 +137,7 @@ class World:
         # does; tracking ones fly through it: the decision rule follows (Timing.reach_m).
         loiter = sc.guidance.loiter_radius_m if sc.vehicle_guidance == "guided" else None
         self.agents = Agents(sw, sc.model, sc.speed_m_s, N, self.uav, self.key, pos,
-                             loiter_radius_m=loiter)
+                             loiter_radius_m=loiter, bank_limit_deg=sc.airframe.bank_limit_deg)
         self._count_entries(self.agents.rows, 0.0)
 
         self.hellos_sent = np.zeros(R, np.int64)

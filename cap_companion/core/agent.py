@@ -21,7 +21,15 @@ import numpy as np
 from . import draws, pheromone, rossler
 from .collision import escape_waypoints, velocity_enu_m_s
 from .grid import cell_of, in_grid
-from .mobility import Cacoc2Model, Decision, Model, Observation, decide, decision_due
+from .mobility import (
+    Cacoc2Model,
+    Decision,
+    Model,
+    Observation,
+    circled_radius_m,
+    decide,
+    decision_due,
+)
 from .params import SwarmParams
 
 
@@ -53,12 +61,14 @@ class Agents:
     def __init__(
         self, swarm: SwarmParams, model: Model, speed_m_s: float, n_slots: int,
         uav_id: np.ndarray, key: np.ndarray, pos_enu_m: np.ndarray,
-        loiter_radius_m: float | None = None,
+        loiter_radius_m: float | None = None, bank_limit_deg: float | None = None,
     ) -> None:
         self.swarm, self.model, self.speed_m_s, self.n_slots = swarm, model, speed_m_s, n_slots
-        # How the vehicles' autopilots fly a waypoint: circled at this radius (None: flown
-        # through). It sets the reach radius and the hop (Timing).
-        self.loiter_radius_m = loiter_radius_m
+        # How the vehicles' autopilots fly a waypoint: circled at their loiter radius, or
+        # wider where they cannot turn that tight (None: flown through). It sets the reach
+        # radius and the hop (Timing).
+        self.loiter_radius_m = loiter_radius_m = circled_radius_m(
+            loiter_radius_m, speed_m_s, bank_limit_deg)
         self.reach_m = swarm.timing.reach_m(loiter_radius_m)
         self.uav_id = np.asarray(uav_id, dtype=np.int64)
         self.key = np.asarray(key, dtype=np.uint64)

@@ -290,7 +290,23 @@ def decide(model: Model, rules: DecisionRules, obs: Observation) -> Decision:
 # ArduPlane 4.7's WP_LOITER_RAD and PX4's NAV_LOITER_RAD default: what a companion assumes
 # when its autopilot does not report its own.
 DEFAULT_LOITER_RADIUS_M = 80.0
+# Assumed when an autopilot does not report its bank limit: tighter turns than it can fly
+# would make the reach too small.
+DEFAULT_BANK_LIMIT_DEG = 45.0
+STANDARD_GRAVITY_M_S2 = 9.80665
 REACH_RULES = ("loiter", "capture")
+
+
+def circled_radius_m(loiter_radius_m: float | None, speed_m_s: float,
+                     bank_limit_deg: float | None) -> float | None:
+    """The radius a fixed-wing autopilot really circles a target at: its loiter radius, but
+    never tighter than it can turn at `speed_m_s` within its bank limit (ArduPlane and PX4
+    both widen the circle then: 163 m at 40 m/s and 45 deg). None: flies through targets."""
+    if loiter_radius_m is None:
+        return None
+    bank = DEFAULT_BANK_LIMIT_DEG if bank_limit_deg is None else bank_limit_deg
+    turn_m = speed_m_s * speed_m_s / (STANDARD_GRAVITY_M_S2 * math.tan(math.radians(bank)))
+    return max(abs(loiter_radius_m), turn_m)
 
 
 @dataclass(frozen=True)
