@@ -493,7 +493,12 @@ class Autopilot:
 
     def _takeoff_alt(self, i: int) -> float:
         request = self.takeoff_alt_request_m[i]
-        return float(request) if not math.isnan(request) else self.params.value("TKOFF_ALT", i)
+        if not math.isnan(request):
+            return float(request)
+        alt = self.params.value("TKOFF_ALT", i)
+        # PX4's MIS_TAKEOFF_ALT (2.5 m by default) is a multicopter's height: the simulated
+        # plane climbs at least MIN_TAKEOFF_ALT_M, as for a low NAV_TAKEOFF.
+        return max(alt, MIN_TAKEOFF_ALT_M) if self.flavour == FLAVOUR_PX4 else alt
 
     def set_mode(self, i: int, mode: Mode, reason: str = "GCS") -> Outcome:
         if mode == Mode.AUTO and not self._has_mission(i):
@@ -616,6 +621,9 @@ class Autopilot:
                         and alt_rel_m <= float(self.state.alt_m[i]))
         if not math.isnan(alt_rel_m) and alt_rel_m < MIN_TAKEOFF_ALT_M and not already_high:
             alt_rel_m = math.nan
+        if (self.flavour == FLAVOUR_PX4 and not already_high and not math.isnan(alt_rel_m)
+                and alt_rel_m < self.params.value("TKOFF_ALT", i)):
+            alt_rel_m = math.nan  # PX4: MIS_TAKEOFF_ALT is also the least takeoff altitude
         self.takeoff_alt_request_m[i] = alt_rel_m
         if self.mode[i] == Mode.TAKEOFF:
             self._enter(i, Mode.TAKEOFF, "takeoff command")
@@ -922,11 +930,12 @@ class Autopilot:
             self.fence_breached[i] = True
             self.fence_breach_count[i] += 1
             self.fence_breach_t_s[i] = self.t_s
-            act = self.params.value("FENCE_ACTION", i) >= 1
-            self._event(i, "fence_breach", "Fence breached" + (": RTL" if act else ""),
+            # FENCE_ACTION 1 RTL; 2 LOITER and -1 (no action) only via PX4's GF_ACTION
+            act = {1: Mode.RTL, 2: Mode.LOITER}.get(int(self.params.value("FENCE_ACTION", i)))
+            self._event(i, "fence_breach", "Fence breached" + (f": {act.name}" if act else ""),
                         Severity.CRITICAL, count=int(self.fence_breach_count[i]))
-            if act and self.mode[i] != Mode.RTL:
-                self._enter(i, Mode.RTL, "fence breach")
+            if act is not None and self.mode[i] != act:
+                self._enter(i, act, "fence breach")
         for i in np.flatnonzero(self.fence_breached & ~breach):
             self.fence_breached[i] = False
             self._event(i, "fence_clear", "Fence breach cleared")

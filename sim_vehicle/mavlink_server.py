@@ -158,7 +158,7 @@ class SimServer:
             if v else None)
         self.params = ParamTable(n, defaults,
                                  constraints={"FENCE_ENABLE": no_fence} if no_fence else None,
-                                 sysids=self.sysids)
+                                 sysids=self.sysids, flavour=cfg.flavour)
         self.ap = Autopilot(self.params, geo, homes_enu, home_alts,
                             math.radians(cfg.heading_deg), fence=fence_box,
                             flavour=cfg.flavour, boot_s=cfg.boot_s)

@@ -10,6 +10,14 @@ arrays with one entry per vehicle so the batched autopilot reads a whole column 
 a `sim`-scope parameter (speedup, wind) is one value shared by every vehicle of the
 process, so setting it on any vehicle sets it on all of them.
 
+The PX4 flavour offers PX4's names instead (NAV_LOITER_RAD, NAV_ACC_RAD, MIS_TAKEOFF_ALT,
+RTL_RETURN_ALT, NAV_DLL_ACT, COM_DL_LOSS_T, FW_AIRSPD_*, FW_R_LIM, GF_ACTION, MAV_SYS_ID)
+with PX4's defaults and types (INT32 or REAL32 only): each is a view onto the same columns
+the ArduPlane names drive (NAV_LOITER_RAD reads and writes the WP_LOITER_RAD column, which
+the guidance flies), so both flavours fly one autopilot. On the wire a vehicle offers only
+its flavour's names (`offers`); at start-up (--defaults, --param) either flavour's names
+are accepted.
+
 Pure: no I/O. The MAVLink adapter maps PARAM_SET / PARAM_REQUEST_* onto `ParamTable`.
 """
 
@@ -30,6 +38,9 @@ MAV_PARAM_TYPE_INT16 = 4
 MAV_PARAM_TYPE_INT32 = 6
 MAV_PARAM_TYPE_REAL32 = 9
 
+FLAVOUR_ARDUPILOT = "ardupilot"
+FLAVOUR_PX4 = "px4"
+
 SCOPE_VEHICLE = "vehicle"
 SCOPE_SIM = "sim"
 
@@ -48,6 +59,7 @@ class ParamSpec:
     scope: str = SCOPE_VEHICLE
     aliases: tuple[str, ...] = ()  # older names of the same value
     readonly: str = ""  # non-empty: why it cannot be changed (a set to its value is a no-op)
+    target: str = ""  # PX4 names: the column (ArduPlane name) this one is a view of
 
     @property
     def integer(self) -> bool:
@@ -126,6 +138,72 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("SIM_WIND_DIR", 0.0, 0.0, 360.0, "deg", "direction the wind blows from", SCOPE_SIM),
 )
 
+# --- PX4 flavour ------------------------------------------------------------------------------
+# PX4's own parameters for what the simulator simulates, with PX4's defaults (v1.15) and
+# types. Ranges are PX4's, narrowed where the simulator cannot follow (airspeeds within the
+# airframe's 12..45 m/s, actions that are not simulated are refused).
+
+
+def _px4(name: str, default: float, lo: float, hi: float, mav_type: int, units: str,
+         text: str, target: str, readonly: str = "") -> ParamSpec:
+    return ParamSpec(name, default, lo, hi, mav_type, units, text, readonly=readonly,
+                     target=target)
+
+
+# NAV_DLL_ACT (PX4): 0 disabled, 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm. The
+# simulator flies 0-2 with its link-loss failsafe: FS_GCS_ENABL on/off plus FS_LONG_ACTN
+# (1 RTL, 2 LOITER = PX4's Hold).
+_DLL_TO_ACTN = {1: 2.0, 2: 1.0}
+# GF_ACTION (PX4): 0 none, 1 warning, 2 Hold, 3 Return, 4 Terminate, 5 Land, onto FENCE_ACTION
+# (-1 none, 0 report, 1 RTL, 2 LOITER; -1 and 2 are reached only through GF_ACTION).
+_GF_TO_FENCE = {0: -1.0, 1: 0.0, 2: 2.0, 3: 1.0}
+_FENCE_TO_GF = {v: float(k) for k, v in _GF_TO_FENCE.items()}
+
+_SIM_KNOBS = tuple(s for s in SPECS if s.name in ("SIM_FS_WALL_S", "SIM_SPEEDUP",
+                                                  "SIM_WIND_SPD", "SIM_WIND_DIR"))
+PX4_SPECS: tuple[ParamSpec, ...] = (
+    _px4("MAV_SYS_ID", 1, 1, 255, MAV_PARAM_TYPE_INT32, "", "this vehicle's system id",
+         "MAV_SYSID", readonly="the system id is fixed by --instance (PX4 applies it after "
+         "a reboot)"),
+    _px4("NAV_LOITER_RAD", 80.0, 25.0, 1000.0, MAV_PARAM_TYPE_REAL32, "m",
+         "loiter radius of Hold, Return and missions (never below the minimum turn radius)",
+         "WP_LOITER_RAD"),
+    _px4("NAV_ACC_RAD", 10.0, 0.05, 200.0, MAV_PARAM_TYPE_REAL32, "m",
+         "waypoint acceptance radius", "WP_RADIUS"),
+    _px4("MIS_TAKEOFF_ALT", 2.5, 0.0, 80.0, MAV_PARAM_TYPE_REAL32, "m",
+         "takeoff altitude above home when NAV_TAKEOFF gives none, and the least one",
+         "TKOFF_ALT"),
+    _px4("RTL_RETURN_ALT", 60.0, 0.0, 150.0, MAV_PARAM_TYPE_REAL32, "m",
+         "Return altitude above home", "RTL_ALTITUDE"),
+    _px4("NAV_DLL_ACT", 0, 0, 6, MAV_PARAM_TYPE_INT32, "",
+         "data link loss action: 0 disabled, 1 Hold, 2 Return (3 Land, 5 Terminate, "
+         "6 Disarm are not simulated)", "FS_GCS_ENABL"),
+    _px4("COM_DL_LOSS_T", 10, 5, 300, MAV_PARAM_TYPE_INT32, "s",
+         "simulated seconds without a GCS HEARTBEAT before the data link loss action",
+         "FS_LONG_TIMEOUT"),
+    _px4("FW_AIRSPD_TRIM", 15.0, 12.0, 40.0, MAV_PARAM_TYPE_REAL32, "m/s",
+         "cruise (trim) airspeed", "AIRSPEED_CRUISE"),
+    _px4("FW_AIRSPD_MIN", 10.0, 0.5, 40.0, MAV_PARAM_TYPE_REAL32, "m/s",
+         "lowest airspeed DO_CHANGE_SPEED may ask for (the airframe flies no slower than 12)",
+         "AIRSPEED_MIN"),
+    _px4("FW_AIRSPD_MAX", 20.0, 0.5, 40.0, MAV_PARAM_TYPE_REAL32, "m/s",
+         "highest airspeed DO_CHANGE_SPEED may ask for", "AIRSPEED_MAX"),
+    _px4("FW_R_LIM", 50.0, 35.0, 65.0, MAV_PARAM_TYPE_REAL32, "deg", "roll (bank) limit",
+         "ROLL_LIMIT_DEG"),
+    _px4("GF_ACTION", 2, 0, 5, MAV_PARAM_TYPE_INT32, "",
+         "geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return (4 Terminate, 5 Land "
+         "are not simulated)", "FENCE_ACTION"),
+    *_SIM_KNOBS,
+)
+_PX4_BY_NAME = {s.name: s for s in PX4_SPECS}
+
+_PX4_CONSTRAINTS: dict[str, Callable[[float], str | None]] = {
+    "NAV_DLL_ACT": lambda v: None if v in (0, 1, 2) else
+    "only 0 (disabled), 1 (Hold) and 2 (Return) are simulated",
+    "GF_ACTION": lambda v: None if v in (0, 1, 2, 3) else
+    "only 0 (none), 1 (warning), 2 (Hold) and 3 (Return) are simulated",
+}
+
 _BY_NAME = {s.name: s for s in SPECS}
 _BY_NAME.update({alias: s for s in SPECS for alias in s.aliases})
 ALIASES = {alias: s.name for s in SPECS for alias in s.aliases}
@@ -145,32 +223,43 @@ class ParamTable:
 
     `constraints` adds checks beyond the static range (for example FENCE_ENABLE=1 needs a
     fence rectangle): each callable gets the proposed value and returns an error text or
-    None.
+    None. `flavour` decides the names a vehicle offers (`names`, `offers`, `index_of`) and
+    the defaults: the PX4 flavour starts from PX4's defaults of the PX4 names, then
+    `defaults` (of either flavour's names) apply.
     """
 
     def __init__(
         self, n_vehicles: int, defaults: Mapping[str, float] | None = None,
         constraints: Mapping[str, Callable[[float], str | None]] | None = None,
-        sysids: Sequence[int] | None = None,
+        sysids: Sequence[int] | None = None, flavour: str = FLAVOUR_ARDUPILOT,
     ) -> None:
         if n_vehicles < 1:
             raise ValueError("ParamTable needs at least one vehicle")
         self.n = n_vehicles
-        self.names: tuple[str, ...] = tuple(s.name for s in SPECS)  # aliases are not listed
+        self.flavour = flavour
+        specs = PX4_SPECS if flavour == FLAVOUR_PX4 else SPECS
+        self.names: tuple[str, ...] = tuple(s.name for s in specs)  # aliases are not listed
         self._index = {name: k for k, name in enumerate(self.names)}
-        self._constraints = {**_CONSTRAINTS, **(constraints or {})}
+        if flavour != FLAVOUR_PX4:
+            self._index.update({alias: self._index[name] for alias, name in ALIASES.items()})
+        self._constraints = {**_CONSTRAINTS, **_PX4_CONSTRAINTS, **(constraints or {})}
         self._values = {s.name: np.full(n_vehicles, float(s.default)) for s in SPECS}
         if sysids is not None:
             self._values["MAV_SYSID"][:] = np.asarray(sysids, dtype=np.float64)
         for alias, name in ALIASES.items():  # the same array under both names
             self._values[alias] = self._values[name]
         self.version = 0  # bumped on every change, so readers can cache derived values
+        if flavour == FLAVOUR_PX4:
+            for spec in PX4_SPECS:
+                if spec.target and not spec.readonly:
+                    self._store(spec, float(spec.default), range(n_vehicles))
         for name, value in (defaults or {}).items():
             spec = self.spec(name)
             checked = self._check(spec, value)
             if spec.readonly:
                 self._check_readonly(spec, checked, range(n_vehicles))
-            self._values[spec.name][:] = checked
+            else:
+                self._store(spec, checked, range(n_vehicles))
 
     # --- lookup ------------------------------------------------------------------------
 
@@ -179,15 +268,28 @@ class ParamTable:
         return len(self.names)
 
     def spec(self, name: str) -> ParamSpec:
-        spec = _BY_NAME.get(name.upper() if isinstance(name, str) else name)
+        """The parameter of either flavour called `name` (what start-up settings take)."""
+        key = name.upper() if isinstance(name, str) else name
+        spec = _BY_NAME.get(key) or _PX4_BY_NAME.get(key)
         if spec is None:
             raise ParamError(f"unknown parameter {name!r}")
         return spec
 
+    def offers(self, name: str) -> bool:
+        """Whether this flavour's vehicle knows `name` on the wire (ArduPilot: its names and
+        their old aliases; PX4: PX4's names)."""
+        return name.upper() in self._index
+
+    def wire_spec(self, name: str) -> ParamSpec:
+        """`spec` for a name this flavour offers; other names are unknown parameters."""
+        if not self.offers(name):
+            raise ParamError(f"unknown parameter {name!r}")
+        return self.spec(name)
+
     def index_of(self, name: str) -> int | None:
-        """List index of a parameter (an alias gives the index of the name it stands for)."""
-        name = name.upper()
-        return self._index.get(ALIASES.get(name, name))
+        """List index of a parameter this flavour offers (an alias gives the index of the
+        name it stands for); None for any other name."""
+        return self._index.get(name.upper())
 
     def name_at(self, index: int) -> str | None:
         return self.names[index] if 0 <= index < len(self.names) else None
@@ -197,7 +299,33 @@ class ParamTable:
         return self._values[name]
 
     def value(self, name: str, vehicle: int) -> float:
+        name = name.upper()
+        px4 = _PX4_BY_NAME.get(name)
+        if px4 is not None and px4.target:
+            return self._px4_value(px4, vehicle)
         return float(self._values[name][vehicle])
+
+    def _px4_value(self, spec: ParamSpec, i: int) -> float:
+        column = float(self._values[spec.target][i])
+        if spec.name == "NAV_DLL_ACT":
+            if self._values["FS_GCS_ENABL"][i] < 0.5:
+                return 0.0
+            return {2.0: 1.0, 1.0: 2.0}.get(float(self._values["FS_LONG_ACTN"][i]), 0.0)
+        if spec.name == "GF_ACTION":
+            return _FENCE_TO_GF.get(column, 1.0)
+        return column
+
+    def _store(self, spec: ParamSpec, v: float, vehicles: Iterable[int]) -> None:
+        """Write a checked value into the column(s) `spec` drives."""
+        rows = list(vehicles)
+        if spec.name == "NAV_DLL_ACT":
+            self._values["FS_GCS_ENABL"][rows] = 1.0 if v else 0.0
+            if v:
+                self._values["FS_LONG_ACTN"][rows] = _DLL_TO_ACTN[int(v)]
+        elif spec.name == "GF_ACTION":
+            self._values["FENCE_ACTION"][rows] = _GF_TO_FENCE[int(v)]
+        else:
+            self._values[spec.target or spec.name][rows] = v
 
     # --- changes -----------------------------------------------------------------------
 
@@ -224,7 +352,7 @@ class ParamTable:
 
     def _check_readonly(self, spec: ParamSpec, v: float, vehicles: Iterable[int]) -> None:
         for i in vehicles:
-            if v != self._values[spec.name][i]:
+            if v != self._values[spec.target or spec.name][i]:
                 raise ParamError(f"{spec.name}={v:g} rejected: {spec.readonly}")
 
     def set(self, vehicle: int, name: str, value: float) -> float:
@@ -235,11 +363,7 @@ class ParamTable:
         if spec.readonly:
             self._check_readonly(spec, v, (vehicle,))
             return v
-        column = self._values[spec.name]
-        if spec.scope == SCOPE_SIM:
-            column[:] = v
-        else:
-            column[vehicle] = v
+        self._store(spec, v, range(self.n) if spec.scope == SCOPE_SIM else (vehicle,))
         self.version += 1
         return v
 

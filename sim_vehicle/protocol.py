@@ -10,6 +10,7 @@ FAILED for "not now") plus a STATUSTEXT saying why.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol as TypingProtocol
@@ -29,7 +30,13 @@ from mavlink_vocab.modes import (
 
 from . import missions
 from .autopilot import ACCEPTED, Autopilot, Outcome, Result, Severity
-from .params import ALIASES, ParamError, ParamTable
+from .params import (
+    ALIASES,
+    MAV_PARAM_TYPE_INT32,
+    MAV_PARAM_TYPE_REAL32,
+    ParamError,
+    ParamTable,
+)
 from .telemetry import (
     DATA_STREAM_GROUPS,
     STREAM_INDEX,
@@ -119,6 +126,16 @@ def _text(value: object) -> str:
     if isinstance(value, bytes | bytearray):
         value = value.decode("ascii", "replace")
     return str(value).split("\x00", 1)[0].strip()
+
+
+def int_to_float_bytes(value: int) -> float:
+    """An int32's bytes read as a float32: PX4's byte-wise parameter encoding."""
+    return struct.unpack("<f", struct.pack("<i", value))[0]
+
+
+def float_bytes_to_int(value: float) -> int:
+    """The int32 whose bytes a byte-wise encoded float carries."""
+    return struct.unpack("<i", struct.pack("<f", value))[0]
 
 
 def _finite(*values: float) -> bool:
@@ -248,7 +265,12 @@ class Protocol:
         # As ArduPlane: only the ground station's system id (MAV_GCS_SYSID, per vehicle)
         # feeds the GCS failsafe, whatever component or type the heartbeat comes from. A
         # companion that should keep it alive sets MAV_GCS_SYSID to its own system id.
-        if msg.get_srcSystem() == int(self.params.value("MAV_GCS_SYSID", i)):
+        # PX4 has no such id: any ground station's HEARTBEAT (type GCS) keeps its data link
+        # alive, an onboard computer's does not.
+        if self.flavour == FLAVOUR_PX4:
+            if msg.type == mavlink.MAV_TYPE_GCS:
+                self.ap.heartbeat(i, wall_s)
+        elif msg.get_srcSystem() == int(self.params.value("MAV_GCS_SYSID", i)):
             self.ap.heartbeat(i, wall_s)
 
     def _timesync(self, i: int, link: object, msg: mavlink.MAVLink_message,
@@ -504,8 +526,13 @@ class Protocol:
         p = self.params
         name = name.upper()
         index = 65535 if name in ALIASES else p.index_of(name)
+        spec, value = p.spec(name), p.value(name, i)
+        mav_type = spec.mav_type
+        if self.flavour == FLAVOUR_PX4 and spec.integer:
+            # PX4: every integer is an INT32 whose bytes fill the float field.
+            mav_type, value = MAV_PARAM_TYPE_INT32, int_to_float_bytes(int(value))
         return mavlink.MAVLink_param_value_message(
-            name.encode("ascii"), p.value(name, i), p.spec(name).mav_type, p.count, index)
+            name.encode("ascii"), value, mav_type, p.count, index)
 
     def _param_request_list(self, i: int, link: object, msg: mavlink.MAVLink_message,
                             wall_s: float) -> None:
@@ -530,12 +557,27 @@ class Protocol:
 
     def _param_set(self, i: int, link: object, msg: mavlink.MAVLink_message,
                    wall_s: float) -> None:
-        self._set_param(i, link, _text(msg.param_id), msg.param_value, reply=True)
+        name, value = _text(msg.param_id), msg.param_value
+        if self.flavour == FLAVOUR_PX4 and self.params.offers(name):
+            spec = self.params.spec(name)
+            wanted = MAV_PARAM_TYPE_INT32 if spec.integer else MAV_PARAM_TYPE_REAL32
+            if msg.param_type != wanted:
+                # As PX4: a PARAM_SET whose type is not the parameter's is ignored, no reply.
+                self.sink.note(i, "warning", f"PARAM_SET {spec.name}: type {msg.param_type} "
+                               f"is not the parameter's {wanted}, ignored (as PX4)")
+                self.sink.record(i, "param", {"name": spec.name, "value": value, "ok": False,
+                                              "reason": "param type mismatch"})
+                return
+            if spec.integer:
+                value = float(float_bytes_to_int(value))  # byte-wise, as PX4 reads it
+        self._set_param(i, link, name, value, reply=True)
 
     def _set_param(self, i: int, link: object, name: str, value: float,
                    reply: bool) -> Outcome:
         try:
-            spec = self.params.spec(name)
+            # From the wire only this flavour's names; the simulator's own calls (reply
+            # False, e.g. DO_FENCE_ENABLE) may set a column the flavour does not list.
+            spec = self.params.wire_spec(name) if reply else self.params.spec(name)
             self.params.set(i, spec.name, value)
         except ParamError as exc:
             self.sink.note(i, "warning", f"PARAM_SET {exc}")
@@ -548,7 +590,7 @@ class Protocol:
                                           "reason": str(exc)})
             return Outcome(Result.DENIED, str(exc))
         vehicles = range(self.ap.n) if spec.scope == "sim" else (i,)
-        for v in vehicles:
+        for v in vehicles if self.params.offers(spec.name) else ():
             self.sink.broadcast(v, self.framers[v].message(self._param_value(v, spec.name)))
         if reply and name.upper() in ALIASES:  # the asker waits for the name it used
             self._reply(i, link, self._param_value(i, name))

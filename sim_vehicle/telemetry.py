@@ -36,8 +36,10 @@ SENSOR_GEOFENCE = 0x100000  # MAV_SYS_STATUS_GEOFENCE
 SENSOR_PREARM_CHECK = 0x10000000
 
 # AUTOPILOT_VERSION.capabilities: MISSION_FLOAT | PARAM_FLOAT | MISSION_INT | COMMAND_INT |
-# MAVLINK2. No FTP bit: FTP requests are refused at once.
-CAPABILITIES = 1 | 2 | 4 | 8 | 8192
+# MAVLINK2, plus how integer parameters sit in PARAM_VALUE's float: ArduPilot casts them
+# (PARAM_ENCODE_C_CAST), PX4 copies their bytes (PARAM_ENCODE_BYTEWISE; PX4 sets PARAM_FLOAT
+# too). No FTP bit: FTP requests are refused at once.
+CAPABILITIES = {"ardupilot": 1 | 2 | 4 | 8 | 8192 | 131072, "px4": 1 | 2 | 4 | 8 | 8192 | 16}
 _VERSIONS = {"ardupilot": (4, 7, 0), "px4": (1, 15, 0)}  # ArduPlane 4.7 as recorded
 
 
@@ -382,5 +384,6 @@ class TelemetryEncoder:
         version = (major << 24) | (minor << 16) | (patch << 8) | 255  # 255 = official release
         uid = 0x53494D0000000000 | self.framers[i].sysid  # "SIM" + system id: unique per vehicle
         msg = mavlink.MAVLink_autopilot_version_message(
-            CAPABILITIES, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, [0] * 18)
+            CAPABILITIES[self.flavour], version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid,
+            [0] * 18)
         return self.framers[i].message(msg)

@@ -12,7 +12,15 @@ from mavsdk.plugins.action.action import Action  # noqa: E402
 from mavsdk.plugins.mission_raw.mission_raw import MissionItem, MissionRaw  # noqa: E402
 from mavsdk.plugins.telemetry.telemetry import Telemetry  # noqa: E402
 
-from sim_vehicle.testing import Sim, connect, distance_m, offset, sim_span, wait_for  # noqa: E402
+from sim_vehicle.testing import (  # noqa: E402
+    Sim,
+    connect,
+    distance_m,
+    offset,
+    recv,
+    sim_span,
+    wait_for,
+)
 
 HOME = (-35.3632621, 149.1652374, 584.0)
 
@@ -78,6 +86,85 @@ def test_mavsdk_connects_streams_arms_flies_goto_and_moves_missions() -> None:
                           for p in fixes[start:]]
             assert min(around) > 60 and max(around) < 100  # WP_LOITER_RAD 80
             assert fixes[-1].relative_altitude_m == pytest.approx(90, abs=8)
+        finally:
+            sdk.destroy()
+        assert sim.alive()
+
+
+# --- parameters: PX4's byte-wise integers, ArduPilot's casts --------------------------------
+
+PX4_DEFAULT_INTS = {"NAV_DLL_ACT": 0, "COM_DL_LOSS_T": 10, "GF_ACTION": 2}
+PX4_DEFAULT_FLOATS = {"NAV_LOITER_RAD": 80.0, "NAV_ACC_RAD": 10.0, "MIS_TAKEOFF_ALT": 2.5,
+                      "RTL_RETURN_ALT": 60.0, "FW_AIRSPD_TRIM": 15.0, "FW_R_LIM": 50.0}
+
+
+def _sdk_system(sim: Sim):
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    sdk.add_any_connection(f"tcpout://127.0.0.1:{sim.port()}")
+    system = sdk.first_autopilot(15.0)
+    assert system is not None
+    return sdk, system
+
+
+def _read(conn, sysid: int, name: str):
+    conn.mav.param_request_read_send(sysid, 1, name.encode(), -1)
+    return recv(conn, "PARAM_VALUE", cond=lambda m: m.param_id == name)
+
+
+def test_mavsdk_reads_and_writes_px4_integer_parameters_byte_wise() -> None:
+    from mavsdk.plugins.param.param import Param
+
+    from sim_vehicle.protocol import float_bytes_to_int
+
+    with Sim(speedup=10, args=("--flavour", "px4")) as sim:
+        sdk, system = _sdk_system(sim)
+        try:
+            param = Param(system)
+            every = param.get_all_params()
+            ints = {p.name: p.value for p in every.int_params}
+            floats = {p.name: p.value for p in every.float_params}
+            assert ints == {**PX4_DEFAULT_INTS, "MAV_SYS_ID": sim.sysid()}
+            for name, value in PX4_DEFAULT_FLOATS.items():
+                assert floats[name] == pytest.approx(value), name
+            assert not {"WP_LOITER_RAD", "FS_GCS_ENABL", "MAV1_POSITION"} & (
+                set(ints) | set(floats))
+
+            param.set_param_int("NAV_DLL_ACT", 2)  # Return on data link loss
+            param.set_param_int("COM_DL_LOSS_T", 25)
+            param.set_param_float("NAV_LOITER_RAD", 120.0)
+            assert param.get_param_int("NAV_DLL_ACT") == 2
+            assert param.get_param_int("COM_DL_LOSS_T") == 25
+            assert param.get_param_float("NAV_LOITER_RAD") == pytest.approx(120.0)
+
+            conn = connect(sim.port())  # a second client sees the same, byte-wise
+            for name, value in (("NAV_DLL_ACT", 2), ("COM_DL_LOSS_T", 25),
+                                ("MAV_SYS_ID", sim.sysid())):
+                pv = _read(conn, sim.sysid(), name)
+                assert pv.param_type == 6 and float_bytes_to_int(pv.param_value) == value
+            pv = _read(conn, sim.sysid(), "NAV_LOITER_RAD")
+            assert pv.param_type == 9 and pv.param_value == pytest.approx(120.0)
+            conn.close()
+        finally:
+            sdk.destroy()
+        assert sim.alive()
+
+
+def test_mavsdk_reads_and_writes_ardupilot_integer_parameters_as_casts() -> None:
+    from mavsdk.plugins.param.param import Param
+
+    with Sim(speedup=10) as sim:
+        sdk, system = _sdk_system(sim)
+        try:
+            param = Param(system)
+            ints = {p.name: p.value for p in param.get_all_params().int_params}
+            assert ints["MAV_SYSID"] == sim.sysid() and ints["FS_GCS_ENABL"] == 0
+            assert ints["WP_LOITER_RAD"] == 80 and ints["MAV_GCS_SYSID"] == 255
+            param.set_param_int("FS_GCS_ENABL", 1)
+            assert param.get_param_int("FS_GCS_ENABL") == 1
+            conn = connect(sim.port())
+            pv = _read(conn, sim.sysid(), "FS_GCS_ENABL")
+            assert pv.param_type == 2 and pv.param_value == 1.0  # INT8, C cast
+            conn.close()
         finally:
             sdk.destroy()
         assert sim.alive()

@@ -55,8 +55,11 @@ class Rig:
     """One vehicle: autopilot, streams and protocol, driven by hand."""
 
     def __init__(self, flavour: str = FLAVOUR_PX4, fence: FenceBox | None = None,
-                 **params: float) -> None:
-        table = ParamTable(1, {"FENCE_ENABLE": 1 if fence else 0, **params}, sysids=[SYSID])
+                 own_params: bool = False, **params: float) -> None:
+        # own_params: the flavour's parameter set (PX4 names and defaults on PX4); by default
+        # every rig flies ArduPlane's defaults, whatever the flavour.
+        table = ParamTable(1, {"FENCE_ENABLE": 1 if fence else 0, **params}, sysids=[SYSID],
+                           flavour=flavour if own_params else FLAVOUR_ARDUPILOT)
         self.ap = Autopilot(table, GEO, np.zeros((1, 2)), np.array([HOME_AMSL]), 0.0,
                             fence=fence, flavour=flavour, boot_s=1.0)
         self.framers = [Framer(SYSID, 1, None)]
@@ -87,14 +90,15 @@ class Rig:
             SYSID, 1, frame, command, 0, 0, *p, round(lat * 1e7), round(lon * 1e7), alt))
         return self.sink.take("COMMAND_ACK")[-1].result
 
-    def heartbeat(self, sysid: int, component: int = 191, wall_s: float = 0.0) -> None:
+    def heartbeat(self, sysid: int, component: int = 191, wall_s: float = 0.0,
+                  mav_type: int = mavlink.MAV_TYPE_ONBOARD_CONTROLLER) -> None:
         sender = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=component)
-        msg = mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)
+        msg = mavlink.MAVLink_heartbeat_message(mav_type, 8, 0, 0, 4, 3)
         decoded = mavlink.MAVLink(None).decode(bytearray(msg.pack(sender)))
         self.protocol.handle(0, "link", decoded, wall_s)
 
-    def param_set(self, name: str, value: float) -> list:
-        self.send(mavlink.MAVLink_param_set_message(SYSID, 1, name.encode(), value, 9))
+    def param_set(self, name: str, value: float, param_type: int = 9) -> list:
+        self.send(mavlink.MAVLink_param_set_message(SYSID, 1, name.encode(), value, param_type))
         return self.sink.take("PARAM_VALUE")
 
     def param_read(self, name: str) -> list:
