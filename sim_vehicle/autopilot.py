@@ -650,6 +650,16 @@ class Autopilot:
             return ACCEPTED
         lo = max(af.airspeed_min_m_s, self.params.value("AIRSPEED_MIN", i))
         hi = min(af.airspeed_max_m_s, self.params.value("AIRSPEED_MAX", i))
+        if self.flavour == FLAVOUR_PX4:
+            # PX4 takes a speed change in any auto mode (Hold too) and limits the setpoint
+            # to FW_AIRSPD_MIN..FW_AIRSPD_MAX instead of refusing it.
+            if not math.isfinite(airspeed_m_s) or airspeed_m_s <= 0:
+                return Outcome(Result.DENIED, f"airspeed {airspeed_m_s:g} m/s invalid")
+            if self.mode[i] not in (Mode.GUIDED, Mode.AUTO, Mode.LOITER, Mode.RTL,
+                                    Mode.TAKEOFF):
+                return Outcome(Result.FAILED, "speed change only in auto modes")
+            self.airspeed_override_m_s[i] = min(max(airspeed_m_s, lo), max(lo, hi))
+            return ACCEPTED
         if not (math.isfinite(airspeed_m_s) and lo <= airspeed_m_s <= hi):
             return Outcome(Result.DENIED, f"airspeed {airspeed_m_s:g} m/s outside "
                            f"[{lo:g}, {hi:g}] (AIRSPEED_MIN/AIRSPEED_MAX)")
