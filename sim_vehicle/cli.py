@@ -2,7 +2,8 @@
 
     sim-vehicle --count 3 --speedup 10 --home -35.3632,149.1652,584 --log logs/run1
 
-Vehicle i serves TCP 127.0.0.1:5760+10*(I+i) as system id I+i+1 (I = --instance).
+Vehicle i serves TCP 127.0.0.1:5760+10*(I+i) (SERIAL0; SERIAL1 and SERIAL2 on 5762 and
+5763+10*(I+i)) as system id I+i+1 (I = --instance).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import yaml
 
 from mavlink_vocab.modes import FLAVOURS
 
-from .mavlink_server import Fence, SimConfig, SimServer
+from .mavlink_server import UDP_IN, UDP_OUT, Fence, SimConfig, SimServer, UdpEndpoint
 from .params import ParamError, ParamTable
 from .recorder import SimRecorder
 from .wire import load_signing_key
@@ -64,12 +65,16 @@ def _size(text: str) -> tuple[float, float]:
     return w, h
 
 
-def _out(text: str) -> tuple[str, int]:
+def _out(text: str) -> UdpEndpoint:
+    """`udp:HOST:PORT` / `udpout:HOST:PORT` (send there) or `udpin:HOST:PORT` (listen), the
+    URL forms of MAVProxy's --out and pymavlink."""
     kind, _, rest = text.partition(":")
     host, _, port = rest.rpartition(":")
-    if kind != "udp" or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise argparse.ArgumentTypeError(f"--out {text!r}: expected udp:HOST:PORT")
-    return host, int(port)
+    mode = {"udp": UDP_OUT, "udpout": UDP_OUT, "udpin": UDP_IN}.get(kind.lower())
+    if mode is None or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(
+            f"--out {text!r}: expected udp:HOST:PORT, udpout:HOST:PORT or udpin:HOST:PORT")
+    return UdpEndpoint(mode, host, int(port))
 
 
 def _param(text: str) -> tuple[str, float]:
@@ -157,8 +162,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing key: 32 raw bytes, 64 hex digits or a passphrase")
     p.add_argument("--log", metavar="DIR", help="write DIR/sim.mcap")
-    p.add_argument("--out", type=_out, action="append", default=[], metavar="udp:HOST:PORT",
-                   help="also send every vehicle's MAVLink to this UDP address (repeatable)")
+    p.add_argument("--out", type=_out, action="append", default=[], metavar="URL",
+                   help="a UDP link for every vehicle (repeatable): udp:HOST:PORT or "
+                        "udpout:HOST:PORT sends there, udpin:HOST:PORT listens on PORT + i "
+                        "and answers whoever sent last")
+    p.add_argument("--serials", type=int, default=3, choices=(1, 2, 3),
+                   help="TCP ports per vehicle: SERIAL0 (5760+10n), SERIAL1 (5762+10n), "
+                        "SERIAL2 (5763+10n); default 3")
+    p.add_argument("--px4-udp", action="store_true",
+                   help="PX4 SITL's UDP links too (--flavour px4 only): onboard link from "
+                        "14580+n to 14540+n, GCS link on 18570+n to 14550 (n = I + i)")
     p.add_argument("--fence-origin", type=_latlon, metavar="LAT,LON",
                    help="south-west corner of the search rectangle (also the ENU origin)")
     p.add_argument("--fence-size-m", type=_size, metavar="W,H",
@@ -209,6 +222,8 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         parser.error("--truth-hz must be >= 0")
     if not args.boot_s >= 0:
         parser.error("--boot-s must be >= 0")
+    if args.px4_udp and args.flavour != "px4":
+        parser.error("--px4-udp is PX4 SITL's layout: it needs --flavour px4")
     fence = None
     if args.fence_origin is not None:
         fence = Fence(args.fence_origin[0], args.fence_origin[1], args.fence_size_m[0],
@@ -240,6 +255,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         count=args.count, instance=args.instance, speedup=args.speedup, homes=homes,
         spacing_m=args.spacing_m, heading_deg=args.heading_deg, flavour=args.flavour,
         signing_key=key, rate_hz=args.rate_hz, bind_host=args.bind, outs=tuple(args.out),
+        serials=args.serials, px4_udp=args.px4_udp,
         fence=fence, log_dir=args.log, truth_hz=args.truth_hz, duration_s=args.duration_s,
         boot_s=args.boot_s, params=params)
 
@@ -254,7 +270,8 @@ def _recorder(cfg: SimConfig, args: argparse.Namespace) -> SimRecorder:
             "homes": [list(h) for h in cfg.homes], "spacing_m": cfg.spacing_m,
             "heading_deg": cfg.heading_deg, "flavour": cfg.flavour,
             "signing": cfg.signing_key is not None, "rate_hz": cfg.rate_hz,
-            "outs": [f"udp:{h}:{p}" for h, p in cfg.outs],
+            "outs": [ep.url() for ep in cfg.udp_endpoints()],
+            "serials": cfg.serials, "px4_udp": cfg.px4_udp,
             "fence": None if cfg.fence is None else vars(cfg.fence).copy(),
             "truth_hz": cfg.truth_hz, "boot_s": cfg.boot_s, "params": cfg.params,
             "defaults_files": list(args.defaults),

@@ -1,9 +1,11 @@
 """MAVLink endpoints for N simulated vehicles sharing one simulated clock.
 
 Vehicle i of a process started with --instance I has system id I+i+1, component 1, and
-listens on TCP 127.0.0.1:5760+10*(I+i) (ArduPilot SITL layout); any number of clients may
-connect to a port and all of them get that vehicle's telemetry. Optional UDP outputs send
-each vehicle's traffic to a fixed address and accept replies from it.
+listens on TCP 127.0.0.1:5760+10*(I+i) (SERIAL0), 5762+10*(I+i) (SERIAL1) and 5763+10*(I+i)
+(SERIAL2), ArduPilot SITL's layout; any number of clients may connect to a port. Optional UDP
+endpoints (`--out`: send to an address, or listen on one) and, for the PX4 flavour, PX4 SITL's
+UDP links. Every link (TCP client or UDP endpoint) has its own stream schedule, as ArduPilot
+keeps stream rates per channel.
 
 One thread, one `selectors` loop: physics ticks are paced by `SimClock`, sockets are
 serviced in between, outgoing bytes are coalesced and flushed every few milliseconds of wall
@@ -27,7 +29,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cap_companion.core.grid import GeoOrigin
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT
-from mavlink_vocab.ports import BASE_PORT, tcp_port
+from mavlink_vocab.ports import (
+    BASE_PORT,
+    SERIAL_PORT_OFFSETS,
+    px4_gcs_ports,
+    px4_onboard_ports,
+    serial_tcp_port,
+    tcp_port,
+)
 
 from .autopilot import Autopilot, Event, FenceBox, Severity
 from .clock import SimClock
@@ -68,6 +77,25 @@ class Fence:
     margin_m: float
 
 
+UDP_OUT = "udpout"  # send to HOST:PORT from an ephemeral port, accept replies (udp: too)
+UDP_IN = "udpin"  # listen on HOST:PORT, send to whoever sent last
+UDP_MODES = (UDP_OUT, UDP_IN)
+
+
+@dataclass(frozen=True)
+class UdpEndpoint:
+    """One `--out`: mode udpout (`udp:`/`udpout:HOST:PORT`) or udpin (`udpin:HOST:PORT`).
+    Vehicle i of the process uses PORT + i for udpin (one socket cannot serve two systems),
+    and sends to PORT itself for udpout (as several ArduPilot SITLs sending to one GCS)."""
+
+    mode: str
+    host: str
+    port: int
+
+    def url(self) -> str:
+        return f"{self.mode}:{self.host}:{self.port}"
+
+
 @dataclass(frozen=True)
 class SimConfig:
     count: int = 1
@@ -81,7 +109,9 @@ class SimConfig:
     rate_hz: float = 20.0
     bind_host: str = "127.0.0.1"
     base_port: int = BASE_PORT
-    outs: tuple[tuple[str, int], ...] = ()
+    outs: tuple[UdpEndpoint | tuple[str, int], ...] = ()  # (host, port) = udpout
+    serials: int = len(SERIAL_PORT_OFFSETS)  # TCP ports per vehicle: SERIAL0 .. SERIALn-1
+    px4_udp: bool = False  # PX4 SITL's GCS and onboard UDP links for every vehicle
     fence: Fence | None = None
     log_dir: str | None = None
     truth_hz: float = 2.0
@@ -93,18 +123,33 @@ class SimConfig:
         return self.instance + i + 1
 
     def port(self, i: int) -> int:
+        """SERIAL0's TCP port of vehicle i."""
         return tcp_port(self.instance, i, self.base_port)
+
+    def serial_port(self, i: int, serial: int) -> int:
+        return serial_tcp_port(self.instance, i, serial, self.base_port)
+
+    def udp_endpoints(self) -> tuple[UdpEndpoint, ...]:
+        return tuple(o if isinstance(o, UdpEndpoint) else UdpEndpoint(UDP_OUT, *o)
+                     for o in self.outs)
 
 
 class Link:
-    """One peer of one vehicle: an accepted TCP client or a UDP output."""
+    """One peer of one vehicle, a MAVLink channel: an accepted TCP client or a UDP endpoint.
+
+    A UDP link sends to `udp_addr`; with `follow_sender` the address becomes whoever sent
+    last (udpin, and PX4's links once a client has spoken), and until someone has, a udpin
+    link drops its telemetry."""
 
     def __init__(self, vehicle: int, sock: socket.socket, peer: str, sysid: int,
-                 signing_key: bytes | None, udp_addr: tuple[str, int] | None = None) -> None:
+                 signing_key: bytes | None, udp_addr: tuple[str, int] | None = None,
+                 udp: bool = False, follow_sender: bool = False) -> None:
         self.vehicle = vehicle
         self.sock = sock
         self.peer = peer
+        self.udp = udp or udp_addr is not None
         self.udp_addr = udp_addr
+        self.follow_sender = follow_sender
         self.parser = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.parser.robust_parsing = True  # bad bytes become BAD_DATA instead of exceptions
         if signing_key is not None:
@@ -120,7 +165,9 @@ class Link:
     def queue(self, data: bytes) -> bool:
         if self.closed:
             return False
-        if self.udp_addr is not None:
+        if self.udp:
+            if self.udp_addr is None:
+                return False  # udpin: nobody to send to yet
             self.frames.append(data)
             return True
         if len(self.out) > MAX_OUT_BYTES:
@@ -233,32 +280,66 @@ class SimServer:
     # --- sockets ----------------------------------------------------------------------------
 
     def open(self) -> None:
-        """Bind every vehicle's TCP port and UDP outputs; raises OSError naming the port."""
-        for i, sid in enumerate(self.sysids):
-            port = self.cfg.port(i)
-            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:
-                sock.bind((self.cfg.bind_host, port))
-            except OSError as exc:
-                sock.close()
-                self.close()
-                raise OSError(f"cannot listen on {self.cfg.bind_host}:{port} for system id "
-                              f"{sid}: {exc.strerror or exc}") from exc
-            sock.listen(8)
-            sock.setblocking(False)
-            self.listeners.append(sock)
-            self.selector.register(sock, selectors.EVENT_READ, ("listen", i))
-            for host, out_port in self.cfg.outs:
-                udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                udp.setblocking(False)
-                udp.bind(("0.0.0.0", 0))
-                link = Link(i, udp, f"udp:{host}:{out_port}", sid, self.cfg.signing_key,
-                            (host, out_port))
-                self.links[i].append(link)
-                self.selector.register(udp, selectors.EVENT_READ, ("link", link))
+        """Bind every vehicle's TCP ports and UDP endpoints; raises OSError naming the port."""
+        cfg = self.cfg
+        try:
+            for i, sid in enumerate(self.sysids):
+                for serial in range(cfg.serials):
+                    self._listen(i, sid, serial)
+                for ep in cfg.udp_endpoints():
+                    if ep.mode == UDP_IN:
+                        self._udp_link(i, sid, f"udpin:{ep.host}:{ep.port + i}",
+                                       (ep.host, ep.port + i), None, follow_sender=True)
+                    else:
+                        self._udp_link(i, sid, f"udpout:{ep.host}:{ep.port}", ("0.0.0.0", 0),
+                                       (ep.host, ep.port), follow_sender=False)
+                if cfg.px4_udp:
+                    n_local, n_remote = px4_onboard_ports(cfg.instance, i)
+                    g_local, g_remote = px4_gcs_ports(cfg.instance, i)
+                    host = "127.0.0.1"
+                    self._udp_link(i, sid, f"px4-onboard udp {n_local}->{n_remote}",
+                                   (cfg.bind_host, n_local), (host, n_remote),
+                                   follow_sender=True)
+                    self._udp_link(i, sid, f"px4-gcs udp {g_local}->{g_remote}",
+                                   (cfg.bind_host, g_local), (host, g_remote),
+                                   follow_sender=True)
+        except OSError:
+            self.close()
+            raise
 
-    def _accept(self, vehicle: int, listener: socket.socket) -> None:
+    def _listen(self, i: int, sid: int, serial: int) -> None:
+        port = self.cfg.serial_port(i, serial)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((self.cfg.bind_host, port))
+        except OSError as exc:
+            sock.close()
+            raise OSError(f"cannot listen on {self.cfg.bind_host}:{port} (SERIAL{serial}) "
+                          f"for system id {sid}: {exc.strerror or exc}") from exc
+        sock.listen(8)
+        sock.setblocking(False)
+        self.listeners.append(sock)
+        self.selector.register(sock, selectors.EVENT_READ, ("listen", (i, serial)))
+
+    def _udp_link(self, i: int, sid: int, name: str, local: tuple[str, int],
+                  remote: tuple[str, int] | None, follow_sender: bool) -> None:
+        udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        udp.setblocking(False)
+        try:
+            udp.bind(local)
+        except OSError as exc:
+            udp.close()
+            raise OSError(f"cannot bind UDP {local[0]}:{local[1]} ({name}) for system id "
+                          f"{sid}: {exc.strerror or exc}") from exc
+        link = Link(i, udp, name, sid, self.cfg.signing_key, remote, udp=True,
+                    follow_sender=follow_sender)
+        self.links[i].append(link)
+        self.schedule.open(link, i)
+        self.selector.register(udp, selectors.EVENT_READ, ("link", link))
+
+    def _accept(self, where: tuple[int, int], listener: socket.socket) -> None:
+        vehicle, serial = where
         try:
             sock, addr = listener.accept()
         except OSError:
@@ -268,8 +349,9 @@ class SimServer:
         link = Link(vehicle, sock, f"{addr[0]}:{addr[1]}", self.sysids[vehicle],
                     self.cfg.signing_key)
         self.links[vehicle].append(link)
+        self.schedule.open(link, vehicle)  # its own stream rates, from the defaults
         self.selector.register(sock, selectors.EVENT_READ, ("link", link))
-        self.note(vehicle, "info", f"client {link.peer} connected")
+        self.note(vehicle, "info", f"client {link.peer} connected on SERIAL{serial}")
         # Greet at once so a client's wait_heartbeat does not wait for the next second.
         link.queue(self.telemetry.pack("HEARTBEAT", vehicle))
 
@@ -283,18 +365,23 @@ class SimServer:
         if link in self.links[link.vehicle]:
             self.links[link.vehicle].remove(link)
         self.protocol.drop_link(link)
+        self.schedule.close(link)
         self.note(link.vehicle, "info", f"client {link.peer} {why}")
 
     def _read(self, link: Link, wall_s: float) -> None:
         try:
-            if link.udp_addr is not None:
-                data, _addr = link.sock.recvfrom(65536)
+            if link.udp:
+                data, addr = link.sock.recvfrom(65536)
+                if link.follow_sender and addr != link.udp_addr:
+                    link.udp_addr = addr  # answer whoever spoke last, as PX4 and udpin do
+                    self.note(link.vehicle, "info", f"{link.peer}: client {addr[0]}:"
+                              f"{addr[1]}", key=f"udp-peer-{id(link)}")
             else:
                 data = link.sock.recv(65536)
         except (BlockingIOError, InterruptedError):
             return
         except OSError as exc:
-            if link.udp_addr is not None:
+            if link.udp:
                 return  # e.g. ICMP port unreachable: nobody listens on the --out yet
             self._close_link(link, f"dropped ({exc.strerror or exc})")
             return
@@ -364,7 +451,7 @@ class SimServer:
     def _flush(self, link: Link) -> None:
         if link.closed:
             return
-        if link.udp_addr is not None:
+        if link.udp:
             self._flush_udp(link)
             return
         try:
@@ -403,7 +490,7 @@ class SimServer:
             for link in links:
                 if link.pending:
                     self._flush(link)
-                if link.dropped_bytes and link.udp_addr is None:
+                if link.dropped_bytes and not link.udp:
                     self.note(link.vehicle, "warning", f"client {link.peer} is not reading: "
                               f"{link.dropped_bytes} bytes of telemetry dropped",
                               key=f"slow-{id(link)}")
@@ -416,12 +503,12 @@ class SimServer:
         ap.step(self.clock.step_s, wall_s)
         for event in ap.drain_events():
             self._publish_event(event)
-        wanted = np.array([bool(links) for links in self.links])
-        due = self.schedule.due(ap.t_s)
-        if wanted.any():
-            for i, data in self.telemetry.encode_due(due, wanted).items():
-                for link in self.links[i]:
-                    link.queue(data)
+        schedule = self.schedule
+        due = schedule.due(ap.t_s)
+        if due.size:
+            links = schedule.links
+            for slot, data in self.telemetry.encode_links(due, schedule.vehicle).items():
+                links[slot].queue(data)
         if self.recorder is not None:
             self.recorder.truth(ap)
         speedup = self.params.value("SIM_SPEEDUP", 0)
@@ -451,8 +538,10 @@ class SimServer:
         _warm_up_kernels()
         wall0 = time.monotonic()
         self.clock = SimClock(1.0 / cfg.rate_hz, cfg.speedup, wall0)
-        ports = ", ".join(f"system {sid} tcp:{cfg.bind_host}:{cfg.port(i)}"
-                          for i, sid in enumerate(self.sysids))
+        ports = ", ".join(
+            f"system {sid} tcp:{cfg.bind_host}:"
+            + ",".join(str(cfg.serial_port(i, s)) for s in range(cfg.serials))
+            for i, sid in enumerate(self.sysids))
         self._log("info", f"ready: {cfg.count} vehicle(s), {cfg.flavour}, speedup "
                   f"{cfg.speedup:g}x, {cfg.rate_hz:g} Hz physics; {ports}")
         last_report = wall0

@@ -388,7 +388,7 @@ class Protocol:
         msg_id = int(msg_id)
         if self.flavour == FLAVOUR_PX4 and msg_id in PX4_FIXED_INTERVAL_MESSAGES:
             return Outcome(Result.FAILED, f"PX4 has no configurable stream for {msg_id}")
-        if not self.schedule.set_interval(i, msg_id, interval):
+        if not self.schedule.set_interval(link, i, msg_id, interval):
             if self.flavour == FLAVOUR_PX4:
                 return Outcome(Result.FAILED, f"message {msg_id} is not streamed")
             if msg_id not in ARDUPILOT_SCHEDULABLE:
@@ -400,7 +400,7 @@ class Protocol:
 
     def _cmd_get_interval(self, i: int, link: object, cmd: Command) -> Outcome:
         msg_id = int(cmd.params[0]) if math.isfinite(cmd.params[0]) else -1
-        interval = self.schedule.interval_of(i, msg_id, self.ap.t_s)
+        interval = self.schedule.interval_of(link, i, msg_id, self.ap.t_s)
         # 0 = not available, -1 = disabled
         us = 0 if interval is None else -1 if math.isinf(interval) else round(interval * 1e6)
         reply = mavlink.MAVLink_message_interval_message(max(msg_id, 0), us)
@@ -562,8 +562,8 @@ class Protocol:
         if groups is None:
             return  # RAW_SENSORS, RC_CHANNELS, ...: nothing of that kind is simulated
         rate = float(min(max(msg.req_message_rate, 0), 50)) if msg.start_stop else 0.0
-        for group in groups:
-            self.params.set(i, group, rate)
+        for group in groups:  # this link only, as ArduPilot sets this channel's rates
+            self.schedule.set_group_rate(link, i, group, rate)
 
     # --- missions ---------------------------------------------------------------------------
 

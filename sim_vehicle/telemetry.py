@@ -1,8 +1,9 @@
 """Telemetry of the simulated vehicles: which stream message is due when, and its bytes.
 
-Rates are in simulated time, set per vehicle by the MAV1_* parameters (ArduPilot's stream
-groups, SR0_* before 4.7, which REQUEST_DATA_STREAM changes) and per message by
-SET_MESSAGE_INTERVAL. All due messages of one tick are computed from one batched snapshot of
+Rates are in simulated time and per link (ArduPilot keeps them per MAVLink channel): a link
+starts from its vehicle's MAV1_* parameters (ArduPilot's stream groups, SR0_* before 4.7);
+REQUEST_DATA_STREAM changes a group and SET_MESSAGE_INTERVAL one message on that link only.
+All due messages of one tick are computed from one batched snapshot of
 the autopilot state and packed with the struct layout pymavlink publishes, so the per-message
 cost is a struct pack and a CRC.
 """
@@ -66,6 +67,8 @@ STREAMS: tuple[Stream, ...] = (
     Stream("HOME_POSITION", mavlink.MAVLink_home_position_message, "MAV1_EXTRA3", px4_hz=0.5),
 )
 STREAM_INDEX = {s.msg_class.id: k for k, s in enumerate(STREAMS)}
+# The MAV1_* stream groups, in the order of their first stream.
+STREAM_GROUPS = tuple(dict.fromkeys(s.group for s in STREAMS if s.group is not None))
 
 # REQUEST_DATA_STREAM stream ids -> the MAV1_* groups they set (MAV_DATA_STREAM numbering).
 DATA_STREAM_GROUPS = {0: ("MAV1_EXT_STAT", "MAV1_POSITION", "MAV1_EXTRA1", "MAV1_EXTRA2",
@@ -107,73 +110,174 @@ for _s in STREAMS:
 
 
 class StreamSchedule:
-    """Next due time of every stream message of every vehicle, in simulated seconds."""
+    """Next due time of every stream message on every link, in simulated seconds.
 
-    def __init__(self, autopilot: Autopilot) -> None:
+    Each link (a TCP client, a UDP endpoint) is a MAVLink channel with its own schedule, as
+    ArduPilot keeps stream rates per channel: REQUEST_DATA_STREAM and SET_MESSAGE_INTERVAL
+    on one link leave every other link alone. A link starts from its vehicle's MAV1_*
+    parameters and follows later changes of them for the groups it has not set itself.
+    Rows are slots: `open(link, vehicle)` takes one, `close(link)` frees it for reuse.
+    """
+
+    def __init__(self, autopilot: Autopilot, capacity: int = 8) -> None:
         self.ap = autopilot
-        n, s = autopilot.n, len(STREAMS)
-        self.override_s = np.full((s, n), np.nan)  # SET_MESSAGE_INTERVAL; inf = off
-        self.interval_s = np.full((s, n), np.inf)
-        # Spread vehicles over the period so one tick does not carry every vehicle's burst.
-        self._phase = np.mod(np.arange(n) * 0.6180339887, 1.0)
-        self.next_due_s = np.full((s, n), np.inf)
+        self.links: list[object | None] = []
+        self.slot_of: dict[object, int] = {}
+        self._free: list[int] = []
+        s, g = len(STREAMS), len(STREAM_GROUPS)
+        cap = max(capacity, 1)
+        self.vehicle = np.zeros(cap, dtype=np.int64)
+        self.group_hz = np.full((g, cap), np.nan)  # REQUEST_DATA_STREAM; NaN = the parameter
+        self.override_s = np.full((s, cap), np.nan)  # SET_MESSAGE_INTERVAL; inf = off
+        self.interval_s = np.full((s, cap), np.inf)
+        self.next_due_s = np.full((s, cap), np.inf)
+        self._fresh = np.zeros(cap, dtype=bool)  # opened since the last refresh
         self._seen_version = -1
         self._dirty = True
 
+    # --- slots ------------------------------------------------------------------------------
+
+    @property
+    def size(self) -> int:
+        return len(self.links)
+
+    def _grow(self) -> None:
+        cap = self.vehicle.shape[0] * 2
+
+        def wider(a: np.ndarray, fill: float) -> np.ndarray:
+            out = np.full((*a.shape[:-1], cap), fill, dtype=a.dtype)
+            out[..., :a.shape[-1]] = a
+            return out
+
+        self.vehicle = wider(self.vehicle, 0)
+        self.group_hz = wider(self.group_hz, np.nan)
+        self.override_s = wider(self.override_s, np.nan)
+        self.interval_s = wider(self.interval_s, np.inf)
+        self.next_due_s = wider(self.next_due_s, np.inf)
+        self._fresh = wider(self._fresh, False)
+
+    def open(self, link: object, vehicle: int) -> int:
+        """A schedule for a new link of `vehicle`, starting from the defaults."""
+        slot = self.slot_of.get(link)
+        if slot is not None:
+            return slot
+        if self._free:
+            slot = self._free.pop()
+            self.links[slot] = link
+        else:
+            slot = len(self.links)
+            if slot >= self.vehicle.shape[0]:
+                self._grow()
+            self.links.append(link)
+        self.slot_of[link] = slot
+        self.vehicle[slot] = vehicle
+        self.group_hz[:, slot] = np.nan
+        self.override_s[:, slot] = np.nan
+        self.interval_s[:, slot] = np.inf
+        self.next_due_s[:, slot] = np.inf
+        self._fresh[slot] = True
+        self._dirty = True
+        return slot
+
+    def close(self, link: object) -> None:
+        slot = self.slot_of.pop(link, None)
+        if slot is None:
+            return
+        self.links[slot] = None
+        self.interval_s[:, slot] = np.inf
+        self.next_due_s[:, slot] = np.inf
+        self._fresh[slot] = False
+        self._free.append(slot)
+
+    # --- rates ------------------------------------------------------------------------------
+
     def _intervals(self) -> np.ndarray:
+        n = self.size
         params = self.ap.params
         px4 = self.ap.flavour == FLAVOUR_PX4
-        out = np.empty_like(self.interval_s)
+        vehicle = self.vehicle[:n]
+        rates = np.empty((len(STREAM_GROUPS), n))
+        for g, group in enumerate(STREAM_GROUPS):
+            rates[g] = np.where(np.isnan(self.group_hz[g, :n]),
+                                params.array(group)[vehicle], self.group_hz[g, :n])
+        out = np.empty((len(STREAMS), n))
         for k, stream in enumerate(STREAMS):
             if px4 and stream.px4_hz is not None:
                 out[k] = 1.0 / stream.px4_hz if stream.px4_hz > 0 else np.inf
             elif stream.group is None:
                 out[k] = 1.0 / stream.fixed_hz
             else:
-                rate = params.array(stream.group)
+                rate = rates[STREAM_GROUPS.index(stream.group)]
                 with np.errstate(divide="ignore"):
                     out[k] = np.where(rate > 0, 1.0 / np.maximum(rate, 1e-12), np.inf)
-        return np.where(np.isnan(self.override_s), out, self.override_s)
+        out = np.where(np.isnan(self.override_s[:, :n]), out, self.override_s[:, :n])
+        closed = np.array([link is None for link in self.links], dtype=bool)
+        out[:, closed] = np.inf
+        return out
 
     def _refresh(self, t_s: float) -> None:
         if not self._dirty and self._seen_version == self.ap.params.version:
             return
+        n = self.size
         new = self._intervals()
-        changed = new != self.interval_s
-        first = self._seen_version < 0
-        start = t_s + self._phase[None, :] * np.where(np.isfinite(new), new, 0.0)
-        self.next_due_s = np.where(
-            changed, np.where(np.isfinite(new), start if first else t_s, np.inf),
-            self.next_due_s)
-        self.interval_s = new
+        old = self.interval_s[:, :n]
+        fresh = self._fresh[:n]
+        finite = np.isfinite(new)
+        # Spread the links over the period so one tick does not carry every link's burst.
+        phase = np.mod(np.arange(n) * 0.6180339887, 1.0)
+        start = t_s + phase[None, :] * np.where(finite, new, 0.0)
+        changed = new != old
+        # A new link starts at its phase; a changed rate is due now.
+        due_next = np.where(finite, np.where(fresh[None, :], start, t_s), np.inf)
+        self.next_due_s[:, :n] = np.where(changed | fresh[None, :], due_next,
+                                          self.next_due_s[:, :n])
+        self.interval_s[:, :n] = new
+        self._fresh[:n] = False
         self._seen_version = self.ap.params.version
         self._dirty = False
 
-    def set_interval(self, vehicle: int, msg_id: int, interval_s: float | None) -> bool:
-        """SET_MESSAGE_INTERVAL: seconds, None = back to the default, inf = off."""
+    def set_group_rate(self, link: object, vehicle: int, group: str, rate_hz: float) -> None:
+        """REQUEST_DATA_STREAM on one link: that group's rate there; as in ArduPilot, it also
+        replaces earlier SET_MESSAGE_INTERVALs of the group's messages on that link."""
+        slot = self.open(link, vehicle)
+        self.group_hz[STREAM_GROUPS.index(group), slot] = rate_hz
+        for k, stream in enumerate(STREAMS):
+            if stream.group == group:
+                self.override_s[k, slot] = np.nan
+        self._dirty = True
+
+    def set_interval(self, link: object, vehicle: int, msg_id: int,
+                     interval_s: float | None) -> bool:
+        """SET_MESSAGE_INTERVAL on one link: seconds, None = back to the default, inf = off."""
         k = STREAM_INDEX.get(msg_id)
         if k is None:
             return False
-        self.override_s[k, vehicle] = np.nan if interval_s is None else interval_s
+        slot = self.open(link, vehicle)
+        self.override_s[k, slot] = np.nan if interval_s is None else interval_s
         self._dirty = True
         return True
 
-    def interval_of(self, vehicle: int, msg_id: int, t_s: float) -> float | None:
+    def interval_of(self, link: object, vehicle: int, msg_id: int, t_s: float) -> float | None:
         k = STREAM_INDEX.get(msg_id)
         if k is None:
             return None
+        slot = self.open(link, vehicle)
         self._refresh(t_s)
-        return float(self.interval_s[k, vehicle])
+        return float(self.interval_s[k, slot])
 
     def due(self, t_s: float) -> np.ndarray:
-        """(streams, vehicles) mask of messages due at t_s; moves their next due times on."""
+        """(streams, slots) mask of messages due at t_s; moves their next due times on.
+        Column j is link `links[j]` of vehicle `vehicle[j]`."""
         self._refresh(t_s)
-        mask = self.next_due_s <= t_s + 1e-9
+        n = self.size
+        next_due = self.next_due_s[:, :n]
+        mask = next_due <= t_s + 1e-9
         if mask.any():
-            following = self.next_due_s + self.interval_s
+            interval = self.interval_s[:, :n]
+            following = next_due + interval
             # After a stall, continue from now instead of sending a burst of stale messages.
-            following = np.where(following <= t_s, t_s + self.interval_s, following)
-            self.next_due_s = np.where(mask, following, self.next_due_s)
+            following = np.where(following <= t_s, t_s + interval, following)
+            self.next_due_s[:, :n] = np.where(mask, following, next_due)
         return mask
 
 
@@ -277,6 +381,29 @@ class TelemetryEncoder:
                 continue
             out.setdefault(int(i), []).append(self._stream_packers[k](int(i)))
         return {i: b"".join(frames) for i, frames in out.items()}
+
+    def encode_links(self, due: np.ndarray, vehicle: np.ndarray) -> dict[int, bytes]:
+        """Concatenated frames of the due messages of every link: `due` is a (streams,
+        slots) mask, `vehicle[j]` the vehicle of slot j. A message due on several links of
+        one vehicle in the same tick is packed once."""
+        if not due.any():
+            return {}
+        fence_on = self.ap.fence_enabled()
+        self.snapshot()
+        fence_row = STREAM_INDEX[mavlink.MAVLINK_MSG_ID_FENCE_STATUS]
+        packed: dict[tuple[int, int], bytes] = {}
+        out: dict[int, list[bytes]] = {}
+        packers = self._stream_packers
+        for k, j in zip(*np.nonzero(due), strict=True):
+            i = int(vehicle[j])
+            if k == fence_row and not fence_on[i]:
+                continue
+            key = (int(k), i)
+            frame = packed.get(key)
+            if frame is None:
+                frame = packed[key] = packers[k](i)
+            out.setdefault(int(j), []).append(frame)
+        return {j: b"".join(frames) for j, frames in out.items()}
 
     def pack(self, name: str, i: int) -> bytes:
         """One stream message of vehicle i now (REQUEST_MESSAGE, new links)."""

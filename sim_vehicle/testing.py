@@ -21,20 +21,22 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
-from mavlink_vocab.ports import tcp_port
+from mavlink_vocab.ports import serial_tcp_port, serial_tcp_ports, tcp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 30.0
 
 
 def ports_free(instance: int, count: int) -> bool:
-    """Whether the TCP ports of `count` vehicles from `instance` on can be bound now."""
+    """Whether the TCP ports (SERIAL0..2) of `count` vehicles from `instance` on can be bound
+    now."""
     socks = []
     try:
         for i in range(count):
-            s = socket.socket()
-            socks.append(s)
-            s.bind(("127.0.0.1", tcp_port(instance, i)))
+            for port in serial_tcp_ports(instance, i):
+                s = socket.socket()
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
         return True
     except OSError:
         return False
@@ -99,12 +101,13 @@ class Sim:
             if self.proc.poll() is None:
                 self.stop()
                 raise RuntimeError("sim-vehicle did not become ready:\n" + self.log_text())
-            if "cannot listen" not in self.log_text():
+            if not any(s in self.log_text() for s in ("cannot listen", "cannot bind")):
                 raise RuntimeError("sim-vehicle exited:\n" + self.log_text())
         raise RuntimeError("no free instance number found")
 
-    def port(self, i: int = 0) -> int:
-        return tcp_port(self.instance, i)
+    def port(self, i: int = 0, serial: int = 0) -> int:
+        """TCP port of SERIAL`serial` of vehicle i."""
+        return serial_tcp_port(self.instance, i, serial) if serial else tcp_port(self.instance, i)
 
     def sysid(self, i: int = 0) -> int:
         return self.instance + i + 1

@@ -285,18 +285,48 @@ def test_clock_paces_catches_up_short_stalls_and_reports_lag() -> None:
 def test_stream_schedule_follows_sr_params_and_message_interval() -> None:
     ap = make(2)
     sched = StreamSchedule(ap)
+    assert [sched.open(name, i) for i, name in enumerate(("a", "b"))] == [0, 1]
     gpi = STREAM_INDEX[mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT]
     counts = np.zeros(2)
     for k in range(200):  # 10 s at 20 Hz
         counts += sched.due(k * DT)[gpi]
     assert counts.tolist() == [40, 40]  # SR0_POSITION = 4 Hz
     ap.params.set(1, "SR0_POSITION", 10)
-    assert sched.set_interval(0, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.5)
+    assert sched.set_interval("a", 0, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.5)
     counts[:] = 0
     for k in range(200, 400):
         counts += sched.due(k * DT)[gpi]
     assert counts.tolist() == [20, 100]
-    assert not sched.set_interval(0, 9999, 1.0)
+    assert not sched.set_interval("a", 0, 9999, 1.0)
+
+
+def test_stream_schedule_is_per_link() -> None:
+    """Two links of one vehicle: what one asks for leaves the other's rates alone; a new
+    link starts from the parameters; a closed link's slot is reused from the defaults."""
+    ap = make(1)
+    sched = StreamSchedule(ap, capacity=1)
+    sched.open("companion", 0)
+    sched.open("gcs", 0)  # grows past the capacity
+    gpi = STREAM_INDEX[mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT]
+    att = STREAM_INDEX[mavlink.MAVLINK_MSG_ID_ATTITUDE]
+    sched.set_interval("companion", 0, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, math.inf)
+    sched.set_interval("companion", 0, mavlink.MAVLINK_MSG_ID_ATTITUDE, 0.1)
+    sched.set_group_rate("gcs", 0, "MAV1_EXTRA2", 0.0)  # REQUEST_DATA_STREAM, gcs only
+    vfr = STREAM_INDEX[mavlink.MAVLINK_MSG_ID_VFR_HUD]
+    counts = np.zeros((len(STREAM_INDEX), 2))
+    for k in range(200):
+        counts += sched.due(k * DT)
+    assert counts[gpi].tolist() == [0, 40] and counts[att].tolist() == [100, 40]
+    assert counts[vfr].tolist() == [20, 0]
+    assert sched.interval_of("gcs", 0, mavlink.MAVLINK_MSG_ID_ATTITUDE, 10.0) == 0.25
+    assert math.isinf(sched.interval_of("companion", 0, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                                        10.0))
+    sched.close("companion")
+    assert sched.open("observer", 0) == 0  # the freed slot, with the default rates again
+    counts[:] = 0
+    for k in range(200, 400):
+        counts += sched.due(k * DT)
+    assert counts[gpi].tolist() == [40, 40] and counts[att].tolist() == [40, 40]
 
 
 def test_framer_output_parses_and_signs_like_pymavlink() -> None:

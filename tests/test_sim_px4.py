@@ -61,6 +61,7 @@ class Rig:
                             fence=fence, flavour=flavour, boot_s=1.0)
         self.framers = [Framer(SYSID, 1, None)]
         self.schedule = StreamSchedule(self.ap)
+        self.schedule.open("link", 0)  # the one link this rig talks on
         self.telemetry = TelemetryEncoder(self.ap, self.framers, flavour, 0.0)
         self.sink = FakeSink()
         self.protocol = Protocol(self.ap, self.schedule, self.telemetry, self.framers,
