@@ -507,7 +507,8 @@ class SimServer:
         due = schedule.due(ap.t_s)
         if due.size:
             links = schedule.links
-            for slot, data in self.telemetry.encode_links(due, schedule.vehicle).items():
+            for slot, data in self.telemetry.encode_links(due, schedule.vehicle,
+                                                          schedule.shared).items():
                 links[slot].queue(data)
         if self.recorder is not None:
             self.recorder.truth(ap)

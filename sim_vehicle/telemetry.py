@@ -65,6 +65,10 @@ STREAMS: tuple[Stream, ...] = (
     Stream("EXTENDED_SYS_STATE", mavlink.MAVLink_extended_sys_state_message, "MAV1_EXTRA3"),
     # PX4 streams HOME_POSITION at 0.5 Hz on every link.
     Stream("HOME_POSITION", mavlink.MAVLink_home_position_message, "MAV1_EXTRA3", px4_hz=0.5),
+    # ArduPilot's EXTRA3 messages the simulator can fill truthfully (ArduPlane streams them by
+    # default; PX4 has neither).
+    Stream("AHRS2", mavlink.MAVLink_ahrs2_message, "MAV1_EXTRA3", px4_hz=0.0),
+    Stream("WIND", mavlink.MAVLink_wind_message, "MAV1_EXTRA3", px4_hz=0.0),
 )
 STREAM_INDEX = {s.msg_class.id: k for k, s in enumerate(STREAMS)}
 # The MAV1_* stream groups, in the order of their first stream.
@@ -103,6 +107,8 @@ _WIRE_ORDER = {
     "EXTENDED_SYS_STATE": ["vtol_state", "landed_state"],
     "HOME_POSITION": ["latitude", "longitude", "altitude", "x", "y", "z", "q", "approach_x",
                       "approach_y", "approach_z", "time_usec"],
+    "AHRS2": ["roll", "pitch", "yaw", "altitude", "lat", "lng"],
+    "WIND": ["direction", "speed", "speed_z"],
 }
 for _s in STREAMS:
     if _s.msg_class.ordered_fieldnames[:len(_WIRE_ORDER[_s.name])] != _WIRE_ORDER[_s.name]:
@@ -134,6 +140,7 @@ class StreamSchedule:
         self._fresh = np.zeros(cap, dtype=bool)  # opened since the last refresh
         self._seen_version = -1
         self._dirty = True
+        self.shared = False  # some vehicle has several open links
 
     # --- slots ------------------------------------------------------------------------------
 
@@ -177,7 +184,13 @@ class StreamSchedule:
         self.next_due_s[:, slot] = np.inf
         self._fresh[slot] = True
         self._dirty = True
+        self._count_links()
         return slot
+
+    def _count_links(self) -> None:
+        open_slots = [j for j, link in enumerate(self.links) if link is not None]
+        counts = np.bincount(self.vehicle[open_slots], minlength=1) if open_slots else [0]
+        self.shared = bool(np.max(counts) > 1)
 
     def close(self, link: object) -> None:
         slot = self.slot_of.pop(link, None)
@@ -188,6 +201,7 @@ class StreamSchedule:
         self.next_due_s[:, slot] = np.inf
         self._fresh[slot] = False
         self._free.append(slot)
+        self._count_links()
 
     # --- rates ------------------------------------------------------------------------------
 
@@ -303,6 +317,7 @@ class TelemetryEncoder:
             "VFR_HUD": self._vfr_hud, "SYSTEM_TIME": self._system_time,
             "EXTENDED_SYS_STATE": self._extended_sys_state,
             "HOME_POSITION": self._home_position,
+            "AHRS2": self._ahrs2, "WIND": self._wind,
         }
         self._stream_packers = [self._packers[s.name] for s in STREAMS]
 
@@ -382,27 +397,36 @@ class TelemetryEncoder:
             out.setdefault(int(i), []).append(self._stream_packers[k](int(i)))
         return {i: b"".join(frames) for i, frames in out.items()}
 
-    def encode_links(self, due: np.ndarray, vehicle: np.ndarray) -> dict[int, bytes]:
+    def encode_links(self, due: np.ndarray, vehicle: np.ndarray,
+                     shared: bool = True) -> dict[int, bytes]:
         """Concatenated frames of the due messages of every link: `due` is a (streams,
-        slots) mask, `vehicle[j]` the vehicle of slot j. A message due on several links of
-        one vehicle in the same tick is packed once."""
+        slots) mask, `vehicle[j]` the vehicle of slot j. With `shared` (some vehicle has
+        several links) a message due on several links of one vehicle in the same tick is
+        packed once."""
         if not due.any():
             return {}
-        fence_on = self.ap.fence_enabled()
+        ks, js = np.nonzero(due)
+        vs = vehicle[js]
+        fence_on = self.ap.fence_enabled().tolist()
         self.snapshot()
         fence_row = STREAM_INDEX[mavlink.MAVLINK_MSG_ID_FENCE_STATUS]
+        packers = self._stream_packers
         packed: dict[tuple[int, int], bytes] = {}
         out: dict[int, list[bytes]] = {}
-        packers = self._stream_packers
-        for k, j in zip(*np.nonzero(due), strict=True):
-            i = int(vehicle[j])
+        for k, j, i in zip(ks.tolist(), js.tolist(), vs.tolist(), strict=True):
             if k == fence_row and not fence_on[i]:
                 continue
-            key = (int(k), i)
-            frame = packed.get(key)
-            if frame is None:
-                frame = packed[key] = packers[k](i)
-            out.setdefault(int(j), []).append(frame)
+            if shared:
+                frame = packed.get((k, i))
+                if frame is None:
+                    frame = packed[(k, i)] = packers[k](i)
+            else:
+                frame = packers[k](i)
+            frames = out.get(j)
+            if frames is None:
+                out[j] = [frame]
+            else:
+                frames.append(frame)
         return {j: b"".join(frames) for j, frames in out.items()}
 
     def pack(self, name: str, i: int) -> bytes:
@@ -492,6 +516,19 @@ class TelemetryEncoder:
         t_us = int(self.ap.t_s * 1e6)
         return self.framers[i].pack(
             mavlink.MAVLink_system_time_message, self.epoch_unix_us + t_us, self._time_boot_ms)
+
+    def _ahrs2(self, i: int) -> bytes:
+        s = self._snap
+        return self.framers[i].pack(
+            mavlink.MAVLink_ahrs2_message, s["roll"][i], s["pitch"][i], s["yaw"][i],
+            s["alt_m"][i], s["lat"][i], s["lon"][i])
+
+    def _wind(self, i: int) -> bytes:
+        # The constant simulated wind: direction it blows from, as ArduPilot reports it.
+        params = self.ap.params
+        return self.framers[i].pack(
+            mavlink.MAVLink_wind_message, params.value("SIM_WIND_DIR", i),
+            params.value("SIM_WIND_SPD", i), 0.0)
 
     def _extended_sys_state(self, i: int) -> bytes:
         return self.framers[i].pack(
