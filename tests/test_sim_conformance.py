@@ -1,0 +1,127 @@
+"""sim-vehicle's default streams held to a real ArduPlane 4.7's (the recording in traces/).
+
+The companion on SERIAL0 changed some intervals at once (its SET_MESSAGE_INTERVALs are in the
+recording), so those messages' defaults come from the untouched observer on SERIAL1: the
+types neither link touched stream at the same rate on both, i.e. the channels share their
+defaults, and the real autopilot applied the companion's intervals to SERIAL0 only."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim_vehicle.autopilot import Autopilot, FenceBox
+from sim_vehicle.params import ParamTable
+from sim_vehicle.telemetry import STREAMS, StreamSchedule, TelemetryEncoder
+from sim_vehicle.wire import Framer
+from tests.recordings import mavlink_header, recorded_frames, trace_path
+from tests.test_sim_px4 import GEO
+
+STREAM_MIN_HZ = 0.4  # below this a type is an event or a reply, not a default stream
+# Intended differences, also in docs/sim_vehicle.md:
+# - the MAV1_* defaults are 2/4/4/2/1 Hz for a companion; ArduPlane SITL streams 1/2/1/1/1
+RATE_FACTOR = {"SYS_STATUS": 2, "GPS_RAW_INT": 2, "MISSION_CURRENT": 2,
+               "GLOBAL_POSITION_INT": 2, "ATTITUDE": 4, "VFR_HUD": 2}
+ARDUPLANE_SITL_RATES = {"MAV1_EXT_STAT": 1, "MAV1_POSITION": 2, "MAV1_EXTRA1": 1,
+                        "MAV1_EXTRA2": 1, "MAV1_EXTRA3": 1}
+# - streamed by the simulator, not by ArduPlane by default: MAVSDK waits for HOME_POSITION
+#   and EXTENDED_SYS_STATE; FENCE_STATUS because the simulator's fence is on
+SIM_ONLY = {"HOME_POSITION", "EXTENDED_SYS_STATE", "FENCE_STATUS"}
+# - ArduPlane's default streams the simulator has no meaningful data for (sensors, servos,
+#   RC, battery, EKF internals, terrain) or does not model (navigation controller output,
+#   position targets, local position)
+NOT_SIMULATED = {"AHRS", "POWER_STATUS", "MEMINFO", "SERVO_OUTPUT_RAW", "RC_CHANNELS",
+                 "RAW_IMU", "SCALED_IMU2", "SCALED_IMU3", "SCALED_PRESSURE",
+                 "SCALED_PRESSURE2", "SIMSTATE", "TERRAIN_REPORT", "TERRAIN_REQUEST",
+                 "VIBRATION", "BATTERY_STATUS", "AOA_SSA", "AIRSPEED", "EKF_STATUS_REPORT",
+                 "ESC_TELEMETRY_1_TO_4", "LOCAL_POSITION_NED", "NAV_CONTROLLER_OUTPUT",
+                 "POSITION_TARGET_GLOBAL_INT"}
+
+
+def _name(msg_id: int) -> str:
+    entry = mavlink.mavlink_map.get(msg_id)
+    return entry.msgname if entry else str(msg_id)
+
+
+def _recorded(path) -> tuple[dict[str, float], dict[int, float]]:
+    """Rates per vehicle-second of the autopilot's messages (component 1), and the
+    companion's SET_MESSAGE_INTERVALs (message id -> interval us)."""
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    counts: Counter[str] = Counter()
+    intervals: dict[int, float] = {}
+    boot_ms: list[int] = []
+    for frame in recorded_frames(path):
+        head = mavlink_header(frame.data)
+        if head is None:
+            continue
+        if frame.outgoing:
+            msg = parser.decode(bytearray(frame.data))
+            if msg.get_type() == "COMMAND_LONG" and msg.command == 511:
+                intervals[int(msg.param1)] = msg.param2
+            continue
+        if head[1] != 1:
+            continue  # not the autopilot (e.g. the companion's heartbeat routed to SERIAL1)
+        name = _name(head[2])
+        counts[name] += 1
+        if name == "SYSTEM_TIME":
+            boot_ms.append(parser.decode(bytearray(frame.data)).time_boot_ms)
+    span_s = (boot_ms[-1] - boot_ms[0]) / 1000.0
+    return {k: v / span_s for k, v in counts.items()}, intervals
+
+
+def _sim_rates(seconds: float = 60.0, **params: float) -> dict[str, float]:
+    """Rates per vehicle-second on one link of a simulated ArduPlane with its defaults."""
+    table = ParamTable(1, {"FENCE_ENABLE": 1, **params}, sysids=[1])
+    ap = Autopilot(table, GEO, np.zeros((1, 2)), np.array([489.4]), 0.0,
+                   fence=FenceBox(-1000.0, -1000.0, 1000.0, 1000.0), boot_s=1.0)
+    framers = [Framer(1, 1, None)]
+    schedule = StreamSchedule(ap)
+    schedule.open("serial0", 0)
+    telemetry = TelemetryEncoder(ap, framers, "ardupilot", 0.0)
+    parser = mavlink.MAVLink(None)
+    counts: Counter[str] = Counter()
+    dt = 0.05
+    for _ in range(round(seconds / dt)):
+        ap.step(dt)
+        for data in telemetry.encode_links(schedule.due(ap.t_s), schedule.vehicle).values():
+            counts.update(m.get_type() for m in parser.parse_buffer(data) or [])
+    return {k: v / seconds for k, v in counts.items()}
+
+
+def _streams(rates: dict[str, float]) -> set[str]:
+    return {k for k, hz in rates.items() if hz >= STREAM_MIN_HZ}
+
+
+def test_the_real_arduplane_keeps_stream_rates_per_channel() -> None:
+    serial0, intervals = _recorded(trace_path("arduplane-4.7-sitl", "companion-serial0.mcap"))
+    serial1, _ = _recorded(trace_path("arduplane-4.7-sitl", "observer-serial1.tlog"))
+    touched = {_name(k) for k in intervals}
+    assert {"ATTITUDE", "GPS_RAW_INT", "VFR_HUD"} <= touched
+    for name in _streams(serial1) - touched:
+        assert abs(serial0.get(name, 0) - serial1[name]) < 0.1 * serial1[name], name
+    for msg_id, us in intervals.items():
+        name = _name(msg_id)
+        if name not in serial1 or serial1[name] < STREAM_MIN_HZ:
+            continue
+        assert serial1[name] > 0.9  # SERIAL1 kept its default ...
+        want = 0.0 if us < 0 else 1e6 / us
+        assert abs(serial0.get(name, 0.0) - want) < 0.1 * max(want, 1), name  # ... SERIAL0 not
+
+
+def test_default_streams_match_the_recorded_arduplane() -> None:
+    recorded = _recorded(trace_path("arduplane-4.7-sitl", "observer-serial1.tlog"))[0]
+    defaults = _streams(recorded)
+    sim = _sim_rates()
+    assert _streams(sim) - defaults == SIM_ONLY
+    assert defaults - _streams(sim) == NOT_SIMULATED
+    assert {s.name for s in STREAMS} >= defaults - NOT_SIMULATED
+    for name in defaults & _streams(sim):
+        want = recorded[name] * RATE_FACTOR.get(name, 1)
+        assert abs(sim[name] - want) < 0.1 * want, (name, sim[name], want)
+    # With ArduPlane SITL's stream rates the rates are the recorded ones.
+    as_arduplane = _sim_rates(**ARDUPLANE_SITL_RATES)
+    for name in defaults & _streams(sim):
+        assert abs(as_arduplane[name] - recorded[name]) < 0.1 * recorded[name], name
