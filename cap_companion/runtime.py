@@ -312,11 +312,17 @@ class CompanionRuntime:
     def _on_telemetry(self, tel: Telemetry) -> None:
         # Hellos that arrived since the last telemetry, judged (range, log time) as of it,
         # as they would have been had each woken the loop on arrival.
-        self.transport.receive_pending()
         self.clock.observe(tel.t_s, time.monotonic())
+        self._heartbeat_due(tel.t_s)
+        # Step at the companion's position rate, whatever the autopilot streams (a ground
+        # station may have asked for 10 Hz): the batch simulator's physics step, and a CPU
+        # cost that does not grow with the autopilot's rate.
+        step_s = 1.0 / self.cfg.position_rate_hz
+        if self._last_tel is not None and 0 <= tel.t_s - self._last_tel.t_s < 0.9 * step_s:
+            return
+        self.transport.receive_pending()
         self.t_s = tel.t_s
         self._last_tel = tel
-        self._heartbeat_due(tel.t_s)
         out = self.companion.step(tel, self._guard_loss(self.link.current_status()))
         self._apply(out)
         self._state(tel, self.companion.phase)

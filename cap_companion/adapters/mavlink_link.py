@@ -264,9 +264,9 @@ class VehicleLink:
         self.counts["stream_requests"] += 1
 
     def streams_short(self, restart: bool = False) -> list[int]:
-        """The needed streams that arrived at under 80 % of the needed rate over the vehicle
-        time since the last check (no position at all yet: that one); `restart` begins the
-        next count."""
+        """The needed streams to ask for at their rate: those that arrived at under 80 % of
+        it over the vehicle time since the last check (no position at all yet: that one),
+        and with quiet_streams those above 125 %; `restart` begins the next count."""
         tel = self.view.telemetry
         if tel is None:
             return [mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT]
@@ -276,7 +276,9 @@ class VehicleLink:
             span = tel.t_s - first
             if span < 3.0 / rate_hz:
                 continue  # too early to tell
-            if n / span < 0.8 * rate_hz:
+            # Too slow; or, with quiet_streams (no ground station on the link), faster than
+            # needed: every message costs the host CPU.
+            if n / span < 0.8 * rate_hz or (self.quiet_streams and n / span > 1.25 * rate_hz):
                 short.append(msg_id)
             if restart:
                 self._stream_seen[msg_id] = [tel.t_s, 0]
