@@ -186,9 +186,11 @@ def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
         comp = CompanionProc(cfg_path, f"tcp:127.0.0.1:{relay.port}", tmp_path)
         try:
             wait_for(lambda: comp.poll().get("decisions", 0) >= 3, 90, "three decisions")
-            # ACKs (everything from the vehicle) now come later than the companion waits.
-            relay.delay_s = 1.5
-            _wait_vehicle_s(relay, 80.0)
+            # ACKs (everything from the vehicle) now come 2.5 s late: each command is sent up
+            # to three times, 1 s apart, so new targets (a decision every ~0.8 s of wall
+            # time) keep arriving while an older one is in flight.
+            relay.delay_s = 2.5
+            _wait_vehicle_s(relay, 160.0)
             relay.delay_s = 0.0
             relay.cut()
             time.sleep(2.0)  # the companion sees the link go and keeps trying
