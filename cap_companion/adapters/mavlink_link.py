@@ -313,7 +313,9 @@ class VehicleLink:
         """Wall-clock chores: parameter reads until answered, the stream check."""
         last_stream_check = time.monotonic()
         while True:
-            await asyncio.sleep(PARAM_RETRY_S)
+            # Quick rounds only while parameters are outstanding: 40 idle companions waking
+            # 3 times a second would cost the host a tenth of a core.
+            await asyncio.sleep(PARAM_RETRY_S if not self._params_done else 1.0)
             if not self.view.status.connected:
                 continue
             if not self._params_done:
