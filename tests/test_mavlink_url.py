@@ -120,3 +120,46 @@ def test_a_parsed_serial_url_opens_a_real_pty_through_the_companions_transport()
     finally:
         os.close(master_fd)
         os.close(slave_fd)
+
+
+def test_tcpin_serves_one_autopilot_at_a_time_and_the_next_after_it_leaves() -> None:
+    """tcpin: the companion listens; an autopilot (or router) connects, goes away, and the
+    next connection is served, all on real loopback sockets."""
+    import socket
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    got: list[bytes] = []
+
+    async def main() -> None:
+        link = Transport(parse_mavlink_url(f"tcpin:127.0.0.1:{port}"), got.append)
+        task = asyncio.create_task(link.run())
+        try:
+            for payload in (b"first", b"second"):
+                for _ in range(100):
+                    try:
+                        reader, writer = await asyncio.open_connection("127.0.0.1", port)
+                        break
+                    except OSError:
+                        await asyncio.sleep(0.02)
+                writer.write(payload)
+                await writer.drain()
+                for _ in range(250):
+                    if b"".join(got).endswith(payload):
+                        break
+                    await asyncio.sleep(0.02)
+                assert link.connected and link.write(b"reply")
+                assert await asyncio.wait_for(reader.read(5), 5) == b"reply"
+                writer.close()
+                await writer.wait_closed()
+                for _ in range(250):
+                    if not link.connected:
+                        break
+                    await asyncio.sleep(0.02)
+            assert b"".join(got) == b"firstsecond" and link.counts["opens"] == 2
+        finally:
+            link.close()
+            task.cancel()
+
+    asyncio.run(main())
