@@ -329,14 +329,19 @@ class CompanionRuntime:
         self._progress()
 
     def _guard_loss(self, st: VehicleStatus) -> VehicleStatus:
-        """Companion loss (link.loss_failsafe): once the link has read the autopilot's
-        parameters, say whether its failsafe watches this companion; "configure" sets it
-        up first (ArduPilot), "require" holds the takeoff back while it does not."""
+        """Companion loss (link.loss_failsafe): the takeoff waits until the link has read the
+        autopilot's parameters and it is known whether its failsafe watches this companion,
+        and, with "require", for good when it does not."""
         policy = self.cfg.link.loss_failsafe
-        if not st.ready or self._loss is not None:
-            if self._loss is not None and not self._loss[0] and policy == "require":
-                return dataclasses.replace(st, prearm_ok=False)
-            return st if st.ready else dataclasses.replace(st, prearm_ok=False)
+        if st.ready and self._loss is None:
+            self._loss = self._judge_loss(policy)
+        held = (not st.ready or self._loss is None
+                or (policy == "require" and not self._loss[0]))
+        return dataclasses.replace(st, prearm_ok=False) if held else st
+
+    def _judge_loss(self, policy: str) -> tuple[bool, str] | None:
+        """(covered, why), logged; None while "configure" waits for the autopilot to echo
+        the parameters it was sent (ArduPilot)."""
         covered, why = self.link.loss_protection()
         now = time.monotonic()
         if not covered and policy == "configure":
@@ -345,15 +350,13 @@ class CompanionRuntime:
                 self._event("info", "configuring the companion-loss failsafe",
                             set=self.link.configure_loss_failsafe())
             if now - self._configured_at < 3.0:
-                return dataclasses.replace(st, prearm_ok=False)  # its PARAM_VALUEs next
-        self._loss = (covered, why)
+                return None
         self._event("info" if covered else "warning", "companion loss protection",
                     covered=covered, why=why, policy=policy)
         if not covered and policy == "require":
             self._event("error", "refusing to take off: the autopilot would not notice "
                         "the companion's loss", why=why)
-            return dataclasses.replace(st, prearm_ok=False)
-        return st
+        return covered, why
 
     def _heartbeat_due(self, t_s: float) -> None:
         """One HEARTBEAT per second of vehicle time: what a link-loss failsafe counts."""

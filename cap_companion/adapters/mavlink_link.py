@@ -103,7 +103,8 @@ class VehicleLink:
         self.last_heartbeat_wall = -math.inf
         self._telemetry_event = asyncio.Event()
         self._tasks: set[asyncio.Task] = set()
-        self._stream_seen: dict[int, list[float]] = {}  # msg id -> [first, last] vehicle t_s
+        # msg id -> [vehicle t_s the count started, messages since]: the stream check's count
+        self._stream_seen: dict[int, list[float]] = {}
         self._quieted: set[int] = set()
         self._param_rounds = 0
         self._params_done = False
@@ -116,10 +117,6 @@ class VehicleLink:
     @property
     def status(self) -> VehicleStatus:
         return self.view.status
-
-    @property
-    def telemetry(self) -> Telemetry | None:
-        return self.view.telemetry
 
     def start(self) -> None:
         """Start keeping the link open (in the background; returns at once)."""
@@ -144,11 +141,6 @@ class VehicleLink:
                         self.target_system, LOST_AFTER_S)
             self.view.status = st = dataclasses.replace(st, connected=False)
         return dataclasses.replace(st, ready=self._params_done)
-
-    @property
-    def ready(self) -> bool:
-        """Connected and its parameters read (or given up on)."""
-        return self.view.status.connected and self._params_done
 
     def heartbeat(self) -> None:
         self._send(self.mav.heartbeat_encode(
