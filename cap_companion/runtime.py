@@ -85,6 +85,8 @@ class CompanionRuntime:
         self.t_s = 0.0  # vehicle time of the last telemetry
         self._last_heartbeat_s = -1.0
         self._tasks: set[asyncio.Task] = set()
+        # id(command) -> (command, vehicle time it was issued at), until its outcome.
+        self._issued_at: dict[int, tuple[Command, float]] = {}
         self._new_cells: list[list[int]] = []
         self._tx = 0
         self._rx = 0
@@ -191,6 +193,9 @@ class CompanionRuntime:
                 "t_s": self.t_s, "kind": cmd.kind, "mode": cmd.mode,
                 "target_enu_m": list(cmd.target_enu_m), "alt_m": cmd.alt_m,
                 "speed_m_s": cmd.speed_m_s, "reason": cmd.reason})
+            self._issued_at[id(cmd)] = (cmd, self.t_s)
+            while len(self._issued_at) > 256:  # outcomes a dropped link never reported
+                del self._issued_at[next(iter(self._issued_at))]
             task = asyncio.get_running_loop().create_task(self._execute(cmd))
             self._tasks.add(task)
             task.add_done_callback(self._tasks.discard)
@@ -218,12 +223,20 @@ class CompanionRuntime:
     def _outcome(self, outcome: CommandOutcome) -> None:
         """Every command's end, logged: ACK result, attempts, latency, superseded or not."""
         cmd = outcome.command
+        # Vehicle seconds from the position the command was decided on to its ACK: what a
+        # simulator's speedup makes of the link's and the companion's latency (the batch
+        # simulator's command_delay_s models it).
+        now_s = self.clock.estimate_s(time.monotonic())
+        issued = self._issued_at.pop(id(cmd), None)
+        acked_after = (None if now_s is None or issued is None or issued[0] is not cmd
+                       else round(max(0.0, now_s - issued[1]), 3))
         self.mcap.write(f"{self.prefix}/command_outcome", _ns(self.t_s), {
             "t_s": self.t_s, "kind": cmd.kind, "mode": cmd.mode, "reason": cmd.reason,
             "mav_command": outcome.mav_command, "result": outcome.result,
             "text": outcome.text, "attempts": outcome.attempts,
             "latency_s": round(outcome.latency_s, 4), "superseded": outcome.superseded,
-            "sent": outcome.sent, "target_enu_m": list(cmd.target_enu_m)})
+            "sent": outcome.sent, "target_enu_m": list(cmd.target_enu_m),
+            "acked_after_vehicle_s": acked_after})
         if not outcome.ok and not outcome.superseded and cmd.kind != "message_interval":
             self._event("warning", "command refused or unanswered", kind=cmd.kind,
                         mode=cmd.mode, result=outcome.text, attempts=outcome.attempts)

@@ -236,3 +236,13 @@ def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
     # Bounded retry, and once the ACKs come in time again, gotos are accepted at once.
     assert all(o["attempts"] <= 3 for o in outcomes)
     assert sum(o["result"] == 0 and o["attempts"] == 1 for o in gotos[-5:]) >= 3
+    # How late a goto's ACK came, in vehicle seconds from the position it was decided on
+    # (what the batch's command_delay_s models): ACKs held 2.5 s of wall time at speedup
+    # 10 make it ten vehicle seconds and more; a prompt link takes a fraction of one.
+    late = [o["acked_after_vehicle_s"] for o in gotos
+            if o["result"] == 0 and o["attempts"] > 1 and not o["superseded"]]
+    assert late and max(late) >= 8.0, [(o["acked_after_vehicle_s"], o["latency_s"])
+                                       for o in gotos if o["attempts"] > 1]
+    prompt = [o["acked_after_vehicle_s"] for o in gotos[-5:]
+              if o["result"] == 0 and o["attempts"] == 1]
+    assert prompt and min(prompt) < 5.0, prompt

@@ -71,6 +71,7 @@ class BatchConfig:
     physics_dt_s: float = 0.5
     hello_loss_probability: float = 0.0
     vehicle_guidance: str = "guided"
+    command_delay_s: float = 0.0
 
     def scenarios(self) -> list[Scenario]:
         ex = self.experiment
@@ -81,6 +82,7 @@ class BatchConfig:
                 physics_dt_s=self.physics_dt_s,
                 hello_loss_probability=self.hello_loss_probability,
                 vehicle_guidance=self.vehicle_guidance,
+                command_delay_s=self.command_delay_s,
             )
             for model, n, speed in itertools.product(ex.models, ex.n_uavs, ex.speeds_m_s)
         ]

@@ -20,6 +20,7 @@ Order of one physics step at time t:
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,8 +53,15 @@ class Scenario:
     # the straight line from where the waypoint was commanded, closer to the paper's
     # point-mass UAVs.
     vehicle_guidance: str = "guided"
+    # Vehicle time from the position a decision was made on to the vehicle flying its
+    # waypoint (rounded to the physics step). 0: at once, the paper's idealisation. A live
+    # swarm has the link's round trip and the companion's processing there, which a
+    # simulator's speedup multiplies: 20x on 50 ms is a simulated second.
+    command_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.command_delay_s) and self.command_delay_s >= 0):
+            raise ValueError("command_delay_s must be a finite number >= 0")
         if self.vehicle_guidance not in VEHICLE_GUIDANCE:
             raise ValueError(f"vehicle_guidance must be one of {', '.join(VEHICLE_GUIDANCE)}")
         if not (isinstance(self.n_uavs, int) and self.n_uavs >= 1):
@@ -153,6 +161,9 @@ class World:
         self.k = 0
         self.per_tick = round(sw.pheromone.step_s / sc.physics_dt_s)
         self.per_sample = round(sw.metric_period_s / sc.physics_dt_s)
+        self.delay_steps = round(sc.command_delay_s / sc.physics_dt_s)
+        # (waypoint, origin) of the last delay_steps + 1 steps: the commands in transit.
+        self._in_transit: deque[tuple[np.ndarray, np.ndarray]] = deque()
 
     # Views used by tests and tools.
     @property
@@ -230,17 +241,28 @@ class World:
         self.n_samples += 1
         self.coverage_samples.append(self.covered / self.sc.swarm.grid.n_cells)
 
+    def _flown(self) -> tuple[np.ndarray, np.ndarray]:
+        """(waypoint, origin) the vehicles fly now: the agents' own, or with a command
+        delay, those they had delay_steps physics steps ago."""
+        if self.delay_steps == 0:
+            return self.agents.waypoint, self.agents.origin
+        transit = self._in_transit
+        transit.append((self.agents.waypoint.copy(), self.agents.origin.copy()))
+        if len(transit) > self.delay_steps + 1:
+            transit.popleft()
+        return transit[0]
+
     def _fly(self, dt_s: float, t_end_s: float) -> None:
         sc = self.sc
+        waypoint, origin = self._flown()
         if sc.vehicle_guidance == "guided":
             accel = guidance.loiter_accel(
-                self.vehicles, self.agents.waypoint, sc.guidance.loiter_radius_m, 1.0,
+                self.vehicles, waypoint, sc.guidance.loiter_radius_m, 1.0,
                 sc.guidance, sc.airframe, self.vel,
             )
         else:
             accel = guidance.waypoint_accel(
-                self.vehicles, self.agents.origin, self.agents.waypoint, sc.guidance,
-                sc.airframe, self.vel,
+                self.vehicles, origin, waypoint, sc.guidance, sc.airframe, self.vel,
             )
         command = dynamics.VehicleCommand(
             bank_rad=guidance.bank_from_accel(accel, sc.airframe),
