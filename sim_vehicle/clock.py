@@ -26,6 +26,26 @@ class SimClock:
         self.wall_start_s = wall_now_s
         self._anchor_wall_s = wall_now_s
         self._anchor_t_s = 0.0
+        self.held_wall_s = 0.0  # wall seconds the clock stood still for a client (pacing)
+        self._held_since: float | None = None
+
+    @property
+    def held(self) -> bool:
+        return self._held_since is not None
+
+    def hold(self, wall_now_s: float) -> None:
+        """Stop simulated time (pacing: a client is too far behind) until release()."""
+        if self._held_since is None:
+            self._held_since = wall_now_s
+
+    def release(self, wall_now_s: float) -> None:
+        """Run again at the speedup from now: the held time is neither lag nor caught up."""
+        if self._held_since is None:
+            return
+        self.held_wall_s += max(0.0, wall_now_s - self._held_since)
+        self._held_since = None
+        self._anchor_t_s = self.t_s
+        self._anchor_wall_s = wall_now_s
 
     @property
     def t_s(self) -> float:
@@ -36,9 +56,11 @@ class SimClock:
         return self._anchor_wall_s + (self.t_s + self.step_s - self._anchor_t_s) / self.speedup
 
     def due(self, wall_now_s: float) -> bool:
-        return wall_now_s >= self.next_due_wall_s()
+        return self._held_since is None and wall_now_s >= self.next_due_wall_s()
 
     def wait_s(self, wall_now_s: float) -> float:
+        if self._held_since is not None:
+            return 0.005  # look at the sockets again soon: the answer releases the clock
         return max(0.0, self.next_due_wall_s() - wall_now_s)
 
     def advance(self, wall_now_s: float) -> None:
@@ -52,7 +74,10 @@ class SimClock:
             self._anchor_t_s = self.t_s
 
     def lag_s(self, wall_now_s: float) -> float:
-        """Simulated seconds behind an ideal clock running `speedup` x wall time."""
+        """Simulated seconds behind an ideal clock running `speedup` x wall time (held
+        time is not lag: the clock waited on purpose)."""
+        if self._held_since is not None:
+            wall_now_s = self._held_since
         ideal = self._anchor_t_s + (wall_now_s - self._anchor_wall_s) * self.speedup
         return self.lost_s + max(0.0, ideal - self.t_s - self.step_s)
 
