@@ -7,6 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
+from .adapters.mavlink_url import parse_mavlink_url
 from .config import ConfigError
 from .live_config import default_run_id, load_live_config
 
@@ -34,10 +35,15 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"cap-companion: config error: {exc}", file=sys.stderr)
         return 2
+    url = args.mavlink or cfg.mavlink_url(args.uav_id)
+    try:
+        parse_mavlink_url(url)  # the link parses it again; a bad one must fail here, at once
+    except ValueError as exc:
+        print(f"cap-companion: --mavlink: {exc}", file=sys.stderr)
+        return 2
     from .runtime import run_companion
 
     run_id = args.run_id or default_run_id()
-    url = args.mavlink or cfg.mavlink_url(args.uav_id)
     return run_companion(cfg, args.uav_id, url, Path(args.log_dir), run_id)
 
 

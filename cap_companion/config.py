@@ -8,6 +8,7 @@ types and values a dataclass rejects all raise ConfigError naming the full key p
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from collections.abc import Mapping
@@ -93,6 +94,10 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{path}: expected a number, got {value!r}")
+        # One rule for every number in every config: nan passes any `> 0` check unnoticed
+        # and inf turns into overflow deep inside a run, so neither is ever a valid value.
+        if not math.isfinite(value):
+            raise ConfigError(f"{path}: expected a finite number, got {value!r}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
@@ -121,7 +126,9 @@ def load_dataclass(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
     except (ValueError, TypeError) as exc:
         msg = str(exc)
         # Dataclass checks name their own field; anchor them at this point of the tree.
-        raise ConfigError(f"{path}: {msg}" if path else msg) from exc
+        # (A message that already starts with the field's full key is not prefixed twice.)
+        anchored = not path or msg.startswith(f"{path}.")
+        raise ConfigError(msg if anchored else f"{path}: {msg}") from exc
 
 
 def to_plain(obj: Any) -> Any:

@@ -87,6 +87,18 @@ class SimParams:
     # them share the simulator's host and no ground station shares their links.
     quiet_streams: bool = True
 
+    def __post_init__(self) -> None:
+        # Checked here, before any process starts: sim-vehicle would refuse these only
+        # after the companions had loaded (a minute on a loaded host).
+        if not self.speedup > 0:
+            raise ValueError("sim.speedup must be > 0")
+        if not self.rate_hz > 0:
+            raise ValueError("sim.rate_hz must be > 0")
+        if self.flavour not in ("ardupilot", "px4"):
+            raise ValueError("sim.flavour must be ardupilot or px4")
+        if not -20 <= self.companion_nice <= 19:
+            raise ValueError("sim.companion_nice must be a niceness, -20..19")
+
 
 @dataclass(frozen=True)
 class LiveConfig:
@@ -157,8 +169,6 @@ def load_live_config(source: str | Path | dict[str, Any],
     cfg = load_dataclass(LiveConfig, data)
     if model is not None:
         cfg = dataclasses.replace(cfg, model=load_model(model, "model"))
-    if cfg.sim.flavour not in ("ardupilot", "px4"):
-        raise ConfigError("sim.flavour: must be ardupilot or px4")
     return cfg
 
 

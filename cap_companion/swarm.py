@@ -25,15 +25,15 @@ from typing import Any
 
 import numpy as np
 
-from mavlink_vocab.ports import tcp_port
+from mavlink_vocab.ports import serial_tcp_ports, tcp_port
 from sim_vehicle import dynamics, guidance, params
 
 from . import replay
-from .config import ConfigError
+from .config import ConfigError, to_plain
 from .core import connectivity, draws
 from .core.params import start_positions_enu_m
 from .live_config import LiveConfig, default_run_id, load_live_config, resolved_yaml
-from .model_config import MODEL_CLASSES, load_model
+from .model_config import MODEL_CLASSES
 
 BIN = Path(sys.executable).parent
 STOP_GRACE_S = 10.0
@@ -48,32 +48,50 @@ def _tool(name: str) -> list[str]:
     return [sys.executable, "-m", module]
 
 
+# Each command-line override and the config key it sets: the value goes through the same
+# loader and checks as the YAML file (config.py, live_config.py), so a bad one fails at once
+# with the key named.
+OVERRIDE_KEYS = {"uavs": ("n_uavs",), "duration_s": ("mission", "duration_s"),
+                 "speedup": ("sim", "speedup"), "speed_m_s": ("speed_m_s",)}
+
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
 def apply_overrides(cfg: LiveConfig, args: argparse.Namespace) -> LiveConfig:
-    changes: dict[str, Any] = {}
-    if args.uavs is not None:
-        changes["n_uavs"] = args.uavs
-    if args.model is not None or args.beta is not None or args.f is not None:
-        name = args.model or cfg.model.name
-        entry: dict[str, Any] = {"name": name}
-        if args.beta is not None:
+    """`cfg` with the command line's overrides, re-validated; ConfigError names the flag."""
+    data = to_plain(cfg)
+    given = []
+    for dest, key in OVERRIDE_KEYS.items():
+        value = getattr(args, dest, None)
+        if value is not None:
+            node = data
+            for part in key[:-1]:
+                node = node[part]
+            node[key[-1]] = value
+            given.append(dest)
+    model = getattr(args, "model", None)
+    beta, f = getattr(args, "beta", None), getattr(args, "f", None)
+    if model is not None or beta is not None or f is not None:
+        name = model or cfg.model.name
+        entry = dict(data["model"]) if name == cfg.model.name else {"name": name}
+        if beta is not None:
             if name != "cap":
                 raise ConfigError("--beta applies to the cap model only")
-            entry["beta"] = args.beta
-        if args.f is not None:
+            entry["beta"] = beta
+            given.append("beta")
+        if f is not None:
             if name != "cacoc2":
                 raise ConfigError("--f applies to the cacoc2 model only")
-            entry["flock_weight"] = args.f
-        if name == cfg.model.name and len(entry) == 1:
-            entry = {"name": name, **{k: v for k, v in dataclasses.asdict(cfg.model).items()
-                                      if k != "name"}}
-        changes["model"] = load_model(entry, "--model")
-    if args.duration_s is not None:
-        changes["mission"] = dataclasses.replace(cfg.mission, duration_s=args.duration_s)
-    if args.speedup is not None:
-        changes["sim"] = dataclasses.replace(cfg.sim, speedup=args.speedup)
-    if args.speed_m_s is not None:
-        changes["speed_m_s"] = args.speed_m_s
-    return dataclasses.replace(cfg, **changes)
+            entry["flock_weight"] = f
+            given.append("f")
+        data["model"] = entry
+    try:
+        return load_live_config(data)
+    except ConfigError as exc:
+        flags = ", ".join(f"{_flag(d)} {getattr(args, d)}" for d in given)
+        raise ConfigError(f"{exc} (with {flags})" if flags else str(exc)) from exc
 
 
 def home_positions(cfg: LiveConfig) -> list[tuple[float, float, float]]:
@@ -110,6 +128,26 @@ def _wait_port(port: int, timeout_s: float, proc: subprocess.Popen) -> None:
                 return
         time.sleep(0.1)
     raise RuntimeError(f"sim-vehicle did not open TCP {port} within {timeout_s:.0f} s")
+
+
+def check_ports_free(cfg: LiveConfig) -> None:
+    """RuntimeError naming the first TCP port the simulator needs that someone else holds.
+
+    Checked before anything starts: otherwise the simulator dies on the bind while the
+    launcher, finding the port open (held by the other process), waits for companions that
+    are talking to a stranger."""
+    for k in range(cfg.n_uavs):
+        for serial, port in enumerate(serial_tcp_ports(cfg.mavlink_instance, k)):
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+                # As sim-vehicle binds: a port in TIME_WAIT from an earlier run is free.
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                try:
+                    s.bind(("127.0.0.1", port))
+                except OSError as exc:
+                    raise RuntimeError(
+                        f"TCP port {port} (SERIAL{serial} of UAV {k}) is already in use "
+                        f"({exc.strerror}): another simulator running? choose another "
+                        f"mavlink_instance in the config") from None
 
 
 class Progress:
@@ -181,6 +219,7 @@ def write_airframe_parm(cfg: LiveConfig, out_dir: Path) -> Path:
 
 
 def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dict[str, Any]:
+    check_ports_free(cfg)
     out_dir.mkdir(parents=True, exist_ok=True)
     if cfg.sim.quiet_streams and not cfg.link.quiet_streams:
         # N companions beside their simulator on one host: each stops what it does not read.

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from cap_companion.config import ConfigError
 
-from .sweep import Progress, load_batch_config, run_sweep
+from .sweep import Progress, dask_client, load_batch_config, run_sweep
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -19,6 +19,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.duration_s is not None:
         overrides["duration_s"] = args.duration_s
     cfg = load_batch_config(args.config, overrides)
+    if args.workers < 1:
+        raise ConfigError(f"--workers {args.workers}: needs at least 1 worker")
+    if args.dask:
+        dask_client(args.dask).close()  # fail at once, before any output is written
     out = Path(args.out) if args.out else Path("logs") / f"batch-{Path(args.config).stem}"
     scenarios = cfg.scenarios()
     total = len(scenarios) * cfg.experiment.runs
@@ -115,6 +119,9 @@ def main(argv: list[str] | None = None) -> int:
     except FileNotFoundError as exc:
         print(f"cap-batch: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # an unreachable Dask scheduler, an unwritable --out
+        print(f"cap-batch: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -224,14 +224,29 @@ def _task_label(task: Task) -> str:
     return f"{sc.model.name}{'=' + p if p else ''} n={sc.n_uavs} v={sc.speed_m_s:g}"
 
 
+DASK_CONNECT_S = 5.0  # distributed's default waits 30 s before an unreachable scheduler fails
+
+
+def dask_client(address: str) -> Any:
+    """A Dask Client for `address` (tcp://HOST:PORT or HOST:PORT); an OSError naming the
+    address when no scheduler answers there."""
+    from distributed import Client
+
+    try:
+        return Client(address, timeout=DASK_CONNECT_S)
+    except (OSError, ValueError) as exc:  # refused, timed out, or not an address at all
+        raise OSError(f"cannot reach a Dask scheduler at {address} within "
+                      f"{DASK_CONNECT_S:g} s ({type(exc).__name__}: {exc})") from None
+
+
 def execute(
     tasks: list[Task], workers: int, dask_address: str | None = None
 ) -> Iterator[tuple[Task, list[dict[str, Any]]]]:
     """Yield (task, rows) as tasks finish, on local processes or a Dask cluster."""
     if dask_address:
-        from distributed import Client, as_completed
+        from distributed import as_completed
 
-        with Client(dask_address) as client:
+        with dask_client(dask_address) as client:
             futures = {client.submit(run_task, t, pure=False): t for t in tasks}
             for fut in as_completed(futures):
                 yield futures[fut], fut.result()
