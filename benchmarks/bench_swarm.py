@@ -96,8 +96,8 @@ class _Records:
 
 def _scan(run_dir: Path) -> _Records:
     rec = _Records([], [], set())
-    for path in sorted(run_dir.glob("uav*.mcap")):
-        k = replay._uav_of(path)
+    for k, path in ((k, p) for k, paths in sorted(replay.run_files(run_dir)[0].items())
+                    for p in paths):
         for topic, _t, data in replay._messages(path):
             if topic == f"/uav{k}/state":
                 d = json.loads(data)

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import logging
+import signal
 import sys
 from pathlib import Path
 
@@ -23,6 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run-id", help="run directory name (default: a timestamp)")
     ap.add_argument("--quiet", action="store_true", help="only warnings on stderr")
     args = ap.parse_args(argv)
+    # `kill -USR1` a companion that seems stuck: every thread's stack goes to stderr.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)

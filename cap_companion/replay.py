@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +31,8 @@ from .core import connectivity, draws, metrics, pheromone
 from .core.grid import in_grid
 from .core.mobility import Observation, circled_radius_m, decide
 from .live_config import LiveConfig, load_live_config
+
+log = logging.getLogger("cap.replay")
 
 
 @dataclass
@@ -74,7 +78,7 @@ def read_config(run_dir: Path) -> LiveConfig:
     path = run_dir / "config.yaml"
     if path.exists():
         return load_live_config(path)
-    for mcap_path in sorted(run_dir.glob("uav*.mcap")):
+    for mcap_path in (p for paths in run_files(run_dir)[0].values() for p in paths):
         with open(mcap_path, "rb") as f:
             try:
                 for att in make_reader(f).iter_attachments():
@@ -85,9 +89,32 @@ def read_config(run_dir: Path) -> LiveConfig:
     raise FileNotFoundError(f"{run_dir}: no config.yaml and no MCAP attachment with one")
 
 
+# A run's companion logs: uav3.mcap, and uav3-1.mcap, uav3-2.mcap of restarted companions.
+RUN_FILE = re.compile(r"uav(?P<uav>[0-9]+)(?:-[0-9]+)?\.mcap")
+
+
+def run_files(run_dir: Path) -> tuple[dict[int, list[Path]], list[Path]]:
+    """The companion logs of a run by UAV id, and the other .mcap files beside them (a
+    salvage's uav2.salvaged.mcap, its kept uav2.truncated.mcap, a copy), which are not
+    part of the run and are left out."""
+    files: dict[int, list[Path]] = {}
+    ignored = []
+    for p in sorted(run_dir.glob("*.mcap")):
+        m = RUN_FILE.fullmatch(p.name)
+        if m is None:
+            if p.name != "sim.mcap":
+                ignored.append(p)
+            continue
+        files.setdefault(int(m["uav"]), []).append(p)
+    return files, ignored
+
+
 def _uav_of(path: Path) -> int:
     """uav3.mcap and a restarted companion's uav3-1.mcap both belong to UAV 3."""
-    return int(path.stem.removeprefix("uav").split("-")[0])
+    m = RUN_FILE.fullmatch(path.name)
+    if m is None:
+        raise ValueError(f"{path.name} is not a companion log (uav<K>.mcap, uav<K>-<N>.mcap)")
+    return int(m["uav"])
 
 
 def read_uav(paths: list[Path]) -> UavLog:
@@ -128,9 +155,10 @@ def read_uav(paths: list[Path]) -> UavLog:
 
 def read_run(run_dir: Path) -> tuple[LiveConfig, list[UavLog]]:
     cfg = read_config(run_dir)
-    files: dict[int, list[Path]] = {}
-    for p in sorted(run_dir.glob("uav*.mcap")):
-        files.setdefault(_uav_of(p), []).append(p)
+    files, ignored = run_files(run_dir)
+    for p in ignored:
+        log.warning("ignored %s: not a companion log of the run (uav<K>.mcap or "
+                    "uav<K>-<N>.mcap)", p.name)
     if not files:
         raise FileNotFoundError(f"{run_dir}: no uav*.mcap files")
     return cfg, [read_uav(files[k]) for k in sorted(files)]
@@ -282,6 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("command", choices=("metrics", "plot", "check"))
     ap.add_argument("run_dir", type=Path)
     args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="cap-replay: %(message)s")
     try:
         cfg, logs = read_run(args.run_dir)
     except FileNotFoundError as exc:

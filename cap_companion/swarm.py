@@ -11,6 +11,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import logging
 import math
 import os
 import signal
@@ -34,9 +35,15 @@ from .core import connectivity, draws
 from .core.params import start_positions_enu_m
 from .live_config import LiveConfig, default_run_id, load_live_config, resolved_yaml
 from .model_config import MODEL_CLASSES
+from .supervisor import (
+    STOP_GRACE_S,
+    Companions,
+    describe_exit,
+    salvage_unfinished,
+    stop_swarm,
+)
 
 BIN = Path(sys.executable).parent
-STOP_GRACE_S = 10.0
 COMPANION_START_S = 180.0
 
 
@@ -175,6 +182,18 @@ class Progress:
                 if 0 <= x < g.n_cells_x and 0 <= y < g.n_cells_y:
                     self.cells.add((x, y))
 
+    def forget(self, uav: int) -> None:
+        """A dead companion's last line must not stand for its UAV (it would hold the run's
+        end forever); a restarted one reports afresh."""
+        with self.lock:
+            self.latest.pop(uav, None)
+
+    def t_s(self) -> float:
+        """The swarm's vehicle time: the least of the companions' (without touching the
+        hello rate's count, which snapshot() advances)."""
+        with self.lock:
+            return min((d["t_s"] for d in self.latest.values()), default=0.0)
+
     def reporting(self) -> int:
         with self.lock:
             return len(self.latest)
@@ -202,11 +221,6 @@ class Progress:
                 "wall_s": now - self.t0}
 
 
-def _reader(proc: subprocess.Popen, progress: Progress) -> None:
-    for line in proc.stdout:  # type: ignore[union-attr]
-        progress.feed(line)
-
-
 def write_airframe_parm(cfg: LiveConfig, out_dir: Path) -> Path:
     """out_dir/airframe.parm: the airframe the batch simulator flies (bank limit, loiter
     radius, speeds), for sim-vehicle's --defaults, so the live swarm flies it too rather than
@@ -218,7 +232,12 @@ def write_airframe_parm(cfg: LiveConfig, out_dir: Path) -> Path:
     return path
 
 
-def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dict[str, Any]:
+def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
+        restarts: int = 0) -> dict[str, Any]:
+    """Fly the swarm; `restarts`: how many times a companion that dies is started again.
+
+    Ends at the mission's end (every live companion in RTL or DONE), on SIGINT/SIGTERM, when
+    the simulator dies (result["failed"] says so) or when no companion is left."""
     check_ports_free(cfg)
     out_dir.mkdir(parents=True, exist_ok=True)
     if cfg.sim.quiet_streams and not cfg.link.quiet_streams:
@@ -239,69 +258,96 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
                "--defaults", str(airframe_path), "--quiet", *cfg.sim.extra_args]
     for lat, lon, alt in homes:
         sim_cmd += ["--home", f"{lat:.8f},{lon:.8f},{alt:.1f}"]
-    procs: list[subprocess.Popen] = []
+
+    def companion_cmd(k: int) -> list[str]:
+        return [*_tool("cap-companion"), "--config", str(config_path), "--uav-id", str(k),
+                "--log-dir", str(out_dir.parent), "--run-id", out_dir.name, "--quiet"]
+
+    sim: subprocess.Popen | None = None
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: Any) -> None:
         stop.set()
 
+    def say(text: str) -> None:
+        print(f"cap-swarm: {text}", file=sys.stderr, flush=True)
+
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     progress = Progress(cfg)
-    ended = "interrupted"
+    companions = Companions(cfg.n_uavs, companion_cmd, out_dir, on_line=progress.feed,
+                            forget=progress.forget, restarts=restarts,
+                            preexec_fn=_yield_to_sim(cfg.sim.companion_nice))
+    ended, failed = "interrupted", None
+    sigkilled: list[int] = []
     try:
         # Companions first: N processes loading numpy at once would starve a running
         # simulator's clock. They retry the vehicle link until the simulator listens.
-        companions = []
-        for k in range(cfg.n_uavs):
-            with open(out_dir / f"uav{k}.log", "w") as err:
-                p = subprocess.Popen(
-                    [*_tool("cap-companion"), "--config", str(config_path), "--uav-id", str(k),
-                     "--log-dir", str(out_dir.parent), "--run-id", out_dir.name, "--quiet"],
-                    stdout=subprocess.PIPE, stderr=err, text=True, start_new_session=True,
-                    preexec_fn=_yield_to_sim(cfg.sim.companion_nice))
-            procs.append(p)
-            companions.append(p)
-            threading.Thread(target=_reader, args=(p, progress), daemon=True).start()
+        companions.start_all()
         deadline = time.monotonic() + COMPANION_START_S
         while progress.reporting() < cfg.n_uavs and not stop.is_set():
-            if time.monotonic() > deadline or any(p.poll() is not None for p in companions):
+            if time.monotonic() > deadline or len(companions.alive()) < cfg.n_uavs:
                 raise RuntimeError(f"only {progress.reporting()} of {cfg.n_uavs} companions "
                                    "started (see uav<K>.log)")
             time.sleep(0.1)
         with open(out_dir / "sim.log", "w") as sim_log:
             sim = subprocess.Popen(sim_cmd, stdout=sim_log, stderr=subprocess.STDOUT,
                                    start_new_session=True)
-        procs.insert(0, sim)
         _wait_port(tcp_port(cfg.mavlink_instance), 60.0, sim)
         end_s = cfg.mission.end_s
         last_print = 0.0
         while not stop.is_set():
             time.sleep(0.25)
+            if sim.poll() is not None:
+                ended = failed = f"sim-vehicle died ({describe_exit(sim.returncode)})"
+                say(f"{failed} at t = {progress.t_s():.0f} s; stopping the "
+                    "companions (see sim.log)")
+                break
+            for gone in companions.check(progress.t_s()):
+                then = ("restarting it" if gone.restarted else
+                        "the run goes on without it (cap-swarm run --restart N brings a "
+                        "companion back)")
+                say(f"the companion of UAV {gone.uav} {describe_exit(gone.code)} at t = "
+                    f"{gone.t_s:.0f} s (see uav{gone.uav}.log); {then}")
+            alive = companions.alive()
+            if not alive:
+                ended = "all companions exited"
+                break
             snap = progress.snapshot() if time.monotonic() - last_print >= 2.0 else None
             if snap is not None:
                 last_print = time.monotonic()
                 if not quiet:
                     print(_progress_line(snap, cfg), flush=True)
-                if snap["reporting"] == cfg.n_uavs and all(
+                # Every live companion must say so; a dead one's UAV no longer counts.
+                if snap["reporting"] == len(alive) and all(
                         p in ("RTL", "DONE") for p in snap["phases"]) and snap["t_s"] >= end_s:
                     ended = "mission complete"
                     break
-            if sim.poll() is not None:
-                ended = f"sim-vehicle exited with code {sim.returncode}"
-                break
-            if all(p.poll() is not None for p in companions):
-                ended = "all companions exited"
-                break
     finally:
-        _stop_all(procs)
+        companions.stopping = True
+        sigkilled = stop_swarm(companions.all_procs(), sim)
         for s, h in old.items():
             signal.signal(s, h)
+    if sigkilled:
+        say(f"{len(sigkilled)} process(es) ignored SIGTERM for {STOP_GRACE_S:g} s and were "
+            "killed")
+    salvaged = salvage_unfinished(sorted(out_dir.glob("*.mcap")))
+    for item in salvaged:
+        say(f"{item['file']} was unfinished: salvaged {item['messages']} messages into it "
+            f"(the original is kept as {item['kept_as']}; it stopped at: "
+            f"{item['stopped_at']})")
     logs_cfg, logs = replay.read_run(out_dir)
+    if not any(lg.t_s.size for lg in logs):
+        raise RuntimeError(f"{ended}, and no companion logged a position: no metrics "
+                           "(see sim.log and uav<K>.log)")
     result = replay.compute_metrics(logs_cfg, logs)
-    result.update({"run_id": run_id, "ended": ended,
+    result.update({"run_id": run_id, "ended": ended, "failed": failed,
                    "wall_s": round(progress.snapshot()["wall_s"], 1),
                    "speedup": cfg.sim.speedup,
-                   "exit_codes": [p.returncode for p in procs]})
+                   "exit_codes": [p.returncode for p in
+                                  ([sim] if sim else []) + companions.all_procs()],
+                   "companion_exits": [e.as_dict() for e in companions.exits],
+                   "sigkilled": len(sigkilled),
+                   "salvaged": [item["file"] for item in salvaged]})
     (out_dir / "metrics.json").write_text(json.dumps(result, indent=1))
     replay.plot_run(logs_cfg, logs, out_dir / "run.png", result)
     return result
@@ -321,26 +367,6 @@ def _progress_line(s: dict[str, Any], cfg: LiveConfig) -> str:
             f"  [{phases}]  wall {s['wall_s']:5.0f} s")
 
 
-def _stop_all(procs: list[subprocess.Popen]) -> None:
-    """SIGTERM the companions and let them finish their logs, then the simulator (so no
-    companion ever waits on a vehicle that is gone); SIGKILL only what outlives the grace
-    time."""
-    sim, companions = procs[:1], procs[1:]
-    for group in (companions, sim):
-        for p in group:
-            if p.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(p.pid, signal.SIGTERM)
-        deadline = time.monotonic() + STOP_GRACE_S
-        for p in group:
-            try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="cap-swarm", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -355,9 +381,15 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--speed-m-s", type=float)
     r.add_argument("--out", type=Path, help="run directory (default logs/<run-id>)")
     r.add_argument("--quiet", action="store_true")
+    r.add_argument("--restart", type=int, default=0, metavar="N",
+                   help="start a companion that dies again, up to N times per UAV "
+                        "(default 0: the run goes on without it)")
     args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="cap-swarm: %(message)s")
     try:
         cfg = apply_overrides(load_live_config(args.config), args)
+        if args.restart < 0:
+            raise ConfigError(f"--restart {args.restart}: a number of restarts, >= 0")
     except ConfigError as exc:
         print(f"cap-swarm: config error: {exc}", file=sys.stderr)
         return 2
@@ -367,7 +399,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{cfg.speed_m_s:g} m/s, mission {cfg.mission.duration_s:g} s from t = "
           f"{cfg.mission.start_s:g} s, speedup {cfg.sim.speedup:g} -> {out}", flush=True)
     try:
-        res = run(cfg, out, run_id, quiet=args.quiet)
+        res = run(cfg, out, run_id, quiet=args.quiet, restarts=args.restart)
     except RuntimeError as exc:
         print(f"cap-swarm: {exc}", file=sys.stderr)
         return 1
@@ -376,6 +408,13 @@ def main(argv: list[str] | None = None) -> int:
           f"{res['coverage']*100:.1f} %, fairness {res['fairness']:.3f}, NCC {res['ncc']:.2f}, "
           f"ANC {res['anc']:.2f}; {res['decisions']} decisions, {res['hellos_sent']} hellos "
           f"sent. Wrote {out / 'metrics.json'} and {out / 'run.png'}")
+    lost = sorted({e["uav"] for e in res["companion_exits"] if not e["restarted"]})
+    if lost:
+        print(f"cap-swarm: flown without the companion of UAV(s) "
+              f"{', '.join(map(str, lost))} after it died", file=sys.stderr)
+    if res["failed"]:
+        print(f"cap-swarm: the run failed: {res['failed']}", file=sys.stderr)
+        return 1
     return 0
 
 
