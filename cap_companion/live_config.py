@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from mavlink_vocab.ports import tcp_port
+from mavlink_vocab.signing import SigningKeyError, load_key
 
 from .adapters.udp_hello import HelloTransportConfig
 from .companion import MissionParams
@@ -86,6 +87,9 @@ class SimParams:
     # cap-swarm's companions stop the streams they do not read (link.quiet_streams): N of
     # them share the simulator's host and no ground station shares their links.
     quiet_streams: bool = True
+    # MAVLink signing between the companions and the simulator: cap-swarm writes a key for
+    # the run (unless mavlink_signing_key_file names one) and gives it to both.
+    signing: bool = True
 
     def __post_init__(self) -> None:
         # Checked here, before any process starts: sim-vehicle would refuse these only
@@ -145,7 +149,13 @@ class LiveConfig:
         return _read_key(self.hello_key_file, "hello_key_file")
 
     def signing_key(self) -> bytes | None:
-        return _read_key(self.mavlink_signing_key_file, "mavlink_signing_key_file")
+        """The MAVLink signing key: the one key-file format the simulator reads too."""
+        if self.mavlink_signing_key_file is None:
+            return None
+        try:
+            return load_key(self.mavlink_signing_key_file)
+        except SigningKeyError as exc:
+            raise ConfigError(f"mavlink_signing_key_file: {exc}") from None
 
 
 def _read_key(path: str | None, name: str) -> bytes | None:

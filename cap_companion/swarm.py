@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import getpass
 import json
 import logging
 import math
@@ -27,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from mavlink_vocab.ports import serial_tcp_ports, tcp_port
+from mavlink_vocab.signing import key_from_passphrase, write_key
 from sim_vehicle import dynamics, guidance, params
 
 from . import replay
@@ -243,6 +245,11 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
     if cfg.sim.quiet_streams and not cfg.link.quiet_streams:
         # N companions beside their simulator on one host: each stops what it does not read.
         cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, quiet_streams=True))
+    if cfg.sim.signing and cfg.mavlink_signing_key_file is None:
+        # A key of the run's own: nothing from an earlier run (or another swarm) is valid.
+        key_path = out_dir / "signing.key"
+        write_key(key_path)
+        cfg = dataclasses.replace(cfg, mavlink_signing_key_file=str(key_path.resolve()))
     config_path = out_dir / "config.yaml"
     config_path.write_text(resolved_yaml(cfg))
     airframe_path = write_airframe_parm(cfg, out_dir)
@@ -258,6 +265,9 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
                "--defaults", str(airframe_path), "--quiet", *cfg.sim.extra_args]
     for lat, lon, alt in homes:
         sim_cmd += ["--home", f"{lat:.8f},{lon:.8f},{alt:.1f}"]
+    if cfg.mavlink_signing_key_file is not None:
+        sim_cmd += ["--signing-key", cfg.mavlink_signing_key_file,
+                    "--signing-state", str(out_dir / "sim.signing.json")]
 
     def companion_cmd(k: int) -> list[str]:
         return [*_tool("cap-companion"), "--config", str(config_path), "--uav-id", str(k),
@@ -367,6 +377,24 @@ def _progress_line(s: dict[str, Any], cfg: LiveConfig) -> str:
             f"  [{phases}]  wall {s['wall_s']:5.0f} s")
 
 
+def _keygen(path: Path, from_passphrase: bool) -> int:
+    key = None
+    if from_passphrase:
+        passphrase = (getpass.getpass("passphrase: ") if sys.stdin.isatty()
+                      else sys.stdin.readline().rstrip("\n"))
+        if not passphrase:
+            print("cap-swarm: keygen: empty passphrase", file=sys.stderr)
+            return 2
+        key = key_from_passphrase(passphrase)
+    try:
+        write_key(path, key)
+    except OSError as exc:
+        print(f"cap-swarm: keygen: cannot write {path} ({exc.strerror})", file=sys.stderr)
+        return 1
+    print(f"cap-swarm: wrote {path} (owner read/write only)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="cap-swarm", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -384,7 +412,14 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--restart", type=int, default=0, metavar="N",
                    help="start a companion that dies again, up to N times per UAV "
                         "(default 0: the run goes on without it)")
+    k = sub.add_parser("keygen", help="write a MAVLink signing key file (64 hex digits)")
+    k.add_argument("file", type=Path)
+    k.add_argument("--from-passphrase", action="store_true",
+                   help="derive it from a passphrase read from stdin, as MAVProxy's `signing "
+                        "setup` and Mission Planner do (SHA-256), instead of a random key")
     args = ap.parse_args(argv)
+    if args.command == "keygen":
+        return _keygen(args.file, args.from_passphrase)
     logging.basicConfig(level=logging.WARNING, format="cap-swarm: %(message)s")
     try:
         cfg = apply_overrides(load_live_config(args.config), args)

@@ -19,11 +19,11 @@ from pathlib import Path
 import yaml
 
 from mavlink_vocab.modes import FLAVOURS
+from mavlink_vocab.signing import load_key
 
 from .mavlink_server import UDP_IN, UDP_OUT, Fence, SimConfig, SimServer, UdpEndpoint
 from .params import ParamError, ParamTable
 from .recorder import SimRecorder
-from .wire import load_signing_key
 
 # ArduPilot SITL's default location (CMAC, Canberra), so maps land where real SITL would.
 DEFAULT_HOME = (-35.3632621, 149.1652374, 584.0)
@@ -160,7 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--flavour", choices=FLAVOURS, default="ardupilot",
                    help="speak like ArduPlane (default) or PX4")
     p.add_argument("--signing-key", metavar="FILE",
-                   help="MAVLink 2 signing key: 32 raw bytes, 64 hex digits or a passphrase")
+                   help="MAVLink 2 signing key file: 64 hex digits (cap-swarm keygen)")
+    p.add_argument("--signing-state", metavar="FILE",
+                   help="keep the signing timestamps here across restarts")
     p.add_argument("--log", metavar="DIR", help="write DIR/sim.mcap")
     p.add_argument("--out", type=_out, action="append", default=[], metavar="URL",
                    help="a UDP link for every vehicle (repeatable): udp:HOST:PORT or "
@@ -248,13 +250,14 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     key = None
     if args.signing_key:
         try:
-            key = load_signing_key(args.signing_key)
-        except (OSError, ValueError) as exc:
+            key = load_key(args.signing_key)
+        except ValueError as exc:
             parser.error(f"--signing-key: {exc}")
     return SimConfig(
         count=args.count, instance=args.instance, speedup=args.speedup, homes=homes,
         spacing_m=args.spacing_m, heading_deg=args.heading_deg, flavour=args.flavour,
-        signing_key=key, rate_hz=args.rate_hz, bind_host=args.bind, outs=tuple(args.out),
+        signing_key=key, signing_state=args.signing_state, rate_hz=args.rate_hz,
+        bind_host=args.bind, outs=tuple(args.out),
         serials=args.serials, px4_udp=args.px4_udp,
         fence=fence, log_dir=args.log, truth_hz=args.truth_hz, duration_s=args.duration_s,
         boot_s=args.boot_s, params=params)

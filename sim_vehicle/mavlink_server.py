@@ -37,6 +37,7 @@ from mavlink_vocab.ports import (
     serial_tcp_port,
     tcp_port,
 )
+from mavlink_vocab.signing import SigningState
 
 from .autopilot import Autopilot, Event, FenceBox, Severity
 from .clock import SimClock
@@ -44,7 +45,7 @@ from .params import ParamTable
 from .protocol import Protocol
 from .recorder import SimRecorder
 from .telemetry import StreamSchedule, TelemetryEncoder
-from .wire import Framer, signing_timestamp
+from .wire import Framer
 
 MAX_OUT_BYTES = 1 << 20  # a client that stops reading loses telemetry, never the sim
 FLUSH_WALL_S = 0.004
@@ -106,6 +107,9 @@ class SimConfig:
     heading_deg: float = 0.0
     flavour: str = FLAVOUR_ARDUPILOT
     signing_key: bytes | None = None
+    # Where the signing state (our timestamp, the last timestamp per sender) is kept across
+    # restarts; None: for this process's life only.
+    signing_state: str | None = None
     rate_hz: float = 20.0
     bind_host: str = "127.0.0.1"
     base_port: int = BASE_PORT
@@ -142,7 +146,7 @@ class Link:
     link drops its telemetry."""
 
     def __init__(self, vehicle: int, sock: socket.socket, peer: str, sysid: int,
-                 signing_key: bytes | None, udp_addr: tuple[str, int] | None = None,
+                 signing: SigningState | None, udp_addr: tuple[str, int] | None = None,
                  udp: bool = False, follow_sender: bool = False) -> None:
         self.vehicle = vehicle
         self.sock = sock
@@ -152,10 +156,10 @@ class Link:
         self.follow_sender = follow_sender
         self.parser = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.parser.robust_parsing = True  # bad bytes become BAD_DATA instead of exceptions
-        if signing_key is not None:
-            self.parser.signing.secret_key = signing_key
-            self.parser.signing.timestamp = signing_timestamp(time.time())
-            self.parser.signing.allow_unsigned_callback = lambda _mav, _msg_id: False
+        if signing is not None:
+            # Every link checks against the process's one signing state, so a frame captured
+            # on one connection is a replay on any other.
+            signing.attach(self.parser)
         self.out = bytearray()
         self.frames: list[bytes] = []  # UDP keeps message boundaries
         self.dropped_bytes = 0
@@ -209,7 +213,12 @@ class SimServer:
         self.ap = Autopilot(self.params, geo, homes_enu, home_alts,
                             math.radians(cfg.heading_deg), fence=fence_box,
                             flavour=cfg.flavour, boot_s=cfg.boot_s)
-        self.framers = [Framer(sid, 1, cfg.signing_key) for sid in self.sysids]
+        # One signing state for the process (simplified: ArduPilot keeps one per vehicle,
+        # shared by its channels): one timestamp for what every vehicle sends and accepts,
+        # one table of the senders' last timestamps.
+        self.signing = (SigningState(cfg.signing_key, cfg.signing_state)
+                        if cfg.signing_key is not None else None)
+        self.framers = [Framer(sid, 1, self.signing) for sid in self.sysids]
         self.schedule = StreamSchedule(self.ap)
         self.epoch_unix_s = time.time()
         self.telemetry = TelemetryEncoder(self.ap, self.framers, cfg.flavour, self.epoch_unix_s)
@@ -332,7 +341,7 @@ class SimServer:
             udp.close()
             raise OSError(f"cannot bind UDP {local[0]}:{local[1]} ({name}) for system id "
                           f"{sid}: {exc.strerror or exc}") from exc
-        link = Link(i, udp, name, sid, self.cfg.signing_key, remote, udp=True,
+        link = Link(i, udp, name, sid, self.signing, remote, udp=True,
                     follow_sender=follow_sender)
         self.links[i].append(link)
         self.schedule.open(link, i)
@@ -347,7 +356,7 @@ class SimServer:
         sock.setblocking(False)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         link = Link(vehicle, sock, f"{addr[0]}:{addr[1]}", self.sysids[vehicle],
-                    self.cfg.signing_key)
+                    self.signing)
         self.links[vehicle].append(link)
         self.schedule.open(link, vehicle)  # its own stream rates, from the defaults
         self.selector.register(sock, selectors.EVENT_READ, ("link", link))
@@ -440,9 +449,10 @@ class SimServer:
             name = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map \
                 else str(msg_id)
             kind = "badly signed" if signed else "unsigned"
-            self.note(i, "warning", f"dropped {kind} {name} from {link.peer}: signing is on "
-                      f"({self.stats['signing_rejected']} rejected so far)",
-                      key=f"signing-{i}-{kind}")
+            why = f" ({self.signing.last_refusal})" if signed and self.signing else ""
+            self.note(i, "warning", f"dropped {kind} {name}{why} from {link.peer}: signing "
+                      f"is on ({self.stats['signing_rejected']} rejected so far)",
+                      key=f"signing-{i}-{kind}-{name}")
             return
         self.stats["garbage_bytes"] += len(raw)
         self.note(i, "warning", f"{len(raw)} bytes from {link.peer} are not MAVLink "
@@ -621,6 +631,8 @@ class SimServer:
                 self.selector.unregister(sock)
             sock.close()
         self.listeners = []
+        if self.signing is not None:
+            self.signing.save()
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None

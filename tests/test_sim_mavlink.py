@@ -10,6 +10,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
+from mavlink_vocab.signing import key_from_passphrase, write_key
 from sim_vehicle.testing import (
     Sim,
     command,
@@ -452,7 +453,8 @@ def test_bad_input_never_stops_the_simulator() -> None:
 
 def test_signing_drops_unsigned_commands_and_accepts_signed_ones(tmp_path) -> None:
     key_file = tmp_path / "key"
-    key_file.write_text("correct horse battery staple\n")
+    key = key_from_passphrase("correct horse battery staple")  # as a ground station makes it
+    write_key(key_file, key)
     with Sim(speedup=5, args=(*home_args(), "--signing-key", str(key_file))) as sim:
         plain = connect(sim.port())
         assert recv(plain, "HEARTBEAT")._signed is False  # unverified without a key ...
@@ -461,8 +463,6 @@ def test_signing_drops_unsigned_commands_and_accepts_signed_ones(tmp_path) -> No
         assert plain.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.5) is None
         sim.wait_log("dropped unsigned COMMAND_LONG")
 
-        import hashlib
-        key = hashlib.sha256(b"correct horse battery staple").digest()
         signed = connect(sim.port())
         signed.setup_signing(key, sign_outgoing=True)
         assert command(signed, mav.MAV_CMD_REQUEST_MESSAGE, 148) == mav.MAV_RESULT_ACCEPTED

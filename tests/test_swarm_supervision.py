@@ -123,6 +123,13 @@ def test_a_killed_companion_is_reported_and_the_run_finishes_without_it(tmp_path
     assert mcap_is_finished(out / "uav1.mcap") and (out / "uav1.truncated.mcap").exists()
     assert mcap_is_finished(out / "sim.mcap")
     assert res["n_uavs"] == 3 and res["decisions"] > 20
+    # It flew signed by default, with a key of its own: every MAVLink frame either way,
+    # and not one refused by the simulator.
+    assert len(bytes.fromhex((out / "signing.key").read_text())) == 32
+    frames = [data for topic, _t, data in replay._messages(out / "uav0.mcap")
+              if topic == "/uav0/mavlink"]
+    assert len(frames) > 100 and all(f[0] == 0xFD and f[2] & 0x01 for f in frames)
+    assert "signing is on" not in (out / "sim.log").read_text()  # its refusal warning
     _no_process_left(out)
 
     # Replay leaves out, and names, files that are not the run's companion logs.

@@ -31,6 +31,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_vocab import modes
+from mavlink_vocab.signing import SigningState
 
 from ..companion import Command, Telemetry, VehicleStatus
 from ..core.grid import GeoOrigin
@@ -53,8 +54,6 @@ NOT_STREAMS = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
     "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST", "MISSION_REQUEST_INT",
     "MISSION_ITEM_REACHED", "AUTOPILOT_VERSION", "MESSAGE_INTERVAL", "HOME_POSITION",
     "FILE_TRANSFER_PROTOCOL", "PARAM_EXT_VALUE")}
-# Seconds from the MAVLink signing epoch (2015-01-01) in 10 us units, as the spec has it.
-SIGNING_EPOCH_UNIX_S = 1420070400
 
 
 class _Sink:
@@ -94,10 +93,14 @@ class VehicleLink:
         self.mav = mavlink.MAVLink(self._sink, target_system, COMPANION_COMPONENT)
         self.mav.robust_parsing = True
         self.mav.set_send_callback(self._sent)
-        if signing_key is not None:
-            self.mav.signing.secret_key = signing_key[:32].ljust(32, b"\0")
+        # MAVLink 2 signing (mavlink_vocab/signing.py): every frame out signed, every frame in
+        # checked. pymavlink serves as the codec only: its mavutil connections switch to
+        # MAVLink 2 by replacing the parser, which loses the signing state (every frame
+        # went out unsigned); this parser is ours for the link's life.
+        self.signing = SigningState(signing_key) if signing_key is not None else None
+        if self.signing is not None:
+            self.signing.attach(self.mav)
             self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = int((time.time() - SIGNING_EPOCH_UNIX_S) * 1e5)
         self.transport = Transport(self.url, self.receive)
         self._sink.transport = self.transport
         self.last_heartbeat_wall = -math.inf
@@ -379,6 +382,10 @@ class VehicleLink:
     def _send(self, msg: Any) -> bool:
         if not self.transport.connected:
             return False
+        if self.signing is not None:
+            # pymavlink signs with this and counts up from it; ours follows the clock too,
+            # so a restarted companion's frames are never older than its last ones.
+            self.mav.signing.timestamp = self.signing.next_timestamp()
         with contextlib.suppress(mavlink.MAVError):
             self.mav.send(msg)
             return True
