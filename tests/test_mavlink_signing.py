@@ -12,7 +12,9 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from cap_companion.adapters.mavlink_link import VehicleLink
 from cap_companion.config import ConfigError
+from cap_companion.core.grid import GeoOrigin
 from cap_companion.live_config import load_live_config
 from mavlink_vocab.signing import (
     NEW_STREAM_WINDOW,
@@ -24,6 +26,7 @@ from mavlink_vocab.signing import (
     write_key,
 )
 from sim_vehicle.testing import Sim
+from sim_vehicle.wire import Framer
 
 KEY = bytes(range(32))
 HOME = ("--home", "-35.3632621,149.1652374,584")
@@ -98,6 +101,23 @@ def test_the_state_file_keeps_captured_frames_refused_after_a_restart(tmp_path) 
     # Signing follows the clock and never repeats, across the restart too.
     stamps = [after.next_timestamp() for _ in range(3)]
     assert stamps == sorted(set(stamps)) and stamps[0] > before.timestamp
+
+
+def test_the_companion_checks_the_simulators_signatures_and_says_when_it_cannot(tmp_path):
+    events = []
+    link = VehicleLink("tcp:127.0.0.1:9", 5, GeoOrigin(-35.36, 149.16, 584.0),
+                       signing_key=KEY, on_event=lambda *a, **kw: events.append((a, kw)))
+    sim_side = Framer(5, 1, SigningState(KEY))
+    heartbeat = mavlink.MAVLink_heartbeat_message(1, 3, 0, 0, 3, 3)
+    link.receive(sim_side.message(heartbeat))
+    assert link.counts["rx"] == 1 and link.counts["signing_refused"] == 0
+    assert link.view.status.connected
+    # An autopilot that does not sign, or signs with another key: refused, said once.
+    link.receive(Framer(5, 1, None).message(heartbeat))
+    link.receive(Framer(5, 1, SigningState(bytes(32))).message(heartbeat))
+    assert link.counts["rx"] == 1 and link.counts["signing_refused"] == 2
+    said = [kw["problem"] for (_level, what), kw in events if what == "signing"]
+    assert len(said) == 1 and "(the first: unsigned)" in said[0]
 
 
 class RawLink:

@@ -113,7 +113,7 @@ class VehicleLink:
         self._params_done = False
         self.counts = {"rx": 0, "tx": 0, "ignored_other_system": 0, "bad_frames": 0,
                        "acks_for_others": 0, "timesync_requests": 0, "timesync_answered": 0,
-                       "stream_requests": 0}
+                       "stream_requests": 0, "signing_refused": 0}
 
     # --- the Vehicle interface -----------------------------------------------------------
 
@@ -177,6 +177,9 @@ class VehicleLink:
     def _handle(self, msg: Any) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
+            if getattr(msg, "reason", "") == "Invalid signature":
+                self._signing_refused(bytes(msg.data))
+                return
             self.counts["bad_frames"] += 1
             return
         if self.on_frame is not None:
@@ -373,6 +376,19 @@ class VehicleLink:
         return done
 
     # --- sending -------------------------------------------------------------------------
+
+    def _signing_refused(self, raw: bytes) -> None:
+        """A frame refused by signing: said once, since a whole link of them (an autopilot
+        without the key, or with another) would look like a silent autopilot."""
+        self.counts["signing_refused"] += 1
+        if self.counts["signing_refused"] > 1:
+            return
+        signed = len(raw) > 2 and raw[0] == 0xFD and raw[2] & 0x01
+        why = f"signed, but {self.signing.last_refusal}" if signed else "unsigned"
+        text = (f"frames from the link refused by MAVLink signing (the first: {why}); is the "
+                "autopilot set up with the same key? (docs/deploy.md, MAVLink signing)")
+        log.warning("%s", text)
+        self.on_event("warning", "signing", problem=text)
 
     def _sent(self, msg: Any, *args: Any, **kwargs: Any) -> None:
         self.counts["tx"] += 1
