@@ -54,6 +54,8 @@ CASES = [
       "tcp:127.0.0.1:notaport"), "--mavlink: 'tcp:127.0.0.1:notaport': port 'notaport'"),
     (("cap-companion", "--config", "configs/demo.yaml", "--uav-id", "99"),
      "--uav-id 99 is outside the swarm of 20"),
+    (("cap-swarm", "keygen", "/nonexistent-dir/signing.key"),
+     "keygen: cannot write /nonexistent-dir/signing.key (No such file or directory)"),
     (("cap-batch", "run", "configs/demo-batch.yaml", "--workers", "0"),
      "--workers 0: needs at least 1 worker"),
     (("cap-batch", "run", "configs/demo-batch.yaml", "--dask", _closed_dask_address),
