@@ -27,7 +27,6 @@ import hmac
 import json
 import os
 import secrets
-import struct
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -104,6 +103,7 @@ class SigningState:
         if len(key) != 32:
             raise SigningKeyError("a MAVLink signing key is exactly 32 bytes")
         self.key = key
+        self._keyed = hashlib.sha256(key)
         self.state_path = Path(state_path) if state_path is not None else None
         self._unix, self._wall = unix_clock, wall_clock
         self.timestamp = signing_timestamp(unix_clock())
@@ -119,14 +119,21 @@ class SigningState:
 
     def next_timestamp(self) -> int:
         """The timestamp for the next frame we sign: the clock, or one above the last."""
-        self.timestamp = max(self.timestamp + 1, signing_timestamp(self._unix()))
-        self.maybe_save()
-        return self.timestamp
+        # Inlined: the simulator signs every telemetry frame (tens of thousands a second).
+        now = int((self._unix() - SIGNING_EPOCH_UNIX_S) * UNITS_PER_S)
+        stamp = self.timestamp + 1
+        self.timestamp = stamp = now if now > stamp else stamp
+        if self.state_path is not None:
+            self.maybe_save()
+        return stamp
 
     def sign(self, frame: bytes, link_id: int = 0) -> bytes:
         """The 13-byte signature block of a MAVLink 2 frame whose incompat flag says signed."""
-        tail = bytes((link_id,)) + struct.pack("<Q", self.next_timestamp())[:6]
-        return tail + hashlib.sha256(self.key + frame + tail).digest()[:6]
+        tail = bytes((link_id,)) + self.next_timestamp().to_bytes(6, "little")
+        digest = self._keyed.copy()  # SHA-256 already fed with the key
+        digest.update(frame)
+        digest.update(tail)
+        return tail + digest.digest()[:6]
 
     # --- receiving -----------------------------------------------------------------------
 
@@ -138,8 +145,9 @@ class SigningState:
         frame with a far-future timestamp would lock a genuine sender out)."""
         if len(frame) < 12 + SIGNATURE_LEN:
             return self._refuse("short")
-        body, sig = bytes(frame[:-6]), bytes(frame[-6:])
-        if not hmac.compare_digest(hashlib.sha256(self.key + body).digest()[:6], sig):
+        digest = self._keyed.copy()
+        digest.update(frame[:-6])
+        if not hmac.compare_digest(digest.digest()[:6], bytes(frame[-6:])):
             return self._refuse("bad_signature")
         link_id = frame[-SIGNATURE_LEN]
         stamp = int.from_bytes(frame[-12:-6], "little")
