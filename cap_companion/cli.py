@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import logging
+import signal
 import sys
 from pathlib import Path
 
+from .adapters.mavlink_url import parse_mavlink_url
 from .config import ConfigError
 from .live_config import default_run_id, load_live_config
 
@@ -22,6 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run-id", help="run directory name (default: a timestamp)")
     ap.add_argument("--quiet", action="store_true", help="only warnings on stderr")
     args = ap.parse_args(argv)
+    # `kill -USR1` a companion that seems stuck: every thread's stack goes to stderr.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)
@@ -34,10 +39,15 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"cap-companion: config error: {exc}", file=sys.stderr)
         return 2
+    url = args.mavlink or cfg.mavlink_url(args.uav_id)
+    try:
+        parse_mavlink_url(url)  # the link parses it again; a bad one must fail here, at once
+    except ValueError as exc:
+        print(f"cap-companion: --mavlink: {exc}", file=sys.stderr)
+        return 2
     from .runtime import run_companion
 
     run_id = args.run_id or default_run_id()
-    url = args.mavlink or cfg.mavlink_url(args.uav_id)
     return run_companion(cfg, args.uav_id, url, Path(args.log_dir), run_id)
 
 

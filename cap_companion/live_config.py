@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from mavlink_vocab.ports import tcp_port
+from mavlink_vocab.signing import SigningKeyError, load_key
 
 from .adapters.udp_hello import HelloTransportConfig
 from .companion import MissionParams
@@ -86,6 +87,21 @@ class SimParams:
     # cap-swarm's companions stop the streams they do not read (link.quiet_streams): N of
     # them share the simulator's host and no ground station shares their links.
     quiet_streams: bool = True
+    # MAVLink signing between the companions and the simulator: cap-swarm writes a key for
+    # the run (unless mavlink_signing_key_file names one) and gives it to both.
+    signing: bool = True
+
+    def __post_init__(self) -> None:
+        # Checked here, before any process starts: sim-vehicle would refuse these only
+        # after the companions had loaded (a minute on a loaded host).
+        if not self.speedup > 0:
+            raise ValueError("sim.speedup must be > 0")
+        if not self.rate_hz > 0:
+            raise ValueError("sim.rate_hz must be > 0")
+        if self.flavour not in ("ardupilot", "px4"):
+            raise ValueError("sim.flavour must be ardupilot or px4")
+        if not -20 <= self.companion_nice <= 19:
+            raise ValueError("sim.companion_nice must be a niceness, -20..19")
 
 
 @dataclass(frozen=True)
@@ -133,7 +149,13 @@ class LiveConfig:
         return _read_key(self.hello_key_file, "hello_key_file")
 
     def signing_key(self) -> bytes | None:
-        return _read_key(self.mavlink_signing_key_file, "mavlink_signing_key_file")
+        """The MAVLink signing key: the one key-file format the simulator reads too."""
+        if self.mavlink_signing_key_file is None:
+            return None
+        try:
+            return load_key(self.mavlink_signing_key_file)
+        except SigningKeyError as exc:
+            raise ConfigError(f"mavlink_signing_key_file: {exc}") from None
 
 
 def _read_key(path: str | None, name: str) -> bytes | None:
@@ -157,8 +179,6 @@ def load_live_config(source: str | Path | dict[str, Any],
     cfg = load_dataclass(LiveConfig, data)
     if model is not None:
         cfg = dataclasses.replace(cfg, model=load_model(model, "model"))
-    if cfg.sim.flavour not in ("ardupilot", "px4"):
-        raise ConfigError("sim.flavour: must be ardupilot or px4")
     return cfg
 
 

@@ -31,6 +31,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_vocab import modes
+from mavlink_vocab.signing import SigningState
 
 from ..companion import Command, Telemetry, VehicleStatus
 from ..core.grid import GeoOrigin
@@ -53,8 +54,6 @@ NOT_STREAMS = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
     "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST", "MISSION_REQUEST_INT",
     "MISSION_ITEM_REACHED", "AUTOPILOT_VERSION", "MESSAGE_INTERVAL", "HOME_POSITION",
     "FILE_TRANSFER_PROTOCOL", "PARAM_EXT_VALUE")}
-# Seconds from the MAVLink signing epoch (2015-01-01) in 10 us units, as the spec has it.
-SIGNING_EPOCH_UNIX_S = 1420070400
 
 
 class _Sink:
@@ -94,10 +93,14 @@ class VehicleLink:
         self.mav = mavlink.MAVLink(self._sink, target_system, COMPANION_COMPONENT)
         self.mav.robust_parsing = True
         self.mav.set_send_callback(self._sent)
-        if signing_key is not None:
-            self.mav.signing.secret_key = signing_key[:32].ljust(32, b"\0")
+        # MAVLink 2 signing (mavlink_vocab/signing.py): every frame out signed, every frame in
+        # checked. pymavlink serves as the codec only: its mavutil connections switch to
+        # MAVLink 2 by replacing the parser, which loses the signing state (every frame
+        # went out unsigned); this parser is ours for the link's life.
+        self.signing = SigningState(signing_key) if signing_key is not None else None
+        if self.signing is not None:
+            self.signing.attach(self.mav)
             self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = int((time.time() - SIGNING_EPOCH_UNIX_S) * 1e5)
         self.transport = Transport(self.url, self.receive)
         self._sink.transport = self.transport
         self.last_heartbeat_wall = -math.inf
@@ -110,7 +113,7 @@ class VehicleLink:
         self._params_done = False
         self.counts = {"rx": 0, "tx": 0, "ignored_other_system": 0, "bad_frames": 0,
                        "acks_for_others": 0, "timesync_requests": 0, "timesync_answered": 0,
-                       "stream_requests": 0}
+                       "stream_requests": 0, "signing_refused": 0}
 
     # --- the Vehicle interface -----------------------------------------------------------
 
@@ -174,6 +177,9 @@ class VehicleLink:
     def _handle(self, msg: Any) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
+            if getattr(msg, "reason", "") == "Invalid signature":
+                self._signing_refused(bytes(msg.data))
+                return
             self.counts["bad_frames"] += 1
             return
         if self.on_frame is not None:
@@ -371,6 +377,19 @@ class VehicleLink:
 
     # --- sending -------------------------------------------------------------------------
 
+    def _signing_refused(self, raw: bytes) -> None:
+        """A frame refused by signing: said once, since a whole link of them (an autopilot
+        without the key, or with another) would look like a silent autopilot."""
+        self.counts["signing_refused"] += 1
+        if self.counts["signing_refused"] > 1:
+            return
+        signed = len(raw) > 2 and raw[0] == 0xFD and raw[2] & 0x01
+        why = f"signed, but {self.signing.last_refusal}" if signed else "unsigned"
+        text = (f"frames from the link refused by MAVLink signing (the first: {why}); is the "
+                "autopilot set up with the same key? (docs/deploy.md, MAVLink signing)")
+        log.warning("%s", text)
+        self.on_event("warning", "signing", problem=text)
+
     def _sent(self, msg: Any, *args: Any, **kwargs: Any) -> None:
         self.counts["tx"] += 1
         if self.on_frame is not None:
@@ -379,6 +398,10 @@ class VehicleLink:
     def _send(self, msg: Any) -> bool:
         if not self.transport.connected:
             return False
+        if self.signing is not None:
+            # pymavlink signs with this and counts up from it; ours follows the clock too,
+            # so a restarted companion's frames are never older than its last ones.
+            self.mav.signing.timestamp = self.signing.next_timestamp()
         with contextlib.suppress(mavlink.MAVError):
             self.mav.send(msg)
             return True
