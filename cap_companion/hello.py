@@ -235,6 +235,31 @@ def _tag(key: bytes, body: bytes | memoryview) -> bytes:
     return hmac.new(key, body, hashlib.sha256).digest()[:MAC_BYTES]
 
 
+_V1_FIELDS = ("magic", "version", "flags", "length", "swarm_id", "uav_id", "rows", "cols",
+              "cx", "cy", "seq", "t_s", "pos_e", "pos_n", "alt_m", "heading_deg", "speed_m_s",
+              "wp_e", "wp_n")
+
+
+def field_offset(data: bytes, name: str) -> int:
+    """Byte offset of header field `name` in a datagram of this codec (for tools and tests
+    that edit a field in place); ValueError for an unknown name."""
+    if name not in _V1_FIELDS:
+        raise ValueError(f"unknown hello header field {name!r}")
+    fmt = _HEADER.format[1:]  # without the byte-order mark
+    return struct.calcsize("<" + fmt[: _field_chars(fmt, _V1_FIELDS.index(name))])
+
+
+def _field_chars(fmt: str, index: int) -> int:
+    """Characters of a struct format (no counts other than on 's') before field `index`."""
+    i = count = 0
+    while count < index:
+        while fmt[i].isdigit():
+            i += 1
+        i += 1
+        count += 1
+    return i
+
+
 def encoded_size(patch_shape: tuple[int, int], *, authenticated: bool) -> int:
     """Datagram bytes of a hello with a patch of this shape."""
     rows, cols = patch_shape
@@ -306,7 +331,8 @@ class HelloHeader:
 
 def peek(data: bytes, *, swarm_id: int) -> HelloHeader | None:
     """The sender fields of a datagram framed as a hello of this swarm, or None when it is
-    not one or its position is not finite (then `decode` names the problem).
+    not one or its time or position is outside what a Hello may hold (NaN, inf, beyond the
+    plausibility bounds; then `decode` names the problem).
 
     A receiver that would drop the hello anyway on these fields (a simulated radio out of
     range) saves decoding, authenticating and validating the rest.
@@ -316,7 +342,10 @@ def peek(data: bytes, *, swarm_id: int) -> HelloHeader | None:
     except HelloError:
         return None
     uav_id, seq, t_s, pe, pn = fields[5], fields[10], fields[11], fields[12], fields[13]
-    if not (math.isfinite(t_s) and math.isfinite(pe) and math.isfinite(pn)):
+    # The same bounds as a decoded Hello: whatever the caller does with these fields (log
+    # them, compare them), they are numbers a Hello could hold.
+    if not (0.0 <= t_s <= MAX_T_S and abs(pe) <= MAX_ABS_POSITION_M
+            and abs(pn) <= MAX_ABS_POSITION_M):
         return None
     return HelloHeader(uav_id, seq, t_s, (pe, pn))
 

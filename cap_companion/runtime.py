@@ -50,7 +50,9 @@ VehicleFactory = Callable[[FrameSink, OutcomeSink, EventSink], Vehicle]
 
 
 def _ns(t_s: float) -> int:
-    return max(0, round(t_s * 1e9))
+    # A time that is not finite has no log time: 2**64 fits no MCAP record, which McapLog
+    # then refuses and counts (that record is lost, never the file).
+    return max(0, round(t_s * 1e9)) if math.isfinite(t_s) else 1 << 64
 
 
 class CompanionRuntime:
@@ -180,6 +182,10 @@ class CompanionRuntime:
                 "patch_shape": list(h.patch.shape),
                 "raw": base64.b64encode(raw).decode("ascii"), **extra}
 
+    def encode_hello(self, h: wire.Hello) -> bytes:
+        """The datagram this companion sends for `h`."""
+        return wire.encode(h, swarm_id=self.cfg.swarm_id, key=self.key)
+
     # --- outputs of a step --------------------------------------------------------------
 
     def _apply(self, out: StepOutput) -> None:
@@ -195,7 +201,7 @@ class CompanionRuntime:
             self._tasks.add(task)
             task.add_done_callback(self._tasks.discard)
         for h in out.hellos:
-            data = wire.encode(h, swarm_id=self.cfg.swarm_id, key=self.key)
+            data = self.encode_hello(h)
             if self.transport is not None:
                 self.transport.send(data)
             self._tx += 1

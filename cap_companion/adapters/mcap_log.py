@@ -18,7 +18,9 @@ from __future__ import annotations
 import argparse
 import base64
 import json
+import logging
 import math
+import struct
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -33,6 +35,11 @@ from mcap.writer import CompressionType, Writer
 LIBRARY = "cap-swarm mcap_log"
 JSON_SCHEMA_ENCODING = "jsonschema"
 JSON_MESSAGE_ENCODING = "json"
+# The fixed fields of an MCAP Message record (channel id, sequence, log and publish time), as
+# the writer packs them: packed here first, a value that does not fit costs its own record and
+# never a half-written one in the middle of the file.
+_MESSAGE_FIELDS = struct.Struct("<HIQQ")
+_log = logging.getLogger("cap.mcap_log")
 
 _TIME = {"type": "object", "title": "time", "properties": {
     "sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}}}
@@ -174,6 +181,10 @@ class McapLog:
         self._last_flush = wall_clock()
         self._closed = False
         self.messages_written = 0
+        # Records refused before any byte was written (a time that fits no u64, data that is
+        # not bytes): a bad value costs its record, never the file.
+        self.records_refused = 0
+        self.last_refusal = ""
         self.flushes = 0  # chunks closed and written so far (a kill loses at most the rest)
 
     # --- channels -------------------------------------------------------------------------
@@ -220,30 +231,56 @@ class McapLog:
         return channel_id
 
     def write(self, topic: str, log_time_ns: int, obj: Any,
-              publish_time_ns: int | None = None) -> None:
-        """Write one JSON message (dicts, lists, numbers; NaN becomes null)."""
-        self._add(self._channel_of(topic, True), log_time_ns, encode_json(obj),
-                  publish_time_ns)
+              publish_time_ns: int | None = None) -> bool:
+        """Write one JSON message (dicts, lists, numbers; NaN becomes null). False when the
+        record was refused (see `_add`)."""
+        channel_id = self._channel_of(topic, True)
+        try:
+            data = encode_json(obj)
+        except (TypeError, ValueError, RecursionError) as exc:
+            return self._refuse(topic, f"not JSON-encodable: {exc}")
+        return self._add(channel_id, log_time_ns, data, publish_time_ns, topic)
 
     def write_json_bytes(self, topic: str, log_time_ns: int, data: bytes,
-                         publish_time_ns: int | None = None) -> None:
+                         publish_time_ns: int | None = None) -> bool:
         """Write a message already encoded as JSON (hot paths format it themselves)."""
-        self._add(self._channel_of(topic, True), log_time_ns, data, publish_time_ns)
+        return self._add(self._channel_of(topic, True), log_time_ns, data, publish_time_ns,
+                         topic)
 
     def write_raw(self, topic: str, log_time_ns: int, data: bytes,
-                  publish_time_ns: int | None = None) -> None:
-        self._add(self._channel_of(topic, False), log_time_ns, bytes(data), publish_time_ns)
+                  publish_time_ns: int | None = None) -> bool:
+        return self._add(self._channel_of(topic, False), log_time_ns, data, publish_time_ns,
+                         topic)
+
+    def _refuse(self, topic: str, why: str) -> bool:
+        self.records_refused += 1
+        self.last_refusal = f"{topic}: {why}"
+        if self.records_refused == 1 or self.records_refused % 1000 == 0:
+            _log.warning("%s: MCAP record refused (%d so far): %s", self.path,
+                         self.records_refused, self.last_refusal)
+        return False
 
     def _add(self, channel_id: int, log_time_ns: int, data: bytes,
-             publish_time_ns: int | None) -> None:
+             publish_time_ns: int | None, topic: str = "") -> bool:
+        """Add one message; every field is checked and packed before the writer sees it, so a
+        value that cannot be encoded is refused (counted in `records_refused`, False) with
+        the file intact. A caller bug (unknown topic, closed file) still raises."""
         if self._closed:
             raise ValueError(f"MCAP file {self.path} is closed")
-        log_time = max(int(log_time_ns), 0)
-        publish = log_time if publish_time_ns is None else max(int(publish_time_ns), 0)
-        self._writer.add_message(channel_id, log_time=log_time, data=data,
+        if not isinstance(data, bytes | bytearray | memoryview):
+            return self._refuse(topic, f"data is {type(data).__name__}, not bytes")
+        try:
+            log_time = max(int(log_time_ns), 0)
+            publish = log_time if publish_time_ns is None else max(int(publish_time_ns), 0)
+            _MESSAGE_FIELDS.pack(channel_id, 0, log_time, publish)
+        except (struct.error, OverflowError, ValueError, TypeError) as exc:
+            return self._refuse(topic, f"log_time {log_time_ns!r} / publish_time "
+                                f"{publish_time_ns!r} do not fit an MCAP record: {exc}")
+        self._writer.add_message(channel_id, log_time=log_time, data=bytes(data),
                                  publish_time=publish)
         self.messages_written += 1
         self.maybe_flush()
+        return True
 
     def attach(self, name: str, data: bytes | str, media_type: str = "application/yaml",
                log_time_ns: int = 0) -> None:

@@ -33,6 +33,16 @@ from .mobility import (
 from .params import SwarmParams
 
 
+def _finite(what: str, values: np.ndarray) -> np.ndarray:
+    """`values` as float64, or ValueError naming the first that is NaN or infinite: a
+    position or time that is not finite would turn into an arbitrary cell index."""
+    arr = np.asarray(values, dtype=np.float64)
+    if not np.isfinite(arr).all():
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise ValueError(f"{what}{list(map(int, bad))} is {arr[tuple(bad)]}, not finite")
+    return arr
+
+
 @dataclass(frozen=True)
 class HelloBatch:
     """Hellos of S senders, as arrays (the wire record is cap_companion.hello.Hello)."""
@@ -180,6 +190,8 @@ class Agents:
         """Row rows[i] received hello which[i] of `hellos` (default: hello i). Newer hellos
         (by sender time, then seq) from other UAVs of the swarm are merged and stored;
         returns which deliveries were accepted."""
+        for name in ("t_s", "pos_enu_m", "next_wp_enu_m", "course_deg", "speed_m_s"):
+            _finite(f"hello {name}", getattr(hellos, name))
         rows = np.ascontiguousarray(rows, dtype=np.int64)
         which = (np.arange(len(rows), dtype=np.int64) if which is None
                  else np.ascontiguousarray(which, dtype=np.int64))
@@ -208,6 +220,7 @@ class Agents:
         self, t_s: float, pos_enu_m: np.ndarray, course_deg: np.ndarray
     ) -> tuple[np.ndarray, Decision | None]:
         """Decisions of the UAVs that are due; returns (rows, decision for those rows)."""
+        pos_enu_m = _finite("pos_enu_m", pos_enu_m)
         due = decision_due(
             pos_enu_m, self.cell, self.waypoint, self.wp_cell, t_s - self.t_decided,
             self.reach_m, self.timeout_s,
@@ -241,7 +254,7 @@ class Agents:
         """New positions of all B UAVs. Those that entered a cell on the map (or all, with
         `force`) scan it: deposit 1 and count an entry. Returns those rows."""
         grid = self.swarm.grid
-        new_cell = cell_of(pos_enu_m, grid)
+        new_cell = cell_of(_finite("pos_enu_m", pos_enu_m), grid)
         moved = force | (new_cell != self.cell).any(axis=-1)
         self.cell = new_cell
         idx = np.nonzero(moved & in_grid(new_cell, grid))[0]

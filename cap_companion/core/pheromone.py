@@ -225,6 +225,17 @@ def _read_patch_kernel(stack: np.ndarray, map_index: np.ndarray, center: np.ndar
                 out[b, dy, dx] = grid_map[y + BORDER, x + BORDER] if inside else 0.0
 
 
+def check_pheromone(values: np.ndarray, what: str) -> None:
+    """ValueError unless every value is a pheromone level: finite and in [0, 1]. The maps
+    hold nothing else (a deposit saturates at 1), so a value from outside (a hello) that is
+    not one is refused whole rather than clamped: it cannot be a real map's."""
+    if values.size and not (values.min() >= 0.0 and values.max() <= 1.0):  # NaN fails too
+        flat = np.asarray(values).ravel()
+        bad = int(np.nonzero(~((flat >= 0.0) & (flat <= 1.0)))[0][0])
+        raise ValueError(f"{what}: value {float(flat[bad])} at flat index {bad} is not a "
+                         "pheromone level (finite, in [0, 1])")
+
+
 def merge_patches(
     maps: np.ndarray, map_index: np.ndarray, center_xy: np.ndarray, patches: np.ndarray,
     grid: GridSpec, which: np.ndarray | None = None,
@@ -232,10 +243,11 @@ def merge_patches(
     """Element-wise max of patches (S, P, P) centred at `center_xy` (S, 2) into maps, in
     place: map `map_index[i]` takes patch `which[i]` (default: patch i). Several patches may
     target the same map. Cells of a patch off the grid are ignored, so whatever a sender put
-    there never enters the grid.
+    there never enters the grid. ValueError for a value that is not in [0, 1] (NaN, inf, 2).
     """
     stack = _as_stack(maps)
     patches = np.ascontiguousarray(patches, dtype=MAP_DTYPE)
+    check_pheromone(patches, "merge_patches")
     map_index = np.ascontiguousarray(map_index, dtype=np.int64)
     which = (np.arange(len(map_index), dtype=np.int64) if which is None
              else np.ascontiguousarray(which, dtype=np.int64))
@@ -272,9 +284,10 @@ def merge_whole(
 ) -> None:
     """Element-wise max of whole interiors `others` (S, H, W) into maps, in place: map
     `map_index[i]` takes `others[which[i]]` (default: i). For the authors' variant that
-    exchanges whole maps (patch size 0).
+    exchanges whole maps (patch size 0). ValueError for a value that is not in [0, 1].
     """
     stack = _as_stack(maps)
+    check_pheromone(np.asarray(others), "merge_whole")
     order = range(len(map_index)) if which is None else np.asarray(which)
     for i, j in zip(np.asarray(map_index), order, strict=True):
         np.maximum(interior(stack[i]), others[j], out=interior(stack[i]))
