@@ -30,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
         if not 0 <= args.uav_id < cfg.n_uavs:
             raise ConfigError(f"--uav-id {args.uav_id} is outside the swarm of {cfg.n_uavs}")
         cfg.hello_key()
+        cfg.hello_keys(args.uav_id)
         cfg.signing_key()
     except ConfigError as exc:
         print(f"cap-companion: config error: {exc}", file=sys.stderr)

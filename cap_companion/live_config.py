@@ -15,12 +15,14 @@ from typing import Any
 
 from mavlink_vocab.ports import tcp_port
 
+from . import hello as wire
 from .adapters.udp_hello import HelloTransportConfig
 from .companion import MissionParams
 from .config import ConfigError, dump_yaml, load_dataclass, read_yaml
 from .core.grid import GeoOrigin
 from .core.mobility import CapModel, Model
 from .core.params import SwarmParams
+from .hello_gate import HelloGuardParams
 from .model_config import load_model
 from .radio import RadioModel
 
@@ -86,6 +88,9 @@ class SimParams:
     # cap-swarm's companions stop the streams they do not read (link.quiet_streams): N of
     # them share the simulator's host and no ground station shares their links.
     quiet_streams: bool = True
+    # cap-swarm makes a new Ed25519 key per UAV for every run (in <run>/keys/) and signs
+    # hellos with them, unless the config already authenticates hellos.
+    hello_keys: bool = True
 
 
 @dataclass(frozen=True)
@@ -100,7 +105,14 @@ class LiveConfig:
     radio: RadioParams = RadioParams()
     hello_transport: HelloTransportConfig = HelloTransportConfig()
     swarm_id: int = 1
+    # Hello authentication, one of: nothing (anyone on the network can speak for any UAV),
+    # a shared HMAC key (hello_key_file: any key holder can sign as any UAV), or per-UAV
+    # Ed25519 keys: the swarm's public keys (hex, index = uav id) and each companion's own
+    # private key file ("{uav_id}" in the path is replaced by the companion's id).
     hello_key_file: str | None = None
+    hello_public_keys: tuple[str, ...] = ()
+    hello_private_key_file: str | None = None
+    hello_guard: HelloGuardParams = HelloGuardParams()
     # UAV k talks to system instance + k + 1 on TCP 5760 + 10 (instance + k): the SITL
     # layout of `sim-vehicle --instance`.
     mavlink_instance: int = 0
@@ -117,6 +129,14 @@ class LiveConfig:
             raise ValueError("speed_m_s must be > 0")
         if not self.position_rate_hz > 0:
             raise ValueError("position_rate_hz must be > 0")
+        if self.hello_public_keys and self.hello_key_file is not None:
+            raise ValueError("hello_key_file (shared HMAC) and hello_public_keys (per-UAV "
+                             "Ed25519) exclude each other")
+        if self.hello_public_keys and len(self.hello_public_keys) != self.n_uavs:
+            raise ValueError(f"hello_public_keys: {len(self.hello_public_keys)} keys for "
+                             f"{self.n_uavs} UAVs (one per UAV, in id order)")
+        for i, text in enumerate(self.hello_public_keys):
+            _hex_key(text, f"hello_public_keys[{i}]")
 
     def radio_model(self) -> RadioModel:
         return RadioModel(tx_m=self.swarm.tx_m, loss_probability=self.radio.loss_probability,
@@ -132,6 +152,29 @@ class LiveConfig:
     def hello_key(self) -> bytes | None:
         return _read_key(self.hello_key_file, "hello_key_file")
 
+    def hello_keys(self, uav_id: int | None = None) -> wire.SwarmKeys | None:
+        """The swarm's Ed25519 hello keys (None unless hello_public_keys is set), with UAV
+        `uav_id`'s own private key when an id is given; ConfigError naming the problem."""
+        if not self.hello_public_keys:
+            return None
+        public = [_hex_key(t, f"hello_public_keys[{i}]")
+                  for i, t in enumerate(self.hello_public_keys)]
+        if uav_id is None:
+            return wire.SwarmKeys(public)
+        if self.hello_private_key_file is None:
+            raise ConfigError("hello_public_keys is set, so a companion needs its own "
+                              "hello_private_key_file")
+        path = self.hello_private_key_file.replace("{uav_id}", str(uav_id))
+        try:
+            text = Path(path).read_text().strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"hello_private_key_file: cannot read {path} ({exc})") from exc
+        private = _hex_key(text, f"hello_private_key_file {path}")
+        try:
+            return wire.SwarmKeys(public, private, own_id=uav_id)
+        except ValueError as exc:
+            raise ConfigError(f"hello_private_key_file {path}: {exc}") from exc
+
     def signing_key(self) -> bytes | None:
         return _read_key(self.mavlink_signing_key_file, "mavlink_signing_key_file")
 
@@ -146,6 +189,35 @@ def _read_key(path: str | None, name: str) -> bytes | None:
     if len(data) < 16:
         raise ConfigError(f"{name}: {path} holds {len(data)} bytes; a key needs at least 16")
     return data
+
+
+def _hex_key(text: str, name: str) -> bytes:
+    """A raw 32-byte Ed25519 key written as 64 hex digits (docs/hello.md)."""
+    try:
+        raw = bytes.fromhex(text)
+    except (ValueError, TypeError):
+        raise ConfigError(f"{name}: not hex digits") from None
+    if len(raw) != wire.ED25519_KEY_BYTES:
+        raise ConfigError(f"{name}: {len(raw)} bytes; an Ed25519 key is "
+                          f"{wire.ED25519_KEY_BYTES} (64 hex digits)")
+    return raw
+
+
+def write_hello_keys(cfg: LiveConfig, key_dir: Path) -> LiveConfig:
+    """New Ed25519 hello keys for every UAV of `cfg`: key_dir/uav<K>.key (the private key
+    in hex, readable by its owner only) and `cfg` with the public keys and that path."""
+    key_dir.mkdir(parents=True, exist_ok=True)
+    key_dir.chmod(0o700)
+    public = []
+    for k in range(cfg.n_uavs):
+        private = wire.generate_private_key()
+        path = key_dir / f"uav{k}.key"
+        path.touch(mode=0o600)
+        path.chmod(0o600)
+        path.write_text(private.hex() + "\n")
+        public.append(wire.public_key_of(private).hex())
+    return dataclasses.replace(cfg, hello_public_keys=tuple(public),
+                               hello_private_key_file=str(key_dir / "uav{uav_id}.key"))
 
 
 def load_live_config(source: str | Path | dict[str, Any],

@@ -20,9 +20,11 @@ import dataclasses
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -36,6 +38,7 @@ from .adapters.mcap_log import McapLog, grid_entry, location_fix, log_entry
 from .adapters.udp_hello import HelloTransport, HelloTransportConfig
 from .companion import Command, Companion, StepOutput, Telemetry, VehicleStatus, warm_up
 from .core import draws
+from .hello_gate import LATE, HelloGate, SecurityLog, epoch_of
 from .live_config import LiveConfig, resolved_yaml
 from .radio import loss_draw
 from .vehicle import Vehicle, VehicleClock
@@ -77,7 +80,26 @@ class CompanionRuntime:
         self.mcap = McapLog(self.log_path)
         self._register_topics()
         self.key = cfg.hello_key()
-        self.inbox = wire.HelloInbox(swarm_id=cfg.swarm_id, own_id=uav_id, key=self.key)
+        self.keys = cfg.hello_keys(uav_id)
+        self.inbox = wire.HelloInbox(swarm_id=cfg.swarm_id, own_id=uav_id, key=self.key,
+                                     keys=self.keys)
+        # Every hello of this run carries its epoch; the session tells this process's hellos
+        # from those of an earlier (killed) companion of the same UAV.
+        self.epoch = epoch_of(run_id)
+        self.session = int.from_bytes(os.urandom(4), "little")
+        hp = cfg.swarm.hello
+        patch = ((cfg.swarm.grid.n_cells_y, cfg.swarm.grid.n_cells_x) if hp.patch_cells == 0
+                 else (hp.patch_cells, hp.patch_cells))
+        self.gate = HelloGate(cfg.hello_guard, epoch=self.epoch, n_uavs=cfg.n_uavs,
+                              own_id=uav_id, patch_shape=patch, period_s=hp.period_s,
+                              cell_size_m=cfg.swarm.grid.cell_size_m)
+        self.security = SecurityLog(cfg.hello_guard.event_period_s)
+        # The last datagrams sent: a loop-back of one of them is this companion's own, any
+        # other datagram with its id is someone else speaking for it.
+        self._sent: deque[bytes] = deque(maxlen=8)
+        self.own_loopbacks = 0
+        self.unclocked = 0  # hellos heard before this companion knew its vehicle's clock
+        self.late = 0  # hellos older than hello_guard.max_age_s when read
         self.link: Vehicle = (vehicle or self._mavlink_vehicle)(self._frame, self._outcome,
                                                                 self._event)
         self.clock = VehicleClock()
@@ -141,12 +163,55 @@ class CompanionRuntime:
 
     # --- hellos -------------------------------------------------------------------------
 
+    def _now_s(self) -> float | None:
+        """The receiver's clock for judging a hello's time: the vehicle's, estimated ahead
+        while the autopilot is silent; None before the vehicle has been heard."""
+        if self._last_tel is None:
+            return None
+        est = self.clock.estimate_s(time.monotonic())
+        return self.t_s if est is None else max(self.t_s, est)
+
+    def _refuse(self, reason: str, data: bytes, addr: tuple, now_s: float | None,
+                sender: int | None = None) -> None:
+        """A datagram refused as suspicious: counted, and logged on /uavK/events (the first
+        of each reason, then one per hello_guard.event_period_s with the count between)."""
+        self.malformed += 1
+        unlogged = self.security.note(reason, self.t_s if now_s is None else now_s)
+        if unlogged is not None:
+            self._event("warning", "hello dropped", reason=reason, sender=sender,
+                        source=f"{addr[0]}:{addr[1]}", bytes=len(data),
+                        unlogged_before=unlogged, security=True)
+
     def _datagram(self, data: bytes, addr: tuple) -> None:
+        """One received datagram, in the order of docs/hello.md ("Receive path"): everything
+        up to the authentication is constant work on the header."""
+        head = wire.peek(data, swarm_id=self.cfg.swarm_id)
+        if head is None:  # not a hello of this swarm, or absurd time or position
+            err = wire.frame_error(data, swarm_id=self.cfg.swarm_id)
+            self._refuse(err.reason if err is not None else "bad_value", data, addr,
+                         self._now_s())
+            return
+        if head.uav_id == self.uav_id:
+            if data in self._sent:  # the multicast loop-back of our own hello
+                self.own_loopbacks += 1
+                return
+            self._refuse("impersonation", data, addr, self._now_s(), head.uav_id)
+            return
+        now = self._now_s()
+        if now is None:  # no clock to judge its time by; it would be idle anyway
+            self.unclocked += 1
+            return
+        reason = self.gate.screen(head, now)
+        if reason == LATE:  # this receiver fell behind, or the sender's link did
+            self.late += 1
+            return
+        if reason is not None:
+            self._refuse(reason, data, addr, now, head.uav_id)
+            return
         own = self._last_tel.pos_enu_m if self._last_tel is not None else None
-        head = self.inbox.peek(data)
         # Over loopback every companion hears every hello; most would never have reached
         # it over the radio, and are logged without being decoded or authenticated.
-        fate = self.companion.screen(head.pos_enu_m, own) if head is not None else None
+        fate = self.companion.screen(head.pos_enu_m, own)
         if fate == "range":
             self.mcap.write(f"{self.prefix}/hello_rx", _ns(self.t_s), {
                 "uav_id": head.uav_id, "seq": head.seq, "t_s": head.t_s,
@@ -156,10 +221,13 @@ class CompanionRuntime:
             return
         hello = self.inbox.accept(data)
         if hello is None:
-            if self.inbox.last_error is not None:
-                self.malformed += 1
-                self._event("warning", "hello dropped", reason=self.inbox.last_error.reason,
-                            source=f"{addr[0]}:{addr[1]}", bytes=len(data))
+            err = self.inbox.last_error
+            self._refuse(err.reason if err is not None else "own", data, addr, now,
+                         head.uav_id)
+            return
+        reason = self.gate.admit(hello, now)
+        if reason is not None:
+            self._refuse(reason, data, addr, now, hello.uav_id)
             return
         # The keyed loss draw only matters when hellos can be lost.
         lossy = self.cfg.radio.loss_probability > 0 and hello.uav_id < self.cfg.n_uavs
@@ -183,8 +251,10 @@ class CompanionRuntime:
                 "raw": base64.b64encode(raw).decode("ascii"), **extra}
 
     def encode_hello(self, h: wire.Hello) -> bytes:
-        """The datagram this companion sends for `h`."""
-        return wire.encode(h, swarm_id=self.cfg.swarm_id, key=self.key)
+        """The datagram this companion sends for `h`: version 2, with this run's epoch and
+        this process's session, tagged or signed as the swarm authenticates."""
+        h = dataclasses.replace(h, epoch=self.epoch, session=self.session)
+        return wire.encode(h, swarm_id=self.cfg.swarm_id, key=self.key, keys=self.keys)
 
     # --- outputs of a step --------------------------------------------------------------
 
@@ -202,6 +272,7 @@ class CompanionRuntime:
             task.add_done_callback(self._tasks.discard)
         for h in out.hellos:
             data = self.encode_hello(h)
+            self._sent.append(data)
             if self.transport is not None:
                 self.transport.send(data)
             self._tx += 1
@@ -262,7 +333,8 @@ class CompanionRuntime:
         line = {"uav": self.uav_id, "t_s": round(self.t_s, 2), "phase": phase,
                 "pos": list(tel.pos_enu_m) if tel else None, "new_cells": self._new_cells,
                 "hello_tx": self._tx, "hello_rx": self._rx, "decisions": c["decisions"],
-                "malformed": self.malformed, "connected": self.link.status.connected}
+                "malformed": self.malformed, "connected": self.link.status.connected,
+                "security": dict(self.security.counts)}
         self._new_cells = []
         sys.stdout.write(json.dumps(line) + "\n")
         sys.stdout.flush()
@@ -400,7 +472,10 @@ class CompanionRuntime:
         c = self.companion.counts
         with contextlib.suppress(Exception):
             self._event("info", "companion stop", counts=c, malformed_hellos=self.malformed,
-                        inbox=dict(self.inbox.counts), link=self.link.counts)
+                        inbox=dict(self.inbox.counts), link=self.link.counts,
+                        security=dict(self.security.counts), own_loopbacks=self.own_loopbacks,
+                        unclocked_hellos=self.unclocked, late_hellos=self.late,
+                        mcap_records_refused=self.mcap.records_refused)
         self._progress(force=True)
         self.mcap.close()
 

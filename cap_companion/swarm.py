@@ -32,7 +32,13 @@ from . import replay
 from .config import ConfigError
 from .core import connectivity, draws
 from .core.params import start_positions_enu_m
-from .live_config import LiveConfig, default_run_id, load_live_config, resolved_yaml
+from .live_config import (
+    LiveConfig,
+    default_run_id,
+    load_live_config,
+    resolved_yaml,
+    write_hello_keys,
+)
 from .model_config import MODEL_CLASSES, load_model
 
 BIN = Path(sys.executable).parent
@@ -137,6 +143,23 @@ class Progress:
                 if 0 <= x < g.n_cells_x and 0 <= y < g.n_cells_y:
                     self.cells.add((x, y))
 
+    def security(self) -> dict[str, Any]:
+        """Suspicious hello traffic the companions counted (their last status lines): by
+        reason over the swarm, and the total per UAV."""
+        with self.lock:
+            latest = dict(self.latest)
+        by_reason: dict[str, int] = {}
+        per_uav: dict[str, int] = {}
+        for uav, d in sorted(latest.items()):
+            counts = d.get("security") or {}
+            for reason, n in counts.items():
+                by_reason[reason] = by_reason.get(reason, 0) + int(n)
+            per_uav[str(uav)] = sum(int(n) for n in counts.values())
+        kernel = {str(u): int(d.get("kernel_drops", 0)) for u, d in sorted(latest.items())}
+        return {"total": sum(by_reason.values()), "by_reason": dict(sorted(by_reason.items())),
+                "per_uav": per_uav, "kernel_drops": sum(kernel.values()),
+                "kernel_drops_per_uav": kernel}
+
     def reporting(self) -> int:
         with self.lock:
             return len(self.latest)
@@ -185,6 +208,10 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
     if cfg.sim.quiet_streams and not cfg.link.quiet_streams:
         # N companions beside their simulator on one host: each stops what it does not read.
         cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, quiet_streams=True))
+    if (cfg.sim.hello_keys and cfg.hello_key_file is None and not cfg.hello_public_keys):
+        # Per-run Ed25519 identities: each companion signs only as itself, and hellos of an
+        # earlier run (other keys, other epoch) are refused.
+        cfg = write_hello_keys(cfg, out_dir / "keys")
     config_path = out_dir / "config.yaml"
     config_path.write_text(resolved_yaml(cfg))
     airframe_path = write_airframe_parm(cfg, out_dir)
@@ -262,7 +289,10 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
     result.update({"run_id": run_id, "ended": ended,
                    "wall_s": round(progress.snapshot()["wall_s"], 1),
                    "speedup": cfg.sim.speedup,
-                   "exit_codes": [p.returncode for p in procs]})
+                   "exit_codes": [p.returncode for p in procs],
+                   "hello_auth": ("ed25519" if cfg.hello_public_keys else
+                                  "hmac" if cfg.hello_key_file else "none"),
+                   "security": progress.security()})
     (out_dir / "metrics.json").write_text(json.dumps(result, indent=1))
     replay.plot_run(logs_cfg, logs, out_dir / "run.png", result)
     return result

@@ -10,7 +10,7 @@ from hypothesis.extra import numpy as hnp
 
 from cap_companion import hello as codec
 from cap_companion.hello import (
-    HEADER_BYTES,
+    HEADER_V1_BYTES,
     MAC_BYTES,
     MAX_DATAGRAM_BYTES,
     REASONS,
@@ -46,7 +46,8 @@ def make_hello(patch: np.ndarray | None = None, *, whole_map: bool = False, **kw
     return Hello(**fields)
 
 
-def raw_packet(*, key: bytes | None = None, version: int = codec.VERSION, flags: int | None = None,
+def raw_packet(*, key: bytes | None = None, version: int = codec.VERSION_1,
+               flags: int | None = None,
                swarm: int = SWARM, uav_id: int = 7, rows: int = 3, cols: int = 3,
                center: tuple[int, int] = (1, 2), seq: int = 5, t_s: float = 10.0,
                pos: tuple[float, float] = (100.0, 200.0), alt: float = 100.0,
@@ -58,7 +59,7 @@ def raw_packet(*, key: bytes | None = None, version: int = codec.VERSION, flags:
     body_payload = np.asarray(payload, "<f4").tobytes()
     if flags is None:
         flags = codec.FLAG_MAC if key is not None else 0
-    total = HEADER_BYTES + len(body_payload) + (MAC_BYTES if key is not None else 0)
+    total = HEADER_V1_BYTES + len(body_payload) + (MAC_BYTES if key is not None else 0)
     header = struct.pack(
         "<4sBBHIHHHhhIdddddddd", codec.MAGIC, version, flags,
         total if length is None else length, swarm, uav_id, rows, cols, *center, seq, t_s,
@@ -76,7 +77,7 @@ def test_round_trip_patch_is_bit_exact(key):
     patch = np.resize(TRICKY, (5, 5)).astype(np.float32)
     hello = make_hello(patch)
     data = encode(hello, swarm_id=SWARM, key=key)
-    assert len(data) == HEADER_BYTES + 100 + (MAC_BYTES if key else 0)
+    assert len(data) == HEADER_V1_BYTES + 100 + (MAC_BYTES if key else 0)
     back = decode(data, swarm_id=SWARM, key=key)
     assert back == hello
     assert back.patch.dtype == np.float32
@@ -91,7 +92,7 @@ def test_round_trip_whole_60x60_map_fits_a_datagram():
     whole[0, :9] = TRICKY
     hello = make_hello(whole, whole_map=True, patch_center=(0, 0))
     data = encode(hello, swarm_id=SWARM, key=KEY)
-    assert len(data) == HEADER_BYTES + 60 * 60 * 4 + MAC_BYTES < MAX_DATAGRAM_BYTES
+    assert len(data) == HEADER_V1_BYTES + 60 * 60 * 4 + MAC_BYTES < MAX_DATAGRAM_BYTES
     back = decode(data, swarm_id=SWARM, key=KEY)
     assert back == hello and back.whole_map and back.patch_cells == 0
     assert back.patch.tobytes() == whole.tobytes()
@@ -153,6 +154,12 @@ def _flip(data: bytes, index: int) -> bytes:
 
 
 GOOD = encode(make_hello(), swarm_id=SWARM)
+# Ed25519 identities of a swarm of 10: node 7 holds its own private key only.
+PRIVATE = [codec.generate_private_key() for _ in range(10)]
+PUBLIC = [codec.public_key_of(k) for k in PRIVATE]
+KEYS7 = codec.SwarmKeys(PUBLIC, PRIVATE[7], own_id=7)
+VERIFY = codec.SwarmKeys(PUBLIC)  # what every receiver holds
+SIGNED = encode(make_hello(epoch=99, session=3), swarm_id=SWARM, keys=KEYS7)
 GOOD_KEYED = encode(make_hello(), swarm_id=SWARM, key=KEY)
 NAN_PATCH = np.zeros(9, np.float32)
 NAN_PATCH[4] = np.nan
@@ -160,18 +167,25 @@ NAN_PATCH[4] = np.nan
 # reason -> list of (datagram, decode key); every reason must be reachable from the network.
 CASES = {
     "truncated": [(GOOD[:-1], None), (GOOD[:5], None), (b"", None), (GOOD_KEYED[:-3], KEY),
-                  (raw_packet(length=HEADER_BYTES - 2)[: HEADER_BYTES - 2], None)],
+                  (raw_packet(length=HEADER_V1_BYTES - 2)[: HEADER_V1_BYTES - 2], None)],
     "oversized": [(codec.MAGIC + bytes(MAX_DATAGRAM_BYTES), None)],
     "bad_magic": [(b"XAPH" + GOOD[4:], None), (b"\x00", None), (b"GET / HTTP/1.1\r\n", None)],
-    "bad_version": [(raw_packet(version=2), None), (raw_packet(version=0), None)],
+    "bad_version": [(raw_packet(version=3), None), (raw_packet(version=0), None)],
     "bad_flags": [(raw_packet(flags=0x80), None)],
     "length_mismatch": [(GOOD + b"\x00", None), (raw_packet(rows=5, cols=5, payload=np.zeros(9)),
                                                  None)],
     "foreign_swarm": [(encode(make_hello(), swarm_id=SWARM + 1), None)],
     "missing_mac": [(GOOD, KEY)],
     "unexpected_mac": [(GOOD_KEYED, None)],
-    "bad_mac": [(_flip(GOOD_KEYED, HEADER_BYTES + 3), KEY), (_flip(GOOD_KEYED, -1), KEY),
+    "bad_mac": [(_flip(GOOD_KEYED, HEADER_V1_BYTES + 3), KEY), (_flip(GOOD_KEYED, -1), KEY),
                 (encode(make_hello(), swarm_id=SWARM, key=b"another key, 16+ bytes"), KEY)],
+    "unknown_sender": [(encode(make_hello(uav_id=12, epoch=1), swarm_id=SWARM,
+                               keys=codec.SwarmKeys([*PUBLIC, *PUBLIC[:3]], PRIVATE[2], 12)),
+                        VERIFY)],
+    "bad_signature": [(_flip(SIGNED, 40), VERIFY), (_flip(SIGNED, -1), VERIFY),
+                      # UAV 7's key signing a hello that claims to be UAV 3's
+                      (SIGNED[:codec.field_offset(SIGNED, "uav_id")] + struct.pack("<H", 3)
+                       + SIGNED[codec.field_offset(SIGNED, "uav_id") + 2:], VERIFY)],
     "bad_shape": [(raw_packet(rows=4, cols=4), None), (raw_packet(rows=3, cols=5), None),
                   (raw_packet(rows=0, cols=0), None)],
     "bad_value": [
@@ -201,10 +215,38 @@ def test_every_reason_has_a_case():
     [(reason, data, key) for reason, cases in CASES.items() for data, key in cases],
 )
 def test_decode_names_the_reason(reason, data, key):
+    auth = {"keys": key} if isinstance(key, codec.SwarmKeys) else {"key": key}
     with pytest.raises(HelloError) as err:
-        decode(data, swarm_id=SWARM, key=key)
+        decode(data, swarm_id=SWARM, **auth)
     assert err.value.reason == reason
     assert str(err.value).startswith(reason + ":")
+
+
+def test_version_2_round_trip_carries_epoch_and_session_signed_or_tagged_or_not():
+    hello = make_hello(epoch=2**64 - 1, session=2**32 - 1)
+    for auth, extra in (({}, 0), ({"key": KEY}, MAC_BYTES), ({"keys": KEYS7}, 64)):
+        data = encode(hello, swarm_id=SWARM, **auth)
+        assert data[4] == codec.VERSION == 2
+        assert len(data) == codec.HEADER_BYTES + 100 + extra
+        back = decode(data, swarm_id=SWARM, **({"keys": VERIFY} if "keys" in auth else auth))
+        assert back == hello and back.epoch == 2**64 - 1 and back.session == 2**32 - 1
+    # Version 1 is still read: no epoch, no session.
+    assert decode(GOOD, swarm_id=SWARM).epoch is None
+
+
+def test_a_node_signs_only_as_itself():
+    with pytest.raises(ValueError, match="only as itself"):
+        encode(make_hello(uav_id=3, epoch=1), swarm_id=SWARM, keys=KEYS7)
+    with pytest.raises(ValueError, match="not UAV 4's"):
+        codec.SwarmKeys(PUBLIC, PRIVATE[7], own_id=4)
+    # A signed hello is refused by a receiver without keys, and a plain one by one with.
+    with pytest.raises(HelloError, match="unexpected_mac"):
+        decode(SIGNED, swarm_id=SWARM)
+    with pytest.raises(HelloError, match="missing_mac"):
+        decode(encode(make_hello(epoch=1), swarm_id=SWARM), swarm_id=SWARM, keys=VERIFY)
+    with pytest.raises(HelloError, match="missing_mac"):
+        decode(encode(make_hello(epoch=1), swarm_id=SWARM, key=KEY), swarm_id=SWARM,
+               keys=VERIFY)
 
 
 def test_raw_packet_helper_builds_valid_hellos():

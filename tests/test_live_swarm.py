@@ -241,6 +241,10 @@ def test_cap_swarm_runs_over_unicast_and_leaves_no_process_behind(tmp_path):
     assert "coverage" in proc.stdout and "mission complete" in proc.stdout
     res = json.loads((out / "metrics.json").read_text())
     assert res["n_uavs"] == 3 and res["decisions"] > 20 and res["hellos_received"] > 50
+    # Signed by default with per-run Ed25519 keys, and nothing genuine taken for an attack.
+    assert res["hello_auth"] == "ed25519" and sorted(p.name for p in (out / "keys").iterdir()) \
+        == ["uav0.key", "uav1.key", "uav2.key"]
+    assert res["security"]["total"] == 0, res["security"]
     assert all(code == 0 for code in res["exit_codes"]), res["exit_codes"]
     assert (out / "run.png").read_bytes()[:4] == b"\x89PNG"
     ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout

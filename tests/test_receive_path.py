@@ -6,6 +6,7 @@ mutated datagrams; afterwards the MCAP file must validate."""
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import random
 import struct
 
@@ -15,7 +16,7 @@ from mcap.reader import make_reader
 
 from cap_companion import hello as wire
 from cap_companion.companion import Telemetry, VehicleStatus
-from cap_companion.live_config import load_live_config
+from cap_companion.live_config import load_live_config, write_hello_keys
 from cap_companion.runtime import CompanionRuntime
 from tests.fake_vehicle import FakeVehicle
 
@@ -25,31 +26,43 @@ NASTY_F64 = (1.8e10, 2e10, 1e10, 1e300, -1e300, float("inf"), float("-inf"), flo
 NASTY_INT = (0, 1, 0x7FFF, 0x8000, 0xFFFF, 0xFFFF_FFFF, 0x8000_0000)
 
 
-def runtime_in_search(tmp_path, **cfg_over) -> tuple[CompanionRuntime, Telemetry]:
+def runtime_in_search(tmp_path, *, signed: bool = False,
+                      **cfg_over) -> tuple[CompanionRuntime, Telemetry]:
     """A runtime of UAV 0 whose companion is in SEARCH at t = 100 s (no sockets opened: the
-    datagrams are handed to the receive path directly)."""
+    datagrams are handed to the receive path directly). With `signed`, the swarm has per-UAV
+    Ed25519 keys (tmp_path/keys) and `rt.peer_keys[k]` signs as UAV k."""
     data = {"n_uavs": 4, "mission": {"start_s": 10, "duration_s": 1000},
             "hello_transport": {"mode": "multicast", "port": random.randrange(20000, 40000)},
             **cfg_over}
     cfg = load_live_config(data)
+    if signed:
+        cfg = write_hello_keys(cfg, tmp_path / "keys")
     rt = CompanionRuntime(cfg, 0, "fake", tmp_path, "run",
                           vehicle=lambda f, o, e: FakeVehicle(f, o, e))
+    rt.peer_keys = [cfg.hello_keys(k) for k in range(cfg.n_uavs)] if signed else None
     tel = Telemetry(100.0, (3000.0, 3000.0), 100.0, (0.0, 20.0))
     rt.companion.phase = "SEARCH"
     rt.t_s, rt._last_tel = tel.t_s, tel
     return rt, tel
 
 
-def seed_datagrams(rt: CompanionRuntime, t_s: float) -> list[bytes]:
+def peer_hello(rt: CompanionRuntime, h: wire.Hello, session: int = 5) -> bytes:
+    """The datagram UAV h.uav_id of `rt`'s swarm would send for `h`."""
+    h = dataclasses.replace(h, epoch=rt.epoch, session=session)
+    keys = rt.peer_keys[h.uav_id] if rt.peer_keys else None
+    return wire.encode(h, swarm_id=rt.cfg.swarm_id, key=rt.key, keys=keys)
+
+
+def seed_datagrams(rt: CompanionRuntime, t_s: float, seq: int = 7) -> list[bytes]:
     """Genuine hellos of UAVs 1..3, near this UAV and beyond Tx, as this swarm sends them."""
     out = []
     for uav, pos in ((1, (3100.0, 3000.0)), (2, (5900.0, 100.0)), (3, (2900.0, 3050.0))):
         cx, cy = int(pos[0] // 100), int(pos[1] // 100)
         patch = np.full((5, 5), 0.25, np.float32)
-        h = wire.Hello(uav_id=uav, seq=7, t_s=t_s, pos_enu_m=pos, alt_m=0.0, heading_deg=90.0,
+        h = wire.Hello(uav_id=uav, seq=seq, t_s=t_s, pos_enu_m=pos, alt_m=0.0, heading_deg=90.0,
                        speed_m_s=20.0, next_wp_enu_m=(pos[0] + 100, pos[1]),
                        patch_center=(cx, cy), patch=patch)
-        out.append(rt.encode_hello(h))
+        out.append(peer_hello(rt, h))
     return out
 
 
@@ -76,17 +89,18 @@ def mutate(rng: random.Random, data: bytes) -> bytes:
     return bytes(buf)
 
 
-def fuzz(rt: CompanionRuntime, tel: Telemetry, seeds: list[bytes], n: int,
-         rng: random.Random) -> dict[str, int]:
-    """Feed `n` mutations of `seeds` to the receive path, stepping every 500; the exception
-    kinds raised and how often (commands of a step go to the fake vehicle, hence a loop)."""
+def fuzz(rt: CompanionRuntime, tel: Telemetry, n: int, rng: random.Random) -> dict[str, int]:
+    """Feed `n` mutations of genuine hellos to the receive path, stepping (and sending the
+    peers' next hellos) every 500; the exception kinds raised and how often (commands of a
+    step go to the fake vehicle, hence an event loop)."""
     status = VehicleStatus(connected=True, mode="GUIDED", armed=True, prearm_ok=True)
     raised: dict[str, int] = {}
 
     async def body() -> None:
         t_s = tel.t_s
+        seeds = seed_datagrams(rt, t_s)
         for i in range(n):
-            data = mutate(rng, rng.choice(seeds))
+            data = mutate(rng, rng.choice(seeds)) if rng.random() < 0.98 else rng.choice(seeds)
             try:
                 rt._datagram(data, ("127.0.0.1", 14650))
             except Exception as exc:
@@ -96,15 +110,16 @@ def fuzz(rt: CompanionRuntime, tel: Telemetry, seeds: list[bytes], n: int,
                 now = Telemetry(t_s, tel.pos_enu_m, tel.alt_m, tel.vel_enu_m_s)
                 rt.t_s, rt._last_tel = t_s, now
                 rt._apply(rt.companion.step(now, status))
+                seeds = seed_datagrams(rt, t_s, seq=8 + i // 500)
 
     asyncio.run(body())
     return raised
 
 
-@pytest.mark.parametrize("n", [100_000])
-def test_mutated_datagrams_through_the_whole_receive_path_raise_nothing(tmp_path, n):
-    rt, tel = runtime_in_search(tmp_path)
-    raised = fuzz(rt, tel, seed_datagrams(rt, tel.t_s), n, random.Random(20261215))
+@pytest.mark.parametrize(("n", "signed"), [(100_000, False), (20_000, True)])
+def test_mutated_datagrams_through_the_whole_receive_path_raise_nothing(tmp_path, n, signed):
+    rt, tel = runtime_in_search(tmp_path, signed=signed)
+    raised = fuzz(rt, tel, n, random.Random(20261215))
     rt.mcap.close()
     assert raised == {}
     maps = rt.companion.agents.maps
@@ -115,7 +130,10 @@ def test_mutated_datagrams_through_the_whole_receive_path_raise_nothing(tmp_path
         assert summary is not None
         count = sum(1 for _ in reader.iter_messages())
     assert count == summary.statistics.message_count == rt.mcap.messages_written
-    assert count > n // 2  # the datagrams were logged, not silently skipped
+    assert count > 100  # refusals are logged (rate-limited per reason), genuine hellos too
+    assert rt.security.total + rt.companion.counts["hello_dropped_range"] > n // 2
+    assert rt.companion.counts["hello_rx"] > 0  # genuine hellos still got through
+    print(n, "signed" if signed else "plain", rt.security.counts, rt.companion.counts)
 
 
 def test_a_far_future_time_on_the_range_path_costs_nothing(tmp_path):
