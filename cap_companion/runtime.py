@@ -94,12 +94,14 @@ class CompanionRuntime:
                               own_id=uav_id, patch_shape=patch, period_s=hp.period_s,
                               cell_size_m=cfg.swarm.grid.cell_size_m)
         self.security = SecurityLog(cfg.hello_guard.event_period_s)
-        # The last datagrams sent: a loop-back of one of them is this companion's own, any
-        # other datagram with its id is someone else speaking for it.
+        # The last datagrams sent, until their loop-back: that is this companion's own, any
+        # other datagram with its id (a second copy included) is someone speaking for it.
         self._sent: deque[bytes] = deque(maxlen=8)
         self.own_loopbacks = 0
         self.unclocked = 0  # hellos heard before this companion knew its vehicle's clock
         self.late = 0  # hellos older than hello_guard.max_age_s when read
+        self._kernel_drops_logged = 0
+        self._kernel_drops_logged_s = -math.inf
         self.link: Vehicle = (vehicle or self._mavlink_vehicle)(self._frame, self._outcome,
                                                                 self._event)
         self.clock = VehicleClock()
@@ -182,6 +184,28 @@ class CompanionRuntime:
                         source=f"{addr[0]}:{addr[1]}", bytes=len(data),
                         unlogged_before=unlogged, security=True)
 
+    def _receive_hellos(self) -> None:
+        """Hand what waits in the hello socket to the receive path; report what the kernel
+        dropped for a full buffer (a flood, or a companion that fell behind), at most once
+        per hello_guard.event_period_s."""
+        if self.transport is None:
+            return
+        self.transport.receive_pending()
+        drops = self.transport.stats.kernel_drops
+        if drops is None or drops <= self._kernel_drops_logged:
+            return
+        period = self.cfg.hello_guard.event_period_s
+        last = self._kernel_drops_logged_s
+        if self.t_s - last >= period or self.t_s < last:
+            self._event("warning", "hello datagrams dropped by the kernel", total=drops,
+                        since_last_report=drops - self._kernel_drops_logged,
+                        recv_buffer_bytes=self.transport.recv_buffer_bytes, security=True)
+            self._kernel_drops_logged, self._kernel_drops_logged_s = drops, self.t_s
+
+    def _kernel_drops(self) -> int:
+        drops = self.transport.stats.kernel_drops if self.transport is not None else None
+        return drops or 0
+
     def _datagram(self, data: bytes, addr: tuple) -> None:
         """One received datagram, in the order of docs/hello.md ("Receive path"): everything
         up to the authentication is constant work on the header."""
@@ -193,6 +217,8 @@ class CompanionRuntime:
             return
         if head.uav_id == self.uav_id:
             if data in self._sent:  # the multicast loop-back of our own hello
+                # Each comes back once: a second copy is someone replaying it.
+                self._sent.remove(data)
                 self.own_loopbacks += 1
                 return
             self._refuse("impersonation", data, addr, self._now_s(), head.uav_id)
@@ -334,7 +360,7 @@ class CompanionRuntime:
                 "pos": list(tel.pos_enu_m) if tel else None, "new_cells": self._new_cells,
                 "hello_tx": self._tx, "hello_rx": self._rx, "decisions": c["decisions"],
                 "malformed": self.malformed, "connected": self.link.status.connected,
-                "security": dict(self.security.counts)}
+                "security": dict(self.security.counts), "kernel_drops": self._kernel_drops()}
         self._new_cells = []
         sys.stdout.write(json.dumps(line) + "\n")
         sys.stdout.flush()
@@ -398,7 +424,7 @@ class CompanionRuntime:
         step_s = 1.0 / self.cfg.position_rate_hz
         if self._last_tel is not None and 0 <= tel.t_s - self._last_tel.t_s < 0.9 * step_s:
             return
-        self.transport.receive_pending()
+        self._receive_hellos()
         self.t_s = tel.t_s
         self._last_tel = tel
         out = self.companion.step(tel, self._guard_loss(self.link.current_status()))
@@ -445,7 +471,7 @@ class CompanionRuntime:
     def _idle(self, lost_reported: bool) -> bool:
         """No position for a vehicle second: keep announcing ourselves, keep the swarm's
         hellos going from the last known state at the estimated vehicle time."""
-        self.transport.receive_pending()
+        self._receive_hellos()
         status = self.link.current_status()
         t_est = self.clock.estimate_s(time.monotonic())
         if t_est is None:  # no vehicle clock yet: announce in wall seconds
@@ -475,6 +501,7 @@ class CompanionRuntime:
                         inbox=dict(self.inbox.counts), link=self.link.counts,
                         security=dict(self.security.counts), own_loopbacks=self.own_loopbacks,
                         unclocked_hellos=self.unclocked, late_hellos=self.late,
+                        kernel_drops=self._kernel_drops(),
                         mcap_records_refused=self.mcap.records_refused)
         self._progress(force=True)
         self.mcap.close()

@@ -99,8 +99,9 @@ def test_someone_else_speaking_for_this_uav_is_impersonation_its_own_loopback_is
     rt._sent.append(data)  # what _apply does when it sends
     rt._datagram(data, ADDR)
     assert rt.own_loopbacks == 1 and rt.security.total == 0
+    rt._datagram(data, ADDR)  # the same bytes again: a replay, not a second loop-back
     rt._datagram(rt.encode_hello(hello(0, 100.0, 1, pos=(3000.0, 3000.0))), ADDR)
-    assert rt.security.counts["impersonation"] == 1
+    assert rt.own_loopbacks == 1 and rt.security.counts["impersonation"] == 2
 
 
 def test_with_ed25519_no_node_can_sign_as_another(rt):

@@ -481,3 +481,32 @@ def test_a_transport_that_does_not_wake_hands_over_everything_when_asked(mode):
         assert receiver.receive_pending() == 0  # closed: nothing, no error
 
     asyncio.run(main())
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_RXQ_OVFL is Linux's")
+def test_datagrams_the_kernel_drops_on_a_full_buffer_are_counted():
+    # A receive buffer far too small for a burst: what the kernel throws away is reported
+    # (SO_RXQ_OVFL), so sent = received + dropped, nothing lost uncounted.
+    async def main():
+        rx_config = dataclasses.replace(multicast_config(), recv_buffer_bytes=4096)
+        seen: list[bytes] = []
+        receiver = await HelloTransport.open(rx_config, lambda d, s: seen.append(d), wake=False)
+        sender = await HelloTransport.open(rx_config, lambda d, s: None, wake=False)
+        try:
+            assert receiver.stats.kernel_drops == 0
+            sent = 2000
+            for i in range(sent):
+                sender.send(i.to_bytes(4, "little") + bytes(196))
+            await asyncio.sleep(0.2)
+            receiver.receive_pending()
+            # The last datagram carries the count; send one more after the drain to read it.
+            sender.send(b"last")
+            await asyncio.sleep(0.1)
+            receiver.receive_pending()
+            drops = receiver.stats.kernel_drops
+            assert drops > 0 and len(seen) + drops == sent + 1, (len(seen), drops)
+        finally:
+            await sender.close()
+            await receiver.close()
+
+    asyncio.run(main())

@@ -33,6 +33,10 @@ DEFAULT_GROUP = "239.255.67.80"  # administratively scoped (RFC 2365), "CAP" in 
 DEFAULT_PORT = 14650
 _RECV_BYTES = 65_536  # larger than any UDP payload: a datagram is never cut short unseen
 _MAX_READS_PER_WAKEUP = 256  # bound the time one readable event holds the event loop
+# Linux: with SO_RXQ_OVFL set, every datagram read carries (as ancillary data) how many
+# datagrams the kernel has dropped on this socket so far because its buffer was full.
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None)
+_OVFL_SPACE = socket.CMSG_SPACE(4) if hasattr(socket, "CMSG_SPACE") else 0
 
 Address = tuple[str, int]
 
@@ -114,6 +118,9 @@ class TransportStats:
     send_errors: int = 0
     receive_errors: int = 0
     callback_errors: int = 0  # on_datagram raised
+    # Datagrams the kernel dropped on the receive socket (buffer full), as SO_RXQ_OVFL
+    # reports them with the next datagram read (Linux); None where it cannot be counted.
+    kernel_drops: int | None = None
     errors_by_kind: dict[str, int] = field(default_factory=dict)  # errno name -> count
     send_errors_by_destination: dict[str, int] = field(default_factory=dict)
     last_error: str = ""
@@ -153,6 +160,17 @@ def _multicast_socket(config: HelloTransportConfig) -> socket.socket:
             exc.errno, f"cannot join multicast {config.group}:{config.port} on interface "
             f"{config.interface}: {exc.strerror or exc}") from exc
     return sock
+
+
+def _count_kernel_drops(sock: socket.socket) -> bool:
+    """Ask the kernel to report its drops on `sock` (SO_RXQ_OVFL); False where it cannot."""
+    if SO_RXQ_OVFL is None or not _OVFL_SPACE:
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+    except OSError:
+        return False
+    return True
 
 
 def _unicast_socket(config: HelloTransportConfig) -> socket.socket:
@@ -203,6 +221,9 @@ class HelloTransport:
         self.stats = TransportStats()
         self.local_address: Address = rx_sock.getsockname()
         self.recv_buffer_bytes: int = rx_sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        self._ovfl = _count_kernel_drops(rx_sock)
+        if self._ovfl:
+            self.stats.kernel_drops = 0
         self._closed = False
         self._wake = wake
         if wake:
@@ -284,7 +305,14 @@ class HelloTransport:
         """Read up to a bound of datagrams; True when the bound stopped it, not the socket."""
         for _ in range(_MAX_READS_PER_WAKEUP):
             try:
-                data, source = self._rx.recvfrom(_RECV_BYTES)
+                if self._ovfl:
+                    data, ancillary, _flags, source = self._rx.recvmsg(_RECV_BYTES, _OVFL_SPACE)
+                    for level, kind, value in ancillary:
+                        if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
+                            # A running total since the socket opened (u32; it wraps).
+                            self.stats.kernel_drops = int.from_bytes(value[:4], sys.byteorder)
+                else:
+                    data, source = self._rx.recvfrom(_RECV_BYTES)
             except (BlockingIOError, InterruptedError):
                 return False
             except OSError as exc:
