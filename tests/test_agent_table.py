@@ -72,3 +72,36 @@ def test_patches_merge_by_max_into_the_receivers_map():
     patch[2, 2] = 0.7
     receive(ag, hello(1, 0, 1.0, patch_center=(10, 10), patch=patch))
     assert ag.maps[0, 11, 11] == np.float32(0.7)
+
+
+def test_the_core_refuses_what_no_real_uav_could_send_or_fly():
+    # Called without the codec: the core guards its own inputs (docs/models.md).
+    import dataclasses
+
+    import pytest
+
+    from cap_companion.core import pheromone
+
+    ag = agents()
+    batch = hello_batch([hello(1, 0, 10.0)])
+    for bad in (2.0, np.inf, np.nan, -0.5):
+        patch = batch.patch.copy()
+        patch[0, 2, 2] = bad
+        with pytest.raises(ValueError, match="not a pheromone level"):
+            ag.receive(np.zeros(1, np.int64), dataclasses.replace(batch, patch=patch))
+    for name in ("pos_enu_m", "next_wp_enu_m"):
+        value = getattr(batch, name).copy()
+        value[0, 0] = np.inf
+        with pytest.raises(ValueError, match=f"hello {name}"):
+            ag.receive(np.zeros(1, np.int64), dataclasses.replace(batch, **{name: value}))
+    with pytest.raises(ValueError, match="hello t_s"):
+        ag.receive(np.zeros(1, np.int64), dataclasses.replace(batch, t_s=np.array([np.nan])))
+    assert not ag.neighbor_valid(np.array([0]), 10.0).any()  # nothing refused got in
+    assert pheromone.interior(ag.maps).max() <= 1.0
+    with pytest.raises(ValueError, match="pos_enu_m"):
+        ag.move(np.array([[np.nan, 0.0]]))
+    with pytest.raises(ValueError, match="pos_enu_m"):
+        ag.decide(1.0, np.array([[0.0, np.inf]]), np.array([0.0]))
+    with pytest.raises(ValueError, match="merge_whole"):
+        pheromone.merge_whole(ag.maps, np.array([0]),
+                              np.full((1, 60, 60), 2.0, np.float32))

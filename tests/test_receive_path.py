@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
 import random
 import struct
 
@@ -167,3 +168,50 @@ def test_mcap_refuses_a_record_that_does_not_fit_and_keeps_the_file(tmp_path):
     with open(path, "rb") as f:
         data = [m.data for _, _, m in make_reader(f).iter_messages()]
     assert data == [b'{"a":1}', b'{"a":5}']
+
+
+def test_kernel_drops_are_logged_and_reported(tmp_path, capsys):
+    """A socket buffer too small for a burst: the companion learns from the kernel how many
+    datagrams it lost (SO_RXQ_OVFL), logs it once and reports it in its status line."""
+    import socket
+    import sys
+
+    from cap_companion.adapters.udp_hello import HelloTransport
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("SO_RXQ_OVFL is Linux's")
+    group = f"239.255.{random.randint(100, 250)}.{random.randint(1, 254)}"
+    port = random.randrange(20000, 40000)
+    rt, _tel = runtime_in_search(tmp_path, hello_transport={
+        "mode": "multicast", "group": group, "port": port, "recv_buffer_bytes": 4096})
+
+    async def main() -> None:
+        rt.transport = await HelloTransport.open(rt._transport_config(), rt._datagram,
+                                                 wake=False)
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+        try:
+            for _ in range(3):  # bursts, each read after it: one report per event period
+                for i in range(2000):
+                    tx.sendto(b"flood" + i.to_bytes(4, "little"), (group, port))
+                await asyncio.sleep(0.1)
+                rt._receive_hellos()
+                tx.sendto(b"last", (group, port))
+                await asyncio.sleep(0.05)
+                rt._receive_hellos()
+            rt._progress(force=True)
+        finally:
+            tx.close()
+            await rt.transport.close()
+
+    asyncio.run(main())
+    rt.mcap.close()
+    drops = rt.transport.stats.kernel_drops
+    assert drops > 0 and rt.security.counts["bad_magic"] + drops == 3 * 2001
+    status = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert status["kernel_drops"] == drops
+    with open(rt.log_path, "rb") as f:
+        events = [json.loads(json.loads(m.data)["message"])
+                  for _, _, m in make_reader(f).iter_messages(topics=["/uav0/events"])]
+    reports = [e for e in events if e["event"] == "hello datagrams dropped by the kernel"]
+    assert len(reports) == 1 and 0 < reports[0]["total"] <= drops  # rate-limited

@@ -190,8 +190,10 @@ class Agents:
         """Row rows[i] received hello which[i] of `hellos` (default: hello i). Newer hellos
         (by sender time, then seq) from other UAVs of the swarm are merged and stored;
         returns which deliveries were accepted."""
+        # All checks before anything is stored: a refused batch changes nothing.
         for name in ("t_s", "pos_enu_m", "next_wp_enu_m", "course_deg", "speed_m_s"):
             _finite(f"hello {name}", getattr(hellos, name))
+        pheromone.check_pheromone(np.asarray(hellos.patch), "hello patch")
         rows = np.ascontiguousarray(rows, dtype=np.int64)
         which = (np.arange(len(rows), dtype=np.int64) if which is None
                  else np.ascontiguousarray(which, dtype=np.int64))
