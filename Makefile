@@ -26,6 +26,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_batch.py
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_swarm.py
+	$(BIN)/python benchmarks/bench_hello_auth.py
 
 batch-demo: $(STAMP)
 	$(BIN)/cap-batch run configs/demo-batch.yaml --out logs/demo-batch --workers 2
