@@ -235,16 +235,30 @@ def test_cap_swarm_runs_over_unicast_and_leaves_no_process_behind(tmp_path):
                        hello_transport={"mode": "unicast",
                                         "peers": [f"127.0.0.1:{port + k}" for k in range(3)]})
     out = tmp_path / "run-unicast"
-    proc = subprocess.run([*_exe("cap-swarm"), "run", str(cfg_path), "--out", str(out)],
-                          capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "coverage" in proc.stdout and "mission complete" in proc.stdout
+    proc = subprocess.Popen([*_exe("cap-swarm"), "run", str(cfg_path), "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Someone on the network sends junk to every companion's hello port, now and then.
+    junk = 0
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        deadline = time.monotonic() + 240
+        while proc.poll() is None and time.monotonic() < deadline:
+            for k in range(3):
+                tx.sendto(b"not a hello", ("127.0.0.1", port + k))
+                junk += 1
+            time.sleep(1.0)
+    stdout, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 0, stdout + stderr
+    assert "coverage" in stdout and "mission complete" in stdout
     res = json.loads((out / "metrics.json").read_text())
     assert res["n_uavs"] == 3 and res["decisions"] > 20 and res["hellos_received"] > 50
-    # Signed by default with per-run Ed25519 keys, and nothing genuine taken for an attack.
+    # Signed by default with per-run Ed25519 keys; the junk was counted and reported, and
+    # nothing genuine was taken for an attack.
     assert res["hello_auth"] == "ed25519" and sorted(p.name for p in (out / "keys").iterdir()) \
         == ["uav0.key", "uav1.key", "uav2.key"]
-    assert res["security"]["total"] == 0, res["security"]
+    sec = res["security"]
+    assert set(sec["by_reason"]) == {"bad_magic"}, sec
+    # (Junk sent while the companions start, stop, or the metrics are computed is not.)
+    assert 10 <= sec["total"] <= junk and all(n > 0 for n in sec["per_uav"].values()), sec
     assert all(code == 0 for code in res["exit_codes"]), res["exit_codes"]
     assert (out / "run.png").read_bytes()[:4] == b"\x89PNG"
     ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
