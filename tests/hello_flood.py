@@ -44,21 +44,22 @@ def _socket(group: str, port: int) -> socket.socket:
     return s
 
 
-def _forged(args: argparse.Namespace, rng: random.Random, t_s: float, epoch: int,
-            seq: int) -> bytes:
+def _forged(args: argparse.Namespace, rng: random.Random, epoch: int) -> bytearray:
+    """A hello forged for another UAV of the swarm (its t_s and seq set per send), claiming
+    a signature it cannot have: it costs the receiver an authentication, unless refused
+    before."""
     uav = rng.randrange(args.n_uavs)
     uav = uav if uav != args.victim else (uav + 1) % args.n_uavs
     pos = (rng.uniform(0, 6000), rng.uniform(0, 6000))
-    hello = wire.Hello(uav_id=uav, seq=seq, t_s=t_s, pos_enu_m=pos, alt_m=0.0,
+    hello = wire.Hello(uav_id=uav, seq=0, t_s=0.0, pos_enu_m=pos, alt_m=0.0,
                        heading_deg=0.0, speed_m_s=20.0, next_wp_enu_m=pos,
                        patch_center=(int(pos[0] // 100), int(pos[1] // 100)),
                        patch=np.ones((5, 5), np.float32), epoch=epoch,
                        session=rng.getrandbits(32))
     body = bytearray(wire.encode(hello, swarm_id=args.swarm_id))
-    body[5] |= wire.FLAG_SIGNED  # claims a signature it does not have the key for
-    total = len(body) + wire.SIGNATURE_BYTES
-    struct.pack_into("<H", body, 6, total)
-    return bytes(body) + os.urandom(wire.SIGNATURE_BYTES)
+    body[5] |= wire.FLAG_SIGNED
+    struct.pack_into("<H", body, 6, len(body) + wire.SIGNATURE_BYTES)
+    return body + os.urandom(wire.SIGNATURE_BYTES)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,7 +78,14 @@ def main(argv: list[str] | None = None) -> int:
     sent = dict.fromkeys(KINDS, 0)
     captured: list[bytes] = []
     now_s, seq = 0.0, 0
-    batch = 10  # datagrams per burst; bursts are paced to the rate
+    # Made once, stamped per send (a loaded host must still manage the rate from Python).
+    garbage = [rng.randbytes(rng.randrange(1, 300)) for _ in range(256)]
+    templates = {"forged": [_forged(args, rng, args.epoch) for _ in range(64)],
+                 "wrong_epoch": [_forged(args, rng, args.epoch ^ 0x5A5A) for _ in range(64)]}
+    templates["future"] = templates["forged"]
+    t_at = wire.field_offset(bytes(templates["forged"][0]), "t_s")
+    seq_at = wire.field_offset(bytes(templates["forged"][0]), "seq")
+    batch = 20  # datagrams per burst; bursts are paced to the rate
     t_start = time.monotonic()
     next_burst = t_start
     while time.monotonic() - t_start < args.duration_s:
@@ -96,15 +104,14 @@ def main(argv: list[str] | None = None) -> int:
                 kind = "garbage"
             seq += 1
             if kind == "garbage":
-                data = rng.randbytes(rng.randrange(1, 300))
-            elif kind == "wrong_epoch":
-                data = _forged(args, rng, now_s, args.epoch ^ 0x5A5A, seq)
-            elif kind == "forged":
-                data = _forged(args, rng, now_s, args.epoch, seq)
-            elif kind == "future":
-                data = _forged(args, rng, 1e10, args.epoch, seq)
-            else:
+                data = rng.choice(garbage)
+            elif kind == "replay":
                 data = rng.choice(captured)
+            else:
+                buf = rng.choice(templates[kind])
+                struct.pack_into("<d", buf, t_at, 1e10 if kind == "future" else now_s)
+                struct.pack_into("<I", buf, seq_at, seq & 0xFFFF_FFFF)
+                data = bytes(buf)
             try:
                 sock.sendto(data, (args.group, args.port))
                 sent[kind] += 1

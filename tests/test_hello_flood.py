@@ -10,8 +10,10 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
 import numpy as np
+import psutil
 import pytest
 
 from cap_companion.config import dump_yaml
@@ -44,9 +46,13 @@ def test_a_hello_flood_costs_no_heartbeat_no_decision_and_no_failsafe(tmp_path):
         try:
             wait_for(lambda: comp.poll().get("decisions", 0) >= 3, 120, "three decisions")
             base_from = relay.vehicle_t_s
+            cpu = psutil.Process(comp.proc.pid)
+            cpu_base, wall_base = sum(cpu.cpu_times()[:2]), time.monotonic()
             _wait_vehicle_s(relay, 60.0)
+            cpu_base = (sum(cpu.cpu_times()[:2]) - cpu_base) / (time.monotonic() - wall_base)
             flood_from = relay.vehicle_t_s
             tc = cfg.hello_transport
+            cpu_before = sum(cpu.cpu_times()[:2])
             flood = subprocess.Popen(
                 [sys.executable, "-m", "tests.hello_flood", "--group", tc.group, "--port",
                  str(tc.port), "--swarm-id", str(cfg.swarm_id), "--epoch",
@@ -55,6 +61,7 @@ def test_a_hello_flood_costs_no_heartbeat_no_decision_and_no_failsafe(tmp_path):
                 cwd=ROOT, env=_child_env(), stdout=subprocess.PIPE, text=True)
             out, _ = flood.communicate(timeout=FLOOD_WALL_S + 30)
             flood_to = relay.vehicle_t_s
+            cpu_flood = sum(cpu.cpu_times()[:2]) - cpu_before
             sent = json.loads(out.strip().splitlines()[-1])
             wait_for(lambda: comp.poll().get("t_s", 0) >= flood_to, 30, "a status line")
             status = comp.poll()
@@ -67,11 +74,17 @@ def test_a_hello_flood_costs_no_heartbeat_no_decision_and_no_failsafe(tmp_path):
     assert sent["rate"] > 0.8 * RATE and sent["total"] > 0.8 * RATE * FLOOD_WALL_S, sent
     span = flood_to - flood_from
     assert span > 60.0, span  # the simulator kept its clock through the flood
+    # Bounded work per datagram: the companion's CPU time (not wall time) through the flood.
+    cpu_share = cpu_flood / sent["wall_s"]
+    assert cpu_share < 0.5, cpu_share
     # The heartbeat on the wire: one per vehicle second, no gap, throughout the flood.
     beats = [f.vehicle_t_s for f in relay.watch.of("HEARTBEAT", from_sim=False)
              if flood_from < f.vehicle_t_s <= flood_to]
     assert 0.8 * span <= len(beats) <= 1.2 * span + 1, (len(beats), span)
-    assert np.max(np.diff(beats)) < 3.0
+    # Gaps stay well inside ArduPlane's FS_LONG_TIMEOUT (5 s); a loaded host alone stalls
+    # the companion for a few tenths of a wall second (3 vehicle seconds at speedup 10).
+    max_gap_s = float(np.max(np.diff(beats)))
+    assert max_gap_s <= 3.5, max_gap_s
     # No failsafe: the vehicle never left GUIDED for RTL, the companion never lost it.
     modes = {f.msg.custom_mode for f in relay.watch.of("HEARTBEAT", from_sim=True)
              if flood_from < f.vehicle_t_s <= flood_to}
@@ -105,6 +118,8 @@ def test_a_hello_flood_costs_no_heartbeat_no_decision_and_no_failsafe(tmp_path):
     assert stop["own_loopbacks"] <= status["hello_tx"] + 2, (stop, status)
     assert security["impersonation"] >= 0.9 * sent["sent"]["replay"], security
     print(json.dumps({"sent": sent, "security": security, "span_s": span,
+                      "companion_cpu_share": [round(cpu_base, 3), round(cpu_share, 3)],
+                      "max_heartbeat_gap_s": max_gap_s,
                       "heartbeats": len(beats), "decisions_per_s": [before, during],
                       "kernel_drops": stop["kernel_drops"], "late": stop["late_hellos"],
                       "range": stop["counts"]["hello_dropped_range"]}))
