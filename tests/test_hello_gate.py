@@ -167,3 +167,26 @@ def test_bad_guard_parameters_name_the_key():
         HelloGuardParams(max_future_s=float("nan"))
     with pytest.raises(ValueError, match="verify_per_period"):
         HelloGuardParams(verify_per_period=0)
+
+
+def test_whole_map_hellos_are_judged_by_the_swarm_sized_bound():
+    # The authors' variant (patch_cells 0): a whole map holds every UAV's trail, so its
+    # saturation bound scales with the swarm, and it has no centre to check.
+    from cap_companion.hello_gate import HelloGate
+
+    p = HelloGuardParams()
+    gate = HelloGate(p, epoch=1, n_uavs=4, own_id=0, patch_shape=(60, 60), period_s=2.0,
+                     cell_size_m=100.0)
+    whole = np.zeros((60, 60), np.float32)
+    whole.flat[: 4 * p.max_saturated_cells] = 1.0
+    ok = dataclasses.replace(hello(1, 100.0, 0), patch=whole, whole_map=True,
+                             patch_center=(0, 0), epoch=1)
+    assert gate.screen(wire.peek(wire.encode(ok, swarm_id=1), swarm_id=1), 100.0) is None
+    assert gate.admit(ok, 100.0) is None
+    whole.flat[: 4 * p.max_saturated_cells + 1] = 1.0
+    bad = dataclasses.replace(ok, seq=1, t_s=102.0, patch=whole)
+    assert gate.admit(bad, 102.0) == "patch_saturated"
+    # A 5 x 5 patch where the swarm exchanges whole maps never gets authenticated.
+    small = dataclasses.replace(hello(2, 100.0, 0), epoch=1)
+    assert gate.screen(wire.peek(wire.encode(small, swarm_id=1), swarm_id=1),
+                       100.0) == "wrong_patch"

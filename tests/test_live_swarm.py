@@ -22,6 +22,7 @@ from mcap.reader import make_reader
 
 from cap_companion import hello as wire
 from cap_companion import replay, swarm
+from cap_companion.hello_gate import epoch_of
 from cap_companion.live_config import load_live_config
 from mavlink_vocab.ports import tcp_port
 from sim_vehicle.testing import free_instance, wait_for
@@ -128,8 +129,15 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
             uav_id=1, seq=1, t_s=1.0, pos_enu_m=(1.0, 1.0), alt_m=0.0, heading_deg=0.0,
             speed_m_s=20.0, next_wp_enu_m=(2.0, 2.0), patch_center=(0, 0),
             patch=np.zeros((5, 5), np.float32)), swarm_id=cfg.swarm_id + 1)
+        # The datagram that once corrupted every receiver's log: a hello of this run from far
+        # beyond Tx (dropped on its header) whose t_s in ns does not fit a u64.
+        far = bytearray(wire.encode(wire.Hello(
+            uav_id=1, seq=5, t_s=1.0, pos_enu_m=(5900.0, 5900.0), alt_m=0.0, heading_deg=0.0,
+            speed_m_s=20.0, next_wp_enu_m=(5900.0, 5900.0), patch_center=(59, 59),
+            patch=np.zeros((5, 5), np.float32), epoch=epoch_of(run_id)), swarm_id=cfg.swarm_id))
+        struct.pack_into("<d", far, wire.field_offset(bytes(far), "t_s"), 1.8e10)
         for payload in (b"garbage" * 3, good[:50], good + b"xyz", good + b"x" * 61000, foreign,
-                        os.urandom(300)):
+                        os.urandom(300), bytes(far)):
             junk.sendto(payload, (tc.group, tc.port))
         junk.close()
 
@@ -215,8 +223,8 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
     events = [json.loads(d["message"]) for msgs in logs.values() for topic, _t, d in msgs
               if topic.endswith("/events")]
     reasons = {e.get("reason") for e in events if e["event"] == "hello dropped"}
-    assert {"bad_magic", "truncated", "length_mismatch", "oversized", "foreign_swarm"} <= reasons, \
-        reasons
+    assert {"bad_magic", "truncated", "length_mismatch", "oversized", "foreign_swarm",
+            "bad_value"} <= reasons, reasons
     assert any(e["event"] == "vehicle stopped answering; retrying" for e in events)
     assert any(e["event"] == "vehicle answering again" for e in events)
     rejoin = [e for e in events if e["event"] == "phase" and "rejoining" in e.get("why", "")]
