@@ -60,8 +60,9 @@ class HelloGuardParams:
     # Admitted hellos per sender per hello period (the genuine rate is 1), with this burst.
     rate_per_period: float = 1.5
     burst: float = 3.0
-    # Datagrams claiming one sender that are authenticated per hello period at most: a
-    # flood costs bounded work before authentication.
+    # Datagrams claiming one sender that are authenticated per hello period at most (of the
+    # claimed time, and again of the receiver's): a flood costs bounded work before
+    # authentication.
     verify_per_period: int = 8
     # At most this many cells of one patch at or above `saturated_level` (a fresh deposit is
     # 1 and evaporation takes ~8 s to 0.95): 144 all-ones patches saturated a map. Genuine
@@ -113,8 +114,8 @@ class HelloGate:
         self.params, self.epoch, self.n_uavs, self.own_id = params, epoch, n_uavs, own_id
         self.patch_shape, self.period_s, self.cell_size_m = patch_shape, period_s, cell_size_m
         self._senders: dict[int, _Sender] = {}
-        # sender -> {hello period of the claimed time: datagrams authenticated}
-        self._budget: dict[int, dict[int, int]] = {}
+        # sender -> {("t" | "now", hello period of that clock): datagrams authenticated}
+        self._budget: dict[int, dict[tuple[str, int], int]] = {}
 
     def _replayed(self, st: _Sender | None, session: int, seq: int, t_s: float) -> bool:
         if st is None:
@@ -140,20 +141,23 @@ class HelloGate:
             return "stale"
         if self._replayed(self._senders.get(head.uav_id), head.session, head.seq, head.t_s):
             return "replayed"
-        # The budget is per period of the *claimed* time (within the window checked above):
-        # a receiver that stalled and reads a backlog still authenticates every genuine hello,
-        # while a forger gets a bounded number per period of the window, and one more
-        # period's worth per period that passes.
+        # The budget is per hello period, counted on either clock: the claimed time's (a
+        # receiver that stalled and reads a backlog still authenticates every genuine
+        # hello) or the receiver's (a coasting sender repeats its time, one hello per
+        # period). A forger gets at most twice the budget per period of each, bounded work.
         budget = self._budget.setdefault(head.uav_id, {})
-        window = math.floor(head.t_s / self.period_s)
-        used = budget.get(window, 0) + 1
-        if used > p.verify_per_period:
+        claimed = ("t", math.floor(head.t_s / self.period_s))
+        mine = ("now", math.floor(now_s / self.period_s))
+        for key in (claimed, mine):
+            if budget.get(key, 0) < p.verify_per_period:
+                budget[key] = budget.get(key, 0) + 1
+                break
+        else:
             return "verify_budget"
-        budget[window] = used
-        if len(budget) > 2 * (p.max_age_s + p.max_future_s) / self.period_s + 4:
+        if len(budget) > 2 * (p.max_age_s + p.max_future_s) / self.period_s + 8:
             oldest = math.floor((now_s - p.max_age_s) / self.period_s)
-            for w in [w for w in budget if w < oldest]:
-                del budget[w]
+            for key in [k for k in budget if k[1] < oldest]:
+                del budget[key]
         return None
 
     def admit(self, hello: Hello, now_s: float) -> str | None:

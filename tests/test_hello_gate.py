@@ -190,3 +190,27 @@ def test_whole_map_hellos_are_judged_by_the_swarm_sized_bound():
     small = dataclasses.replace(hello(2, 100.0, 0), epoch=1)
     assert gate.screen(wire.peek(wire.encode(small, swarm_id=1), swarm_id=1),
                        100.0) == "wrong_patch"
+
+
+def test_a_coasting_sender_and_a_stalled_receiver_are_not_taken_for_attackers():
+    from cap_companion.hello_gate import HelloGate
+
+    def gate() -> HelloGate:
+        return HelloGate(HelloGuardParams(), epoch=1, n_uavs=4, own_id=0, patch_shape=(5, 5),
+                         period_s=2.0, cell_size_m=100.0)
+
+    def through(g: HelloGate, h: wire.Hello, now_s: float) -> str | None:
+        h = dataclasses.replace(h, epoch=1)
+        return g.screen(wire.peek(wire.encode(h, swarm_id=1), swarm_id=1), now_s) or \
+            g.admit(h, now_s)
+
+    # Autopilot silent: the sender repeats its last position's time, seq going on, one
+    # hello per period of the receiver's clock, until it is too old to matter (late).
+    g = gate()
+    verdicts = [through(g, hello(1, 100.0, seq), 100.0 + 2 * seq) for seq in range(12)]
+    assert verdicts == [None] * 11 + ["stale"]
+    # The receiver stalled 19 s: twelve hellos of one sender read at one instant.
+    g = gate()
+    verdicts = [through(g, hello(2, 81.0 + 1.5 * k, k, pos=(3100.0 + 30 * k, 3000.0)), 100.0)
+                for k in range(12)]
+    assert verdicts.count("verify_budget") == 0 and verdicts.count(None) >= 3, verdicts

@@ -225,6 +225,13 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
     reasons = {e.get("reason") for e in events if e["event"] == "hello dropped"}
     assert {"bad_magic", "truncated", "length_mismatch", "oversized", "foreign_swarm",
             "bad_value"} <= reasons, reasons
+    # ... and nothing else was: no genuine hello was taken for an attack, through the stall
+    # (coasting senders) and the restart (a new session).
+    injected = {"bad_magic", "truncated", "length_mismatch", "oversized", "foreign_swarm",
+                "bad_value"}
+    for e in events:
+        if e["event"] == "companion stop":
+            assert set(e["security"]) <= injected, e["security"]
     assert any(e["event"] == "vehicle stopped answering; retrying" for e in events)
     assert any(e["event"] == "vehicle answering again" for e in events)
     rejoin = [e for e in events if e["event"] == "phase" and "rejoining" in e.get("why", "")]
