@@ -81,10 +81,12 @@ def test_a_hello_flood_costs_no_heartbeat_no_decision_and_no_failsafe(tmp_path):
     beats = [f.vehicle_t_s for f in relay.watch.of("HEARTBEAT", from_sim=False)
              if flood_from < f.vehicle_t_s <= flood_to]
     assert 0.8 * span <= len(beats) <= 1.2 * span + 1, (len(beats), span)
-    # Gaps stay well inside ArduPlane's FS_LONG_TIMEOUT (5 s); a loaded host alone stalls
-    # the companion for a few tenths of a wall second (3 vehicle seconds at speedup 10).
-    max_gap_s = float(np.max(np.diff(beats)))
-    assert max_gap_s <= 3.5, max_gap_s
+    # Nearly every gap is the period; none comes near ArduPlane's FS_LONG_TIMEOUT (5 s of
+    # silence). A loaded host alone stalls a companion for a few tenths of a wall second
+    # now and then (3-3.75 vehicle seconds at speedup 10 were seen, flood or not).
+    gaps = np.diff(beats)
+    max_gap_s = float(np.max(gaps))
+    assert max_gap_s < 5.0 and np.mean(gaps > 1.5) < 0.05, sorted(gaps)[-5:]
     # No failsafe: the vehicle never left GUIDED for RTL, the companion never lost it.
     modes = {f.msg.custom_mode for f in relay.watch.of("HEARTBEAT", from_sim=True)
              if flood_from < f.vehicle_t_s <= flood_to}
