@@ -83,7 +83,7 @@ def test_a_hello_flood_costs_no_heartbeat_no_decision_and_no_failsafe(tmp_path):
     assert 0.8 * span <= len(beats) <= 1.2 * span + 1, (len(beats), span)
     # Nearly every gap is the period; none comes near ArduPlane's FS_LONG_TIMEOUT (5 s of
     # silence). A loaded host alone stalls a companion for a few tenths of a wall second
-    # now and then (3-3.75 vehicle seconds at speedup 10 were seen, flood or not).
+    # now and then (3.0 and 3.75 vehicle seconds at speedup 10 were seen, at load 13-15).
     gaps = np.diff(beats)
     max_gap_s = float(np.max(gaps))
     assert max_gap_s < 5.0 and np.mean(gaps > 1.5) < 0.05, sorted(gaps)[-5:]
