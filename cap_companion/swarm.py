@@ -35,7 +35,13 @@ from . import replay
 from .config import ConfigError, to_plain
 from .core import connectivity, draws
 from .core.params import start_positions_enu_m
-from .live_config import LiveConfig, default_run_id, load_live_config, resolved_yaml
+from .live_config import (
+    LiveConfig,
+    default_run_id,
+    load_live_config,
+    resolved_yaml,
+    write_hello_keys,
+)
 from .model_config import MODEL_CLASSES
 from .supervisor import (
     STOP_GRACE_S,
@@ -196,6 +202,23 @@ class Progress:
         with self.lock:
             return min((d["t_s"] for d in self.latest.values()), default=0.0)
 
+    def security(self) -> dict[str, Any]:
+        """Suspicious hello traffic the companions counted (their last status lines): by
+        reason over the swarm, and the total per UAV."""
+        with self.lock:
+            latest = dict(self.latest)
+        by_reason: dict[str, int] = {}
+        per_uav: dict[str, int] = {}
+        for uav, d in sorted(latest.items()):
+            counts = d.get("security") or {}
+            for reason, n in counts.items():
+                by_reason[reason] = by_reason.get(reason, 0) + int(n)
+            per_uav[str(uav)] = sum(int(n) for n in counts.values())
+        kernel = {str(u): int(d.get("kernel_drops", 0)) for u, d in sorted(latest.items())}
+        return {"total": sum(by_reason.values()), "by_reason": dict(sorted(by_reason.items())),
+                "per_uav": per_uav, "kernel_drops": sum(kernel.values()),
+                "kernel_drops_per_uav": kernel}
+
     def reporting(self) -> int:
         with self.lock:
             return len(self.latest)
@@ -250,6 +273,10 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
         key_path = out_dir / "signing.key"
         write_key(key_path)
         cfg = dataclasses.replace(cfg, mavlink_signing_key_file=str(key_path.resolve()))
+    if (cfg.sim.hello_keys and cfg.hello_key_file is None and not cfg.hello_public_keys):
+        # Per-run Ed25519 identities: each companion signs only as itself, and hellos of an
+        # earlier run (other keys, other epoch) are refused.
+        cfg = write_hello_keys(cfg, out_dir / "keys")
     config_path = out_dir / "config.yaml"
     config_path.write_text(resolved_yaml(cfg))
     airframe_path = write_airframe_parm(cfg, out_dir)
@@ -357,7 +384,10 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
                                   ([sim] if sim else []) + companions.all_procs()],
                    "companion_exits": [e.as_dict() for e in companions.exits],
                    "sigkilled": len(sigkilled),
-                   "salvaged": [item["file"] for item in salvaged]})
+                   "salvaged": [item["file"] for item in salvaged],
+                   "hello_auth": ("ed25519" if cfg.hello_public_keys else
+                                  "hmac" if cfg.hello_key_file else "none"),
+                   "security": progress.security()})
     (out_dir / "metrics.json").write_text(json.dumps(result, indent=1))
     replay.plot_run(logs_cfg, logs, out_dir / "run.png", result)
     return result

@@ -22,6 +22,7 @@ from mcap.reader import make_reader
 
 from cap_companion import hello as wire
 from cap_companion import replay, swarm
+from cap_companion.hello_gate import epoch_of
 from cap_companion.live_config import load_live_config
 from mavlink_vocab.ports import tcp_port
 from sim_vehicle.testing import free_instance, wait_for
@@ -128,8 +129,15 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
             uav_id=1, seq=1, t_s=1.0, pos_enu_m=(1.0, 1.0), alt_m=0.0, heading_deg=0.0,
             speed_m_s=20.0, next_wp_enu_m=(2.0, 2.0), patch_center=(0, 0),
             patch=np.zeros((5, 5), np.float32)), swarm_id=cfg.swarm_id + 1)
+        # The datagram that once corrupted every receiver's log: a hello of this run from far
+        # beyond Tx (dropped on its header) whose t_s in ns does not fit a u64.
+        far = bytearray(wire.encode(wire.Hello(
+            uav_id=1, seq=5, t_s=1.0, pos_enu_m=(5900.0, 5900.0), alt_m=0.0, heading_deg=0.0,
+            speed_m_s=20.0, next_wp_enu_m=(5900.0, 5900.0), patch_center=(59, 59),
+            patch=np.zeros((5, 5), np.float32), epoch=epoch_of(run_id)), swarm_id=cfg.swarm_id))
+        struct.pack_into("<d", far, wire.field_offset(bytes(far), "t_s"), 1.8e10)
         for payload in (b"garbage" * 3, good[:50], good + b"xyz", good + b"x" * 61000, foreign,
-                        os.urandom(300)):
+                        os.urandom(300), bytes(far)):
             junk.sendto(payload, (tc.group, tc.port))
         junk.close()
 
@@ -215,8 +223,15 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
     events = [json.loads(d["message"]) for msgs in logs.values() for topic, _t, d in msgs
               if topic.endswith("/events")]
     reasons = {e.get("reason") for e in events if e["event"] == "hello dropped"}
-    assert {"bad_magic", "truncated", "length_mismatch", "oversized", "foreign_swarm"} <= reasons, \
-        reasons
+    assert {"bad_magic", "truncated", "length_mismatch", "oversized", "foreign_swarm",
+            "bad_value"} <= reasons, reasons
+    # ... and nothing else was: no genuine hello was taken for an attack, through the stall
+    # (coasting senders) and the restart (a new session).
+    injected = {"bad_magic", "truncated", "length_mismatch", "oversized", "foreign_swarm",
+                "bad_value"}
+    for e in events:
+        if e["event"] == "companion stop":
+            assert set(e["security"]) <= injected, e["security"]
     assert any(e["event"] == "vehicle stopped answering; retrying" for e in events)
     assert any(e["event"] == "vehicle answering again" for e in events)
     rejoin = [e for e in events if e["event"] == "phase" and "rejoining" in e.get("why", "")]
@@ -235,12 +250,30 @@ def test_cap_swarm_runs_over_unicast_and_leaves_no_process_behind(tmp_path):
                        hello_transport={"mode": "unicast",
                                         "peers": [f"127.0.0.1:{port + k}" for k in range(3)]})
     out = tmp_path / "run-unicast"
-    proc = subprocess.run([*_exe("cap-swarm"), "run", str(cfg_path), "--out", str(out)],
-                          capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "coverage" in proc.stdout and "mission complete" in proc.stdout
+    proc = subprocess.Popen([*_exe("cap-swarm"), "run", str(cfg_path), "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Someone on the network sends junk to every companion's hello port, now and then.
+    junk = 0
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        deadline = time.monotonic() + 240
+        while proc.poll() is None and time.monotonic() < deadline:
+            for k in range(3):
+                tx.sendto(b"not a hello", ("127.0.0.1", port + k))
+                junk += 1
+            time.sleep(1.0)
+    stdout, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 0, stdout + stderr
+    assert "coverage" in stdout and "mission complete" in stdout
     res = json.loads((out / "metrics.json").read_text())
     assert res["n_uavs"] == 3 and res["decisions"] > 20 and res["hellos_received"] > 50
+    # Signed by default with per-run Ed25519 keys; the junk was counted and reported, and
+    # nothing genuine was taken for an attack.
+    assert res["hello_auth"] == "ed25519" and sorted(p.name for p in (out / "keys").iterdir()) \
+        == ["uav0.key", "uav1.key", "uav2.key"]
+    sec = res["security"]
+    assert set(sec["by_reason"]) == {"bad_magic"}, sec
+    # (Junk sent while the companions start, stop, or the metrics are computed is not.)
+    assert 10 <= sec["total"] <= junk and all(n > 0 for n in sec["per_uav"].values()), sec
     assert all(code == 0 for code in res["exit_codes"]), res["exit_codes"]
     assert (out / "run.png").read_bytes()[:4] == b"\x89PNG"
     ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
