@@ -1,4 +1,5 @@
-"""Mobility models in YAML: {name: cap, beta: 2}, {name: pheromone}, {name: cacoc2, ...}."""
+"""Mobility models in YAML: {name: cap, beta: 2}, {name: pheromone}, {name: cacoc2, ...},
+{name: bscap, beta: 1.5}."""
 
 from __future__ import annotations
 
@@ -6,9 +7,10 @@ from collections.abc import Mapping
 from typing import Any
 
 from .config import ConfigError, load_dataclass
-from .core.mobility import Cacoc2Model, CapModel, Model, RepelModel
+from .core.mobility import BsCapModel, Cacoc2Model, CapModel, Model, RepelModel
 
-MODEL_CLASSES: dict[str, type] = {"cap": CapModel, "pheromone": RepelModel, "cacoc2": Cacoc2Model}
+MODEL_CLASSES: dict[str, type] = {"cap": CapModel, "pheromone": RepelModel, "cacoc2": Cacoc2Model,
+                                  "bscap": BsCapModel}
 
 
 def model_class(entry: Any, path: str) -> type:

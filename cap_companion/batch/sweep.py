@@ -28,15 +28,17 @@ from cap_companion.model_config import load_model, model_class
 from sim_vehicle.dynamics import AirframeParams
 from sim_vehicle.guidance import GuidanceParams
 
+from .point_mass import PointMassParams
 from .world import Scenario, simulate
 
 RESULT_COLUMNS = (
     "model", "param", "n_uavs", "speed_m_s", "seed", "tc_s", "fairness", "ncc", "anc",
-    "coverage", "decisions", "hellos_sent", "hellos_delivered", "escapes",
+    "coverage", "decisions", "hellos_sent", "hellos_delivered", "escapes", "bs_connected",
 )
 SUMMARY_COLUMNS = (
     "model", "param", "n_uavs", "speed_m_s", "runs", "tc_reached", "tc_s_mean", "tc_s_sem",
     "fairness_mean", "fairness_sem", "ncc_mean", "ncc_sem", "anc_mean", "anc_sem",
+    "bs_connected_mean", "bs_connected_sem",
 )
 
 
@@ -71,6 +73,7 @@ class BatchConfig:
     physics_dt_s: float = 0.5
     hello_loss_probability: float = 0.0
     vehicle_guidance: str = "guided"
+    point_mass: PointMassParams = PointMassParams()
     command_delay_s: float = 0.0
 
     def scenarios(self) -> list[Scenario]:
@@ -81,7 +84,7 @@ class BatchConfig:
                 swarm=self.swarm, airframe=self.airframe, guidance=self.guidance,
                 physics_dt_s=self.physics_dt_s,
                 hello_loss_probability=self.hello_loss_probability,
-                vehicle_guidance=self.vehicle_guidance,
+                vehicle_guidance=self.vehicle_guidance, point_mass=self.point_mass,
                 command_delay_s=self.command_delay_s,
             )
             for model, n, speed in itertools.product(ex.models, ex.n_uavs, ex.speeds_m_s)
@@ -189,7 +192,7 @@ def run_task(task: Task) -> list[dict[str, Any]]:
             "fairness": _fmt(r.fairness), "ncc": _fmt(r.ncc), "anc": _fmt(r.anc),
             "coverage": _fmt(r.coverage), "decisions": r.decisions,
             "hellos_sent": r.hellos_sent, "hellos_delivered": r.hellos_delivered,
-            "escapes": r.escapes,
+            "escapes": r.escapes, "bs_connected": _fmt(r.bs_connected),
         })
     return rows
 
@@ -258,7 +261,8 @@ def summarize(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, str]]:
         groups.setdefault(key, []).append(row)
 
     def values(rs: list[Mapping[str, Any]], col: str) -> list[float]:
-        return [float(r[col]) if r[col] != "" else math.nan for r in rs]
+        # Results written before a column existed lack it: NaN, not an error.
+        return [float(r[col]) if r.get(col, "") not in ("", None) else math.nan for r in rs]
 
     out = []
     for key in sorted(groups, key=lambda k: (k[0], k[2], float(k[3]), k[1])):
@@ -267,7 +271,7 @@ def summarize(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, str]]:
         row["runs"] = len(rs)
         tc = values(rs, "tc_s")
         row["tc_reached"] = sum(1 for v in tc if not math.isnan(v))
-        for col in ("tc_s", "fairness", "ncc", "anc"):
+        for col in ("tc_s", "fairness", "ncc", "anc", "bs_connected"):
             mean, sem, _ = metrics.mean_sem(values(rs, col))
             row[f"{col}_mean"] = _fmt(mean)
             row[f"{col}_sem"] = _fmt(sem)

@@ -31,7 +31,9 @@ from cap_companion.core.mobility import Model, heading_deg_of
 from cap_companion.core.params import SwarmParams, start_positions_enu_m
 from sim_vehicle import dynamics, guidance
 
-VEHICLE_GUIDANCE = ("guided", "track")
+from . import point_mass
+
+VEHICLE_GUIDANCE = ("guided", "track", "authors")
 
 
 @dataclass(frozen=True)
@@ -51,8 +53,9 @@ class Scenario:
     # sim-vehicle): loiter navigation around the point all the way, the L1 loiter
     # controller first flying at it, then circling it at the loiter radius. "track": along
     # the straight line from where the waypoint was commanded, closer to the paper's
-    # point-mass UAVs.
+    # point-mass UAVs. "authors": the authors' turn-rate limited point masses (point_mass.py).
     vehicle_guidance: str = "guided"
+    point_mass: point_mass.PointMassParams = point_mass.PointMassParams()
     # Vehicle time from the position a decision was made on to the vehicle flying its
     # waypoint (rounded to the physics step). 0: at once, the paper's idealisation. A live
     # swarm has the link's round trip and the companion's processing there, which a
@@ -97,6 +100,8 @@ class RunResult:
     escapes: int
     coverage_curve: np.ndarray = field(repr=False)  # fraction at each metric sample
     trace_enu_m: np.ndarray | None = field(default=None, repr=False)  # (T, N, 2) if traced
+    # Time-averaged fraction of UAVs with a multi-hop path to the base station.
+    bs_connected: float = math.nan
 
 
 def simulate(
@@ -132,7 +137,10 @@ class World:
             [start_positions_enu_m(sw.start, k, np.arange(N)) for k in run_keys]
         )
         heading = math.radians(sw.start.heading_deg)
-        self.vehicles = dynamics.initial_state(pos, heading, sc.speed_m_s)
+        if sc.vehicle_guidance == "authors":
+            self.vehicles = point_mass.initial_state(pos, sw.start.heading_deg, sc.speed_m_s)
+        else:
+            self.vehicles = dynamics.initial_state(pos, heading, sc.speed_m_s)
         self.alt_cmd = self.vehicles.alt_m.copy()
         self.airspeed_cmd = np.full(self.B, sc.speed_m_s)
         self._refresh_motion()
@@ -144,15 +152,18 @@ class World:
         # Guided vehicles circle each waypoint at the loiter radius, as the live autopilot
         # does; tracking ones fly through it: the decision rule follows (Timing.reach_m).
         loiter = sc.guidance.loiter_radius_m if sc.vehicle_guidance == "guided" else None
+        bank = None if sc.vehicle_guidance == "authors" else sc.airframe.bank_limit_deg
         self.agents = Agents(sw, sc.model, sc.speed_m_s, N, self.uav, self.key, pos,
-                             loiter_radius_m=loiter, bank_limit_deg=sc.airframe.bank_limit_deg)
+                             loiter_radius_m=loiter, bank_limit_deg=bank)
         self._count_entries(self.agents.rows, 0.0)
 
         self.hellos_sent = np.zeros(R, np.int64)
         self.hellos_delivered = np.zeros(R, np.int64)
         self.ncc_sum = np.zeros(R)
         self.anc_sum = np.zeros(R)
+        self.bs_sum = np.zeros(R)
         self.n_samples = 0
+        self.sample_times: list[float] = []
         self.coverage_samples: list[np.ndarray] = []
         self.trace_every = (
             None if trace_period_s is None else max(1, round(trace_period_s / sc.physics_dt_s))
@@ -222,7 +233,11 @@ class World:
         # Receivers: the other UAVs of the sender's run within Tx.
         run = self.run_of[senders]
         self.hellos_sent += np.bincount(run, minlength=self.R)
-        s_idx, receivers = radio.links(pos, senders, N, sc.swarm.tx_m)
+        # "global" channel: the table entry reaches every UAV of the run, the patch only
+        # those within Tx (the authors' code merges maps between true-range neighbours).
+        global_channel = sc.swarm.hello.channel == "global"
+        s_idx, receivers = radio.links(pos, senders, N, math.inf if global_channel
+                                       else sc.swarm.tx_m)
         if sc.hello_loss_probability > 0:
             u = radio.loss_draws(self.key[senders[s_idx]], self.uav[senders[s_idx]],
                                  self.uav[receivers], N, hellos.seq[s_idx])
@@ -231,14 +246,21 @@ class World:
         if s_idx.size == 0:
             return
         self.hellos_delivered += np.bincount(run[s_idx], minlength=self.R)
-        self.agents.receive(receivers, hellos, s_idx)
+        merge = None
+        if global_channel:
+            d = pos[senders[s_idx]] - pos[receivers]
+            merge = np.einsum("ij,ij->i", d, d) <= sc.swarm.tx_m * sc.swarm.tx_m
+        self.agents.receive(receivers, hellos, s_idx, merge=merge)
 
     def _sample_metrics(self) -> None:
         pos = self.vehicles.pos_enu_m.reshape(self.R, self.N, 2)
         links = connectivity.adjacency(pos, self.sc.swarm.tx_m)
         self.ncc_sum += connectivity.n_components(links)
         self.anc_sum += connectivity.mean_degree(links)
+        self.bs_sum += connectivity.base_station_fraction(
+            pos, self.sc.swarm.base_station_enu_m, self.sc.swarm.tx_m)
         self.n_samples += 1
+        self.sample_times.append(self.t_s)
         self.coverage_samples.append(self.covered / self.sc.swarm.grid.n_cells)
 
     def _flown(self) -> tuple[np.ndarray, np.ndarray]:
@@ -255,6 +277,11 @@ class World:
     def _fly(self, dt_s: float, t_end_s: float) -> None:
         sc = self.sc
         waypoint, origin = self._flown()
+        if sc.vehicle_guidance == "authors":
+            self.vehicles = point_mass.step(self.vehicles, waypoint, dt_s, sc.point_mass)
+            self._refresh_motion()
+            self._count_entries(self.agents.move(self.vehicles.pos_enu_m), t_end_s)
+            return
         if sc.vehicle_guidance == "guided":
             accel = guidance.loiter_accel(
                 self.vehicles, waypoint, sc.guidance.loiter_radius_m, 1.0,
@@ -286,7 +313,7 @@ class World:
             senders = self.agents.hello_rows()
             if senders.size:
                 self._hello(senders, t)
-        self.agents.decide(t, pos, self.course_deg)
+        self.agents.decide(t, pos, self.course_deg, self.vel)
         if k % self.per_sample == 0:
             self._sample_metrics()
         if self.trace_every and k % self.trace_every == 0:
@@ -307,15 +334,22 @@ class World:
         return self._results()
 
     def _results(self) -> list[RunResult]:
-        fairness = metrics.jain_fairness(self.entry_counts)
+        mp = self.sc.swarm.metrics
+        counts = self.entry_counts
+        if mp.fairness_cells == "interior":
+            counts = counts[:, 1:-1, 1:-1]
+        fairness = metrics.jain_fairness(counts)
         curve = np.stack(self.coverage_samples, axis=-1)
+        tc_s = self.tc_s
+        if mp.tc_from_samples:
+            tc_s = metrics.first_time_at_or_above(np.array(self.sample_times), curve)
         decisions = self.agents.decisions.reshape(self.R, self.N).sum(axis=1)
         escapes = self.agents.escapes.reshape(self.R, self.N).sum(axis=1)
         trace = np.stack(self.trace, axis=1) if self.trace else None
         return [
             RunResult(
                 seed=self.seeds[r],
-                tc_s=float(self.tc_s[r]),
+                tc_s=float(tc_s[r]),
                 fairness=float(fairness[r]),
                 ncc=float(self.ncc_sum[r] / self.n_samples),
                 anc=float(self.anc_sum[r] / self.n_samples),
@@ -326,6 +360,7 @@ class World:
                 escapes=int(escapes[r]),
                 coverage_curve=curve[r],
                 trace_enu_m=None if trace is None else trace[r],
+                bs_connected=float(self.bs_sum[r] / self.n_samples),
             )
             for r in range(self.R)
         ]

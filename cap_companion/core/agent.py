@@ -19,7 +19,7 @@ import numba
 import numpy as np
 
 from . import draws, pheromone, rossler
-from .collision import escape_waypoints, velocity_enu_m_s
+from .collision import authors_escape_waypoints, escape_waypoints, velocity_enu_m_s
 from .grid import cell_of, in_grid
 from .mobility import (
     Cacoc2Model,
@@ -28,6 +28,7 @@ from .mobility import (
     Observation,
     circled_radius_m,
     decide,
+    decide_all_headings,
     decision_due,
 )
 from .params import SwarmParams
@@ -89,6 +90,11 @@ class Agents:
         self.t_decided = np.full(b, -np.inf)
         self.decisions = np.zeros(b, np.int64)
         self.escapes = np.zeros(b, np.int64)
+        # Rows whose next decision is the all-headings rule (start or border, params.py).
+        self.heading_pending = np.full(b, swarm.start.first_decision == "all_headings")
+        # Rows that got an escape waypoint at the last tick: the authors' rule skips their
+        # reach test in that step.
+        self.escaped_now = np.zeros(b, dtype=bool)
         if isinstance(model, Cacoc2Model):
             u = draws.uniform(self.key, draws.STREAM_ROSSLER_START, self.uav_id, 0)
             self.chaos_index = (u * rossler.SEQUENCE_LENGTH).astype(np.int64)
@@ -100,6 +106,8 @@ class Agents:
         self.hello_slots = max(1, round(swarm.hello.period_s / swarm.pheromone.step_s))
         u = draws.uniform(self.key, draws.STREAM_START_JITTER, self.uav_id, 2)
         self.hello_slot = (u * self.hello_slots).astype(np.int64)
+        if swarm.hello.phase == "synchronous":
+            self.hello_slot[:] = 0
         self.hello_seq = np.zeros(b, np.int64)
         self._slot_rows = [np.nonzero(self.hello_slot == s)[0] for s in range(self.hello_slots)]
 
@@ -136,10 +144,15 @@ class Agents:
         if not sw.collision.enabled:
             return np.zeros(0, np.int64)
         valid = self.neighbor_valid(self.rows, t_s)
-        conflict, escape = escape_waypoints(
-            pos_enu_m, vel_enu_m_s, self.nbr_pos, self.nbr_vel, t_s - self.nbr_stamp, valid,
-            self.escape_m, sw.collision, sw.grid,
-        )
+        if sw.collision.rule == "authors":
+            conflict, escape = authors_escape_waypoints(
+                pos_enu_m, vel_enu_m_s, self.nbr_pos, self.nbr_vel, valid, sw.collision)
+            self.escaped_now = conflict
+        else:
+            conflict, escape = escape_waypoints(
+                pos_enu_m, vel_enu_m_s, self.nbr_pos, self.nbr_vel, t_s - self.nbr_stamp,
+                valid, self.escape_m, sw.collision, sw.grid,
+            )
         idx = np.nonzero(conflict)[0]
         if idx.size:
             self.waypoint[idx] = escape[idx]
@@ -175,11 +188,14 @@ class Agents:
         return batch
 
     def receive(
-        self, rows: np.ndarray, hellos: HelloBatch, which: np.ndarray | None = None
+        self, rows: np.ndarray, hellos: HelloBatch, which: np.ndarray | None = None,
+        merge: np.ndarray | None = None,
     ) -> np.ndarray:
         """Row rows[i] received hello which[i] of `hellos` (default: hello i). Newer hellos
         (by sender time, then seq) from other UAVs of the swarm are merged and stored;
-        returns which deliveries were accepted."""
+        returns which deliveries were accepted. `merge` (bool per delivery, default all):
+        which of them also carry the pheromone patch (hello.channel "global" delivers the
+        table entry to every UAV but the patch only within range)."""
         rows = np.ascontiguousarray(rows, dtype=np.int64)
         which = (np.arange(len(rows), dtype=np.int64) if which is None
                  else np.ascontiguousarray(which, dtype=np.int64))
@@ -194,7 +210,7 @@ class Agents:
                       np.ascontiguousarray(hellos.course_deg, dtype=np.float64), vel,
                       self.uav_id, self.nbr_stamp, self.nbr_seq, self.nbr_pos, self.nbr_wp,
                       self.nbr_heading, self.nbr_vel, ok)
-        idx = np.nonzero(ok)[0]
+        idx = np.nonzero(ok if merge is None else ok & merge)[0]
         if idx.size == 0:
             return ok
         if self.swarm.hello.patch_cells == 0:
@@ -205,16 +221,50 @@ class Agents:
         return ok
 
     def decide(
-        self, t_s: float, pos_enu_m: np.ndarray, course_deg: np.ndarray
+        self, t_s: float, pos_enu_m: np.ndarray, course_deg: np.ndarray,
+        vel_enu_m_s: np.ndarray | None = None,
     ) -> tuple[np.ndarray, Decision | None]:
-        """Decisions of the UAVs that are due; returns (rows, decision for those rows)."""
+        """Decisions of the UAVs that are due; returns (rows, decision for those rows).
+        `vel_enu_m_s` is needed only for `timing.predict_s` > 0."""
+        sw = self.swarm
+        tm = sw.timing
+        probe = pos_enu_m
+        if tm.predict_s > 0:
+            if vel_enu_m_s is None:
+                raise ValueError("timing.predict_s > 0 needs the UAVs' velocities")
+            probe = pos_enu_m + np.asarray(vel_enu_m_s) * tm.predict_s
         due = decision_due(
-            pos_enu_m, self.cell, self.waypoint, self.wp_cell, t_s - self.t_decided,
-            self.reach_m, self.timeout_s,
+            probe, self.cell, self.waypoint, self.wp_cell, t_s - self.t_decided,
+            self.reach_m, self.timeout_s, tm.cell_entry_trigger,
         )
+        pending = self.heading_pending
+        if pending.any() or sw.border.rule != "none":
+            due &= ~pending
+        if sw.collision.rule == "authors":
+            due &= ~self.escaped_now
+            self.escaped_now = np.zeros(self.B, dtype=bool)
+        rows_h = np.nonzero(pending)[0]
+        if sw.border.rule == "all_headings":
+            # Flagged now, decided at the next step (the authors' state 1).
+            grid, m = sw.grid, sw.border.buffer_m
+            near = ((probe[:, 0] < m) | (probe[:, 1] < m)
+                    | (probe[:, 0] > grid.width_m - m) | (probe[:, 1] > grid.height_m - m))
+            self.heading_pending = near & ~pending
+        elif rows_h.size:
+            self.heading_pending = np.zeros(self.B, dtype=bool)
         idx = np.nonzero(due)[0]
+        dec_h = self._decide_rows(t_s, rows_h, pos_enu_m, course_deg, all_headings=True)
+        dec = self._decide_rows(t_s, idx, pos_enu_m, course_deg)
+        if dec_h is None:
+            return idx, dec
+        if dec is None:
+            return rows_h, dec_h
+        return np.concatenate([rows_h, idx]), _concat_decisions(dec_h, dec)
+
+    def _decide_rows(self, t_s: float, idx: np.ndarray, pos_enu_m: np.ndarray,
+                     course_deg: np.ndarray, all_headings: bool = False) -> Decision | None:
         if idx.size == 0:
-            return idx, None
+            return None
         obs = Observation(
             pos_enu_m=pos_enu_m[idx],
             heading_deg=course_deg[idx],
@@ -228,14 +278,15 @@ class Agents:
                                    self.decisions[idx]),
             chaos_index=self.chaos_index[idx],
         )
-        dec = decide(self.model, self.rules, obs)
+        dec = (decide_all_headings(self.rules, obs) if all_headings
+               else decide(self.model, self.rules, obs))
         self.waypoint[idx] = dec.next_wp_enu_m
         self.wp_cell[idx] = dec.next_cell
         self.origin[idx] = pos_enu_m[idx]
         self.t_decided[idx] = t_s
         self.decisions[idx] += 1
         self.chaos_index[idx] = dec.chaos_index
-        return idx, dec
+        return dec
 
     def move(self, pos_enu_m: np.ndarray, force: bool = False) -> np.ndarray:
         """New positions of all B UAVs. Those that entered a cell on the map (or all, with
@@ -249,6 +300,26 @@ class Agents:
             pheromone.deposit(self.maps, idx, new_cell[idx], grid)
             self.entries[idx] += 1
         return idx
+
+
+def _concat_decisions(a: Decision, b: Decision) -> Decision:
+    """Two decisions of different rows in one, candidate axes padded (invalid, NaN) to the
+    wider of the two (all-headings decisions have 8 candidates, the models' 5)."""
+    k = max(a.valid.shape[1], b.valid.shape[1])
+
+    def pad(x: np.ndarray) -> np.ndarray:
+        if x.shape[1] == k:
+            return x
+        fill = False if x.dtype == bool else (0 if x.dtype.kind == "i" else np.nan)
+        extra = np.full((x.shape[0], k - x.shape[1], *x.shape[2:]), fill, dtype=x.dtype)
+        return np.concatenate([x, extra], axis=1)
+
+    per_candidate = {"candidate_cells", "valid", "look_ahead", "degree", "alpha", "weight"}
+    return Decision(**{
+        f: np.concatenate([pad(getattr(a, f)), pad(getattr(b, f))] if f in per_candidate
+                          else [getattr(a, f), getattr(b, f)])
+        for f in Decision.__dataclass_fields__
+    })
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)

@@ -25,13 +25,24 @@ from .grid import GridSpec, keep_on_map_m
 _HEAD_ON_SINE = 0.1
 
 
+COLLISION_RULES = ("cpa", "authors")
+
+
 @dataclass(frozen=True)
 class CollisionParams:
     buffer_m: float = 200.0
     horizon_s: float = 2.0
     enabled: bool = True
+    # "cpa": the rule above. "authors": the authors' `airspace` test (see
+    # `authors_escape_waypoints`), projecting `horizon_s` ahead, escape legs of `escape_leg_m`.
+    rule: str = "cpa"
+    escape_leg_m: float = 60.0
 
     def __post_init__(self) -> None:
+        if self.rule not in COLLISION_RULES:
+            raise ValueError(f"collision.rule must be one of {', '.join(COLLISION_RULES)}")
+        if not self.escape_leg_m > 0:
+            raise ValueError("collision.escape_leg_m must be > 0")
         if not self.buffer_m > 0:
             raise ValueError("collision.buffer_m must be > 0")
         if not self.horizon_s >= 0:
@@ -121,3 +132,64 @@ def _escape_kernel(own: np.ndarray, own_vel: np.ndarray, nbr_pos: np.ndarray,
             ex, ey, norm = rx, ry, 1.0
         escape[b, 0] = own[b, 0] + escape_m * ex / max(norm, 1e-9)
         escape[b, 1] = own[b, 1] + escape_m * ey / max(norm, 1e-9)
+
+
+def authors_escape_waypoints(
+    own_pos_enu_m: np.ndarray, own_vel_enu_m_s: np.ndarray,
+    nbr_pos_enu_m: np.ndarray, nbr_vel_enu_m_s: np.ndarray, nbr_valid: np.ndarray,
+    params: CollisionParams,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(conflict (B,), escape waypoint (B, 2)) by the rule of the authors' pheromone.py
+    (`uav_swarm.airspace`): both the UAV and each neighbour are projected `horizon_s` ahead
+    on straight lines (the neighbour from its advertised position, not aged; theirs turns
+    at its advertised rate, which a hello here does not carry); a projected distance below
+    sqrt(2) x `buffer_m` (their test: squared distance < 2 buffer^2) is a conflict. The
+    escape waypoint is the UAV's position plus `escape_leg_m` along "away from the
+    neighbour's projection" plus `escape_leg_m` along its own track; against several
+    conflicts the last one in table order wins (their "closest" is never updated). Not
+    kept on the map, as theirs."""
+    own = np.ascontiguousarray(own_pos_enu_m, dtype=np.float64)
+    escape = own.copy()
+    conflict = np.zeros(own.shape[0], dtype=np.bool_)
+    if not params.enabled:
+        return conflict, escape
+    _authors_kernel(own, np.ascontiguousarray(own_vel_enu_m_s, dtype=np.float64),
+                    np.ascontiguousarray(nbr_pos_enu_m, dtype=np.float64),
+                    np.ascontiguousarray(nbr_vel_enu_m_s, dtype=np.float64),
+                    np.ascontiguousarray(nbr_valid, dtype=np.bool_),
+                    2.0 * float(params.buffer_m) ** 2, float(params.horizon_s),
+                    float(params.escape_leg_m), conflict, escape)
+    return conflict, escape
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _authors_kernel(own: np.ndarray, own_vel: np.ndarray, nbr_pos: np.ndarray,
+                    nbr_vel: np.ndarray, valid: np.ndarray, limit_m2: float, ahead_s: float,
+                    leg_m: float, conflict: np.ndarray, escape: np.ndarray) -> None:
+    # Every UAV against every table slot every second, as the CPA kernel above.
+    n, m = valid.shape
+    for b in range(n):
+        nx = own[b, 0] + own_vel[b, 0] * ahead_s
+        ny = own[b, 1] + own_vel[b, 1] * ahead_s
+        tx, ty = nx - own[b, 0], ny - own[b, 1]
+        track = np.sqrt(tx * tx + ty * ty)
+        for j in range(m):
+            if not valid[b, j]:
+                continue
+            ox = nbr_pos[b, j, 0] + nbr_vel[b, j, 0] * ahead_s
+            oy = nbr_pos[b, j, 1] + nbr_vel[b, j, 1] * ahead_s
+            ax, ay = nx - ox, ny - oy
+            d2 = ax * ax + ay * ay
+            if not d2 < limit_m2:
+                continue
+            away = np.sqrt(d2)
+            # Their vectors are assumed non-zero; a coincident projection or a UAV standing
+            # still contributes no leg instead of a division by zero.
+            ex = leg_m * ax / away if away > 0.0 else 0.0
+            ey = leg_m * ay / away if away > 0.0 else 0.0
+            if track > 0.0:
+                ex += leg_m * tx / track
+                ey += leg_m * ty / track
+            conflict[b] = True
+            escape[b, 0] = own[b, 0] + ex
+            escape[b, 1] = own[b, 1] + ey

@@ -73,3 +73,37 @@ def mean_degree(links: np.ndarray) -> np.ndarray:
     """Average number of links per UAV (ANC sample) of each graph (...,)."""
     links = np.asarray(links, dtype=bool)
     return links.sum(axis=(-2, -1)) / links.shape[-1]
+
+
+def with_node(pos_enu_m: np.ndarray, node_enu_m: np.ndarray) -> np.ndarray:
+    """Positions (..., N, 2) with one more node (a base station) appended as node N."""
+    pos = np.asarray(pos_enu_m, dtype=np.float64)
+    extra = np.broadcast_to(np.asarray(node_enu_m, dtype=np.float64), (*pos.shape[:-2], 1, 2))
+    return np.concatenate([pos, extra], axis=-2)
+
+
+def base_station_fraction(pos_enu_m: np.ndarray, base_enu_m: np.ndarray,
+                          tx_m: float) -> np.ndarray:
+    """Fraction of the N UAVs (..., N, 2) with a multi-hop path to the base station at
+    `base_enu_m`, on the true-position graph (a link when no further apart than Tx): the
+    base-station connectivity of BS-CAP (Devaraju, Ihler, Kumar 2024), one sample (...,)."""
+    pos = np.asarray(pos_enu_m, dtype=np.float64)
+    n = pos.shape[-2]
+    labels = component_labels(adjacency(with_node(pos, base_enu_m), tx_m))
+    return (labels[..., :n] == labels[..., n:]).sum(axis=-1) / n
+
+
+def hops_from(links: np.ndarray, source: int) -> np.ndarray:
+    """Hop count (..., G) of every node from node `source` over links (..., G, G);
+    G (more than any path) where unreachable. Breadth-first, all graphs at once."""
+    links = np.asarray(links, dtype=bool)
+    g = links.shape[-1]
+    dist = np.full(links.shape[:-1], g, dtype=np.int64)
+    dist[..., source] = 0
+    for _ in range(g):
+        step = np.where(links, dist[..., None, :] + 1, g).min(axis=-1)
+        new = np.minimum(dist, step)
+        if np.array_equal(new, dist):
+            break
+        dist = new
+    return dist

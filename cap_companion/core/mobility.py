@@ -28,8 +28,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import connectivity, pheromone, rossler
+from . import bscap, connectivity, pheromone, rossler
 from .grid import (
+    HEADING_STEPS,
     N_HEADINGS,
     GridSpec,
     candidate_cells,
@@ -72,6 +73,23 @@ class RepelModel:
         return float("nan")
 
 
+@dataclass(frozen=True)
+class BsCapModel:
+    """BS-CAP (Devaraju, Ihler, Kumar, IEEE TAES 2024): CAP that keeps a multi-hop route to
+    the base station; beta is the connectivity threshold of its alpha (see core/bscap.py)."""
+
+    beta: float = 1.5
+    name: str = field(default="bscap", init=False)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.beta, int | float) and self.beta > 0):
+            raise ValueError("model.beta must be a number > 0")
+
+    @property
+    def param(self) -> float:
+        return float(self.beta)
+
+
 FLOCK_FORCES = ("heading", "centroid")
 
 
@@ -95,7 +113,7 @@ class Cacoc2Model:
         return float(self.flock_weight)
 
 
-Model = CapModel | RepelModel | Cacoc2Model
+Model = CapModel | RepelModel | Cacoc2Model | BsCapModel
 
 
 @dataclass(frozen=True)
@@ -105,14 +123,20 @@ class DecisionRules:
     grid: GridSpec = GridSpec()
     tx_m: float = 1000.0
     hop_cells: int = 1
-    # What a cell off the map counts in P' (eq. 6); see pheromone.look_ahead.
+    # What a cell off the map counts in P' (eq. 6); see pheromone.look_ahead. Above 1 (the
+    # authors' code pads with 4) P' is clipped to 1 where W uses it, as their code does.
     outside_pheromone: float = 1.0
+    # Off-map cells as candidates (the authors' code offers them; with P' clipped they
+    # weigh 0, but win ties among zeros). False: never a candidate.
+    candidates_off_map: bool = False
+    # The base station BS-CAP routes to (ENU metres); the authors': mid-bottom of the map.
+    base_station_enu_m: tuple[float, float] = (3000.0, 0.0)
 
     def __post_init__(self) -> None:
         if not self.tx_m > 0:
             raise ValueError("tx_m must be > 0")
-        if not 0.0 <= self.outside_pheromone <= 1.0:
-            raise ValueError("outside_pheromone must be in [0, 1]")
+        if not (math.isfinite(self.outside_pheromone) and self.outside_pheromone >= 0.0):
+            raise ValueError("outside_pheromone must be a finite number >= 0")
         if not (isinstance(self.hop_cells, int) and self.hop_cells >= 1):
             raise ValueError("hop_cells must be an integer >= 1")
 
@@ -161,6 +185,8 @@ def _candidates(
     base = np.clip(cell_of(obs.pos_enu_m, grid), 0, [grid.n_cells_x - 1, grid.n_cells_y - 1])
     bins = heading_bin(obs.heading_deg)
     cells, valid = candidate_cells(base, bins, rules.hop_cells, rules.grid)
+    if rules.candidates_off_map:
+        return base, bins, cells, np.ones_like(valid)
     stuck = ~valid.any(axis=-1)
     if stuck.any():
         bins = np.where(stuck, np.mod(bins + N_HEADINGS // 2, N_HEADINGS), bins)
@@ -239,6 +265,8 @@ def decide(model: Model, rules: DecisionRules, obs: Observation) -> Decision:
         obs.maps, obs.map_index, cells, rules.grid, rules.outside_pheromone
     )
     look = np.where(valid, look, np.nan)
+    # P' exceeds 1 only next to a border padded above 1 (authors' profile): their code clips.
+    seen = np.minimum(look, 1.0) if rules.outside_pheromone > 1.0 else look
     nan5 = np.full(valid.shape, np.nan)
     rho = np.full(len(batch), np.nan)
     chaos_index = np.asarray(obs.chaos_index, dtype=np.int64)
@@ -249,11 +277,14 @@ def decide(model: Model, rules: DecisionRules, obs: Observation) -> Decision:
             centers, obs.nbr_next_wp_enu_m, obs.nbr_valid, rules.tx_m
         )
         alpha = np.minimum(degree / model.beta, 1.0)
-        weight = alpha * (1.0 - look)
+        weight = alpha * (1.0 - seen)
+        choice = _argmax_tie_break(weight, valid, obs.tie_draw)
+    elif isinstance(model, BsCapModel):
+        degree, alpha, weight = bscap.weights(model.beta, rules, obs, cells, seen)
         choice = _argmax_tie_break(weight, valid, obs.tie_draw)
     elif isinstance(model, RepelModel):
         degree, alpha = nan5, np.ones(valid.shape)
-        weight = 1.0 - look
+        weight = 1.0 - seen
         choice = _argmax_tie_break(weight, valid, obs.tie_draw)
     elif isinstance(model, Cacoc2Model):
         degree, alpha = nan5, nan5
@@ -330,14 +361,25 @@ class Timing:
     decision_interval_s: float | None = None  # None: speed / 4 (5 s at 20 m/s, 10 s at 40 m/s)
     hop_cells: int | None = None  # None: round(speed * interval / cell size)
     waypoint_capture_m: float = 50.0
-    decision_timeout_factor: float = 3.0
+    # None: no timeout (the authors' code: their agile point masses always reach).
+    decision_timeout_factor: float | None = 3.0
     reach_rule: str = "loiter"
     reach_factor: float = 1.2
     reach_margin_m: float = 10.0
+    # Entering the waypoint's cell also counts as reaching it (false: the authors' code,
+    # which tests the capture radius only).
+    cell_entry_trigger: bool = True
+    # Test the reach (and the border rule) on the position predicted this far ahead along
+    # the current velocity; the authors' code tests its one-step (1 s) prediction.
+    predict_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.reach_rule not in REACH_RULES:
             raise ValueError(f"timing.reach_rule must be one of {', '.join(REACH_RULES)}")
+        if self.decision_timeout_factor is not None and not self.decision_timeout_factor > 0:
+            raise ValueError("timing.decision_timeout_factor must be > 0, or null for none")
+        if not (math.isfinite(self.predict_s) and self.predict_s >= 0):
+            raise ValueError("timing.predict_s must be a finite number >= 0")
         if not (self.waypoint_capture_m > 0 and self.reach_margin_m >= 0
                 and self.reach_factor >= 1):
             raise ValueError("timing: waypoint_capture_m must be > 0, reach_margin_m >= 0 "
@@ -366,21 +408,48 @@ class Timing:
         return max(base, beyond)
 
     def timeout_s(self, speed_m_s: float) -> float:
+        if self.decision_timeout_factor is None:
+            return math.inf
         return self.decision_timeout_factor * self.interval_s(speed_m_s)
 
 
 def decision_due(
     pos_enu_m: np.ndarray, cell_xy: np.ndarray, waypoint_enu_m: np.ndarray,
     waypoint_cell_xy: np.ndarray, since_decision_s: np.ndarray, capture_m: float,
-    timeout_s: float,
+    timeout_s: float, cell_entry: bool = True,
 ) -> np.ndarray:
-    """(B,) the UAV reached its next-waypoint cell (entered it, or came within the capture
-    radius of the waypoint), or its last decision is older than the timeout (a waypoint the
-    airframe could not reach must not hold it forever)."""
-    entered = (np.asarray(cell_xy) == np.asarray(waypoint_cell_xy)).all(axis=-1)
+    """(B,) the UAV reached its next-waypoint cell (entered it, unless `cell_entry` is off,
+    or came within the capture radius of the waypoint), or its last decision is older than
+    the timeout (a waypoint the airframe could not reach must not hold it forever)."""
     d = np.asarray(waypoint_enu_m) - pos_enu_m
     near = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= capture_m * capture_m
-    return entered | near | (np.asarray(since_decision_s) >= timeout_s)
+    due = near | (np.asarray(since_decision_s) >= timeout_s)
+    if cell_entry:
+        due |= (np.asarray(cell_xy) == np.asarray(waypoint_cell_xy)).all(axis=-1)
+    return due
+
+
+def decide_all_headings(rules: DecisionRules, obs: Observation) -> Decision:
+    """The authors' border (and start) rule: the cell `hop` cells away along whichever of
+    all 8 headings has the least look-ahead pheromone P' (unclipped, off-map cells padded
+    with `outside_pheromone`, off-map cells allowed), exact ties broken by the seeded draw.
+    Follows `decide_3d`, controller state 1, of the authors' pheromone.py."""
+    grid = rules.grid
+    b = len(obs.map_index)
+    base = np.clip(cell_of(obs.pos_enu_m, grid), 0, [grid.n_cells_x - 1, grid.n_cells_y - 1])
+    bins = np.broadcast_to(np.arange(N_HEADINGS), (b, N_HEADINGS))
+    cells = base[:, None, :] + HEADING_STEPS[bins] * rules.hop_cells
+    valid = np.ones((b, N_HEADINGS), dtype=bool)
+    look = pheromone.look_ahead(obs.maps, obs.map_index, cells, grid, rules.outside_pheromone)
+    choice = _argmax_tie_break(-look, valid, obs.tie_draw)
+    next_cell = cells[np.arange(b), choice]
+    nan8 = np.full((b, N_HEADINGS), np.nan)
+    return Decision(
+        base_cell=base, heading_bin=heading_bin(obs.heading_deg), candidate_cells=cells,
+        valid=valid, look_ahead=look, degree=nan8, alpha=nan8, weight=-look, choice=choice,
+        next_cell=next_cell, next_wp_enu_m=cell_center_m(next_cell, grid),
+        chaos_index=np.asarray(obs.chaos_index, dtype=np.int64), rho=np.full(b, np.nan),
+    )
 
 
 def heading_deg_of(vel_enu_m_s: np.ndarray) -> np.ndarray:
