@@ -16,8 +16,14 @@ from cap_companion.core import draws, metrics, pheromone
 from cap_companion.core.agent import Agents
 from cap_companion.core.collision import CollisionParams, authors_escape_waypoints
 from cap_companion.core.grid import GridSpec, cell_center_m
-from cap_companion.core.mobility import CapModel, DecisionRules, Observation, Timing, decide
-from cap_companion.core.mobility import decision_due
+from cap_companion.core.mobility import (
+    CapModel,
+    DecisionRules,
+    Observation,
+    Timing,
+    decide,
+    decision_due,
+)
 from cap_companion.core.params import (
     BorderParams,
     HelloParams,
@@ -30,11 +36,11 @@ from cap_companion.core.params import (
 GRID = GridSpec()
 
 
-def _agents(swarm: SwarmParams, pos: list[tuple[float, float]], model=CapModel(2.0),
+def _agents(swarm: SwarmParams, pos: list[tuple[float, float]], model=None,
             speed_m_s: float = 20.0) -> Agents:
     n = len(pos)
-    return Agents(swarm, model, speed_m_s, n, np.arange(n), np.full(n, draws.run_key(1)),
-                  np.array(pos, dtype=float))
+    return Agents(swarm, model or CapModel(2.0), speed_m_s, n, np.arange(n),
+                  np.full(n, draws.run_key(1)), np.array(pos, dtype=float))
 
 
 # --- kinematics ---------------------------------------------------------------------------
