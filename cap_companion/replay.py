@@ -168,17 +168,20 @@ def compute_metrics(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
     samples = np.arange(start, end + 1e-9, cfg.swarm.metric_period_s)
     pos = np.stack([positions_at(lg, samples) for lg in logs], axis=1)  # (T, N, 2)
     flying = ~np.isnan(pos).any(axis=(1, 2))
-    ncc = anc = math.nan
+    ncc = anc = bs_connected = math.nan
     if flying.any():
         links = connectivity.adjacency(pos[flying], cfg.swarm.tx_m)
         ncc = float(connectivity.n_components(links).mean())
         anc = float(connectivity.mean_degree(links).mean())
+        bs_connected = float(connectivity.base_station_fraction(
+            pos[flying], cfg.swarm.base_station_enu_m, cfg.swarm.tx_m).mean())
     fairness = float(metrics.jain_fairness(counts[None])[0])
     return {
         "n_uavs": len(logs), "model": cfg.model.name, "param": cfg.model.param,
         "speed_m_s": cfg.speed_m_s, "mission_start_s": start, "mission_s": end - start,
         "tc_s": None if math.isnan(tc) else round(tc, 3),
         "coverage": covered / grid.n_cells, "fairness": fairness, "ncc": ncc, "anc": anc,
+        "bs_connected": bs_connected,
         "samples": int(flying.sum()), "decisions": sum(len(lg.decisions) for lg in logs),
         "hellos_sent": sum(lg.hello_tx for lg in logs),
         "hellos_received": sum(lg.hello_rx for lg in logs),

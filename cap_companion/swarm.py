@@ -56,8 +56,8 @@ def apply_overrides(cfg: LiveConfig, args: argparse.Namespace) -> LiveConfig:
         name = args.model or cfg.model.name
         entry: dict[str, Any] = {"name": name}
         if args.beta is not None:
-            if name != "cap":
-                raise ConfigError("--beta applies to the cap model only")
+            if name not in ("cap", "bscap"):
+                raise ConfigError("--beta applies to the cap and bscap models only")
             entry["beta"] = args.beta
         if args.f is not None:
             if name != "cacoc2":
@@ -309,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("config")
     r.add_argument("--uavs", type=int)
     r.add_argument("--model", choices=sorted(MODEL_CLASSES))
-    r.add_argument("--beta", type=float, help="CAP beta")
+    r.add_argument("--beta", type=float, help="CAP or BS-CAP beta")
     r.add_argument("--f", type=float, help="CACOC2 flocking weight")
     r.add_argument("--duration-s", type=float, help="mission (search) length, vehicle time")
     r.add_argument("--speedup", type=float)

@@ -100,3 +100,26 @@ def test_bs_connected_is_the_mean_of_the_samples_and_lands_in_results_csv(tmp_pa
     rows = read_results(run_sweep(cfg, tmp_path) / "results.csv")
     assert {row["model"] for row in rows} >= {"bscap", "cap"}
     assert all(0.0 <= float(row["bs_connected"]) <= 1.0 for row in rows)
+
+
+@pytest.mark.slow
+def test_a_live_bscap_swarm_flies_and_reports_base_station_connectivity(tmp_path):
+    # Real sim-vehicle and cap-companion processes over loopback, as the other live tests.
+    import json
+    import subprocess
+
+    from cap_companion import replay
+    from tests.test_live_swarm import _config, _exe
+
+    cfg_path = _config(tmp_path, n_uavs=3, model={"name": "bscap", "beta": 1.5},
+                       swarm={"tx_m": 1000}, mission={"start_s": 30, "duration_s": 120})
+    out = tmp_path / "run-bscap"
+    proc = subprocess.run([*_exe("cap-swarm"), "run", str(cfg_path), "--out", str(out)],
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    res = json.loads((out / "metrics.json").read_text())
+    assert res["model"] == "bscap" and res["decisions"] > 20
+    assert 0.0 < res["bs_connected"] <= 1.0
+    cfg, logs = replay.read_run(out)
+    check = replay.check_decisions(cfg, logs)
+    assert check["checked"] > 20 and check["agreed"] == check["checked"], check

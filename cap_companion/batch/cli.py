@@ -58,11 +58,12 @@ def _table(args: argparse.Namespace) -> int:
     from .sweep import read_results
 
     rows = read_results(Path(args.dir) / "summary.csv")
-    print("| model | param | UAVs | m/s | Tc (s) | reached | F | NCC | ANC |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| model | param | UAVs | m/s | Tc (s) | reached | F | NCC | ANC | BS-connected |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
 
     def cell(r: dict, col: str, digits: int) -> str:
-        mean, sem = r[f"{col}_mean"], r[f"{col}_sem"]
+        # Summaries written before a column existed lack it.
+        mean, sem = r.get(f"{col}_mean", ""), r.get(f"{col}_sem", "")
         if not mean:
             return "-"
         return f"{float(mean):.{digits}f} ± {float(sem):.{digits}f}" if sem else \
@@ -72,7 +73,8 @@ def _table(args: argparse.Namespace) -> int:
                                          float(r["param"] or 0))):
         print(f"| {r['model']} | {r['param'] or '-'} | {r['n_uavs']} | {r['speed_m_s']} | "
               f"{cell(r, 'tc_s', 0)} | {r['tc_reached']}/{r['runs']} | "
-              f"{cell(r, 'fairness', 3)} | {cell(r, 'ncc', 2)} | {cell(r, 'anc', 2)} |")
+              f"{cell(r, 'fairness', 3)} | {cell(r, 'ncc', 2)} | {cell(r, 'anc', 2)} | "
+              f"{cell(r, 'bs_connected', 3)} |")
     return 0
 
 
