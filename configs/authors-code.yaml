@@ -22,7 +22,7 @@ swarm:
   # One channel every UAV reads (position, heading, speed, next waypoint of all), all
   # sending on even seconds; whole maps merged between true-range neighbours.
   hello: {period_s: 2, patch_cells: 0, neighbor_timeout_s: 6, channel: global,
-          phase: synchronous}
+          phase: synchronous, chain_merge: true}
   # airspace(): projected 1 s ahead, squared distance < 2 x 200^2, escape legs of 60 m.
   collision: {rule: authors, buffer_m: 200, horizon_s: 1, escape_leg_m: 60, enabled: true}
   # Start: uniform +-200 m around (3000, 300), heading north, first waypoint by the

@@ -109,6 +109,23 @@ def test_global_channel_fills_every_table_but_merges_maps_only_within_range():
     assert np.isinf(r.nbr_stamp[0, 1]) and np.isinf(r.nbr_stamp[1, 0])
 
 
+def test_chain_merge_carries_a_map_along_increasing_ids_within_one_round():
+    got = {}
+    for chain in (True, False):
+        swarm = SwarmParams(hello=HelloParams(patch_cells=0, phase="synchronous",
+                                              chain_merge=chain),
+                            collision=CollisionParams(enabled=False))
+        w = World(Scenario(model=CapModel(2.0), n_uavs=3, duration_s=10.0, swarm=swarm), [1])
+        pos = np.array([[1000.0, 1000.0], [1900.0, 1000.0], [2800.0, 1000.0]])  # 0-1-2 chain
+        w.vehicles = dataclasses.replace(w.vehicles, pos_enu_m=pos)
+        w._refresh_motion()
+        w.agents.move(pos, force=True)
+        w.k = 2  # a hello second, t = 1 s
+        w.step()
+        got[chain] = pheromone.interior(w.maps)[2, 10, 10]  # UAV 0's cell in UAV 2's map
+    assert got[True] > 0.9 and got[False] == 0.0
+
+
 def test_synchronous_hellos_all_go_out_on_the_same_second():
     sync = _agents(SwarmParams(hello=HelloParams(phase="synchronous")), [(100.0, 100.0)] * 6)
     assert (sync.hello_slot == 0).all()
@@ -292,6 +309,7 @@ def test_authors_profile_config_loads_and_turns_every_option_on():
     assert cfg.vehicle_guidance == "authors" and cfg.physics_dt_s == 1.0
     assert sw.hello.channel == "global" and sw.hello.phase == "synchronous"
     assert sw.hello.patch_cells == 0 and sw.collision.rule == "authors"
+    assert sw.hello.chain_merge
     assert sw.border.rule == "all_headings" and sw.outside_pheromone == 4.0
     assert sw.candidates_off_map and sw.start.first_decision == "all_headings"
     assert not sw.timing.cell_entry_trigger and sw.timing.decision_timeout_factor is None

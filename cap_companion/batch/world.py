@@ -311,7 +311,12 @@ class World:
         if k % self.per_tick == 0:
             self.agents.tick(t, pos, self.vel)
             senders = self.agents.hello_rows()
-            if senders.size:
+            if senders.size and sc.swarm.hello.chain_merge:
+                # One sender ID at a time (all runs together): a loop over IDs, not UAVs.
+                ids = self.uav[senders]
+                for j in np.unique(ids):
+                    self._hello(senders[ids == j], t)
+            elif senders.size:
                 self._hello(senders, t)
         self.agents.decide(t, pos, self.course_deg, self.vel)
         if k % self.per_sample == 0:

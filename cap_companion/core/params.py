@@ -38,6 +38,10 @@ class HelloParams:
     # When a UAV sends: "seeded", on its own whole second of the period; "synchronous",
     # all on the same second (the authors' code: t % hello_period == 0).
     phase: str = "seeded"
+    # Hellos of one second delivered sender by sender in ID order, each composed after the
+    # merges before it, so a map can travel along a chain of increasing IDs within one
+    # round (the authors' in-place `merge_pheromone_map` loop). False: all composed first.
+    chain_merge: bool = False
 
     def __post_init__(self) -> None:
         if self.channel not in HELLO_CHANNELS:
