@@ -64,6 +64,15 @@ def test_point_mass_turns_at_most_3v_deg_per_s_then_flies_straight_until_it_face
     assert np.hypot(*s1.pos_enu_m[0]) == pytest.approx(2 * r * math.sin(math.pi / 8))
 
 
+def test_point_mass_faces_a_new_escape_or_border_waypoint_at_once():
+    s = point_mass.initial_state(np.array([[0.0, 0.0]]), 0.0, 20.0)
+    s = dataclasses.replace(s, straight_steps=np.array([3]))
+    wp = np.array([[10_000.0, 0.0]])
+    kept = point_mass.step(s, wp, 1.0, point_mass.PointMassParams())
+    faced = point_mass.step(s, wp, 1.0, point_mass.PointMassParams(), np.array([True]))
+    assert kept.heading_deg[0] == 0.0 and faced.heading_deg[0] == pytest.approx(45.0)
+
+
 def test_point_mass_turn_radius_is_19_m_at_any_speed():
     for v in (20.0, 40.0):
         s = point_mass.initial_state(np.array([[0.0, 0.0]]), 0.0, v)

@@ -51,13 +51,16 @@ def initial_state(pos_enu_m: np.ndarray, heading_deg: float, speed_m_s: float) -
 
 
 def step(state: PointMassState, waypoint_enu_m: np.ndarray, dt_s: float,
-         params: PointMassParams) -> PointMassState:
-    """Advance every point mass by dt toward its waypoint (B, 2)."""
+         params: PointMassParams, face_now: np.ndarray | None = None) -> PointMassState:
+    """Advance every point mass by dt toward its waypoint (B, 2). Rows of `face_now` face
+    it at once, whatever their straight-flight countdown (an escape or border waypoint)."""
     pos, heading, v = state.pos_enu_m, state.heading_deg, state.speed_m_s
     d = np.asarray(waypoint_enu_m, dtype=np.float64) - pos
     bearing = np.degrees(np.arctan2(d[:, 0], d[:, 1]))
     delta = np.mod(bearing - heading + 180.0, 360.0) - 180.0
     face = state.straight_steps <= 0
+    if face_now is not None:
+        face = face | face_now
     max_turn_deg = params.turn_deg_per_m * v * dt_s
     steps = np.where(delta == 0.0, 1.0, np.ceil(np.abs(delta) / max_turn_deg))
     turn = np.where(face, delta / steps, 0.0)

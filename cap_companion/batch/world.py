@@ -278,7 +278,10 @@ class World:
         sc = self.sc
         waypoint, origin = self._flown()
         if sc.vehicle_guidance == "authors":
-            self.vehicles = point_mass.step(self.vehicles, waypoint, dt_s, sc.point_mass)
+            ag = self.agents
+            self.vehicles = point_mass.step(self.vehicles, waypoint, dt_s, sc.point_mass,
+                                            ag.face_now)
+            ag.face_now = np.zeros(self.B, dtype=bool)
             self._refresh_motion()
             self._count_entries(self.agents.move(self.vehicles.pos_enu_m), t_end_s)
             return

@@ -95,6 +95,10 @@ class Agents:
         # Rows that got an escape waypoint at the last tick: the authors' rule skips their
         # reach test in that step.
         self.escaped_now = np.zeros(b, dtype=bool)
+        # Rows given an escape (authors' rule) or an all-headings waypoint since the harness
+        # last looked: the authors' vehicle faces those at once (`airspace` and state 1 reset
+        # its turn countdown; a model's own decision does not).
+        self.face_now = np.zeros(b, dtype=bool)
         if isinstance(model, Cacoc2Model):
             u = draws.uniform(self.key, draws.STREAM_ROSSLER_START, self.uav_id, 0)
             self.chaos_index = (u * rossler.SEQUENCE_LENGTH).astype(np.int64)
@@ -148,6 +152,7 @@ class Agents:
             conflict, escape = authors_escape_waypoints(
                 pos_enu_m, vel_enu_m_s, self.nbr_pos, self.nbr_vel, valid, sw.collision)
             self.escaped_now = conflict
+            self.face_now |= conflict
         else:
             conflict, escape = escape_waypoints(
                 pos_enu_m, vel_enu_m_s, self.nbr_pos, self.nbr_vel, t_s - self.nbr_stamp,
@@ -278,8 +283,11 @@ class Agents:
                                    self.decisions[idx]),
             chaos_index=self.chaos_index[idx],
         )
-        dec = (decide_all_headings(self.rules, obs) if all_headings
-               else decide(self.model, self.rules, obs))
+        if all_headings:
+            dec = decide_all_headings(self.rules, obs)
+            self.face_now[idx] = True
+        else:
+            dec = decide(self.model, self.rules, obs)
         self.waypoint[idx] = dec.next_wp_enu_m
         self.wp_cell[idx] = dec.next_cell
         self.origin[idx] = pos_enu_m[idx]
