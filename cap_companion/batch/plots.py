@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt
 from .sweep import read_results
 
 _STYLE = {"cap": ("CAP", "o", "-"), "cacoc2": ("CACOC²", "s", "--"),
-          "pheromone": ("Pheromone", "^", ":")}
+          "pheromone": ("Pheromone", "^", ":"), "bscap": ("BS-CAP", "D", "-.")}
 _PANELS = (("ncc", "NCC (lower is better)"), ("anc", "ANC (higher is better)"),
            ("fairness", "Coverage fairness F"))
 
