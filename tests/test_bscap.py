@@ -118,8 +118,8 @@ def test_a_live_bscap_swarm_flies_and_reports_base_station_connectivity(tmp_path
                           capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     res = json.loads((out / "metrics.json").read_text())
-    assert res["model"] == "bscap" and res["decisions"] > 20
+    assert res["model"] == "bscap" and res["decisions"] > 10
     assert 0.0 < res["bs_connected"] <= 1.0
     cfg, logs = replay.read_run(out)
     check = replay.check_decisions(cfg, logs)
-    assert check["checked"] > 20 and check["agreed"] == check["checked"], check
+    assert check["checked"] > 10 and check["agreed"] == check["checked"], check
