@@ -488,7 +488,7 @@ class Companion:
         self._pending.extend(self._delay.pop_due(tel.t_s))
         if self._pending:
             self._apply_hellos(tel.t_s, out)
-        self._decide(tel, pos, course, out)
+        self._decide(tel, pos, course, vel, out)
         if tel.t_s - self._last_grid_log >= self.mission.pheromone_log_period_s:
             self._last_grid_log = tel.t_s
             out.records.append(("pheromone", {"t_s": tel.t_s,
@@ -557,14 +557,14 @@ class Companion:
         self.counts["hello_rx"] += int(ok.sum())
         self.counts["hello_rejected"] += int((~ok).sum())
 
-    def _decide(self, tel: Telemetry, pos: np.ndarray, course: np.ndarray,
+    def _decide(self, tel: Telemetry, pos: np.ndarray, course: np.ndarray, vel: np.ndarray,
                 out: StepOutput) -> None:
         ag = self.agents
         assert ag is not None
         # Inputs as they are before the decision, for the record.
         decisions_before = int(ag.decisions[0])
         chaos_before = int(ag.chaos_index[0])
-        _, dec = ag.decide(tel.t_s, pos, course)
+        _, dec = ag.decide(tel.t_s, pos, course, vel)
         if dec is None:
             return
         self.counts["decisions"] += 1
