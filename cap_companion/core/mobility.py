@@ -1,4 +1,4 @@
-"""Next-waypoint decisions of the three mobility models, one `decide()` for all, batched.
+"""Next-waypoint decisions of the four mobility models, one `decide()` for all, batched.
 
 Every model looks at the same 5 heading-relative candidate cells (turns of up to 90 deg,
 `hop_cells` away from the UAV's current cell) and returns one of them:
@@ -7,6 +7,8 @@ Every model looks at the same 5 heading-relative candidate cells (turns of up to
   distance-weighted degree at candidate i against the neighbours' advertised next waypoints;
   argmax W with a seeded uniform tie-break among exact ties.
 - Repel pheromone: argmin P' over the same candidates (W_i = 1 - P'_i, same tie-break).
+- BS-CAP: CAP's W with its own alpha, restricted to candidates that keep a multi-hop route
+  to the base station, or heading back along the route when none does (core/bscap.py).
 - CACOC2: CACOC picks left / ahead / right (the 45 deg candidates) by the chaotic number rho_n
   against Kuiper-style probabilities P_d = (tau_tot - tau_d) / (2 tau_tot) of the three cells'
   pheromone tau; F_C is the unit vector toward the picked cell. CACOC2 adds the flocking force
