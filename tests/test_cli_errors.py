@@ -49,7 +49,7 @@ CASES = [
     ((*SWARM, "--speedup", "inf"), "sim.speedup: expected a finite number, got inf"),
     ((*SWARM, "--beta", "inf"), "model.beta: expected a finite number, got inf"),
     ((*SWARM, "--beta", "0"), "model.beta must be a number > 0"),
-    ((*SWARM, "--model", "pheromone", "--beta", "2"), "--beta applies to the cap model only"),
+    ((*SWARM, "--model", "pheromone", "--beta", "2"), "--beta applies to the cap and bscap models only"),
     (("cap-companion", "--config", "configs/demo.yaml", "--uav-id", "0", "--mavlink",
       "tcp:127.0.0.1:notaport"), "--mavlink: 'tcp:127.0.0.1:notaport': port 'notaport'"),
     (("cap-companion", "--config", "configs/demo.yaml", "--uav-id", "99"),
