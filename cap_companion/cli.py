@@ -7,8 +7,18 @@ import logging
 import sys
 from pathlib import Path
 
+from . import timebase
 from .config import ConfigError
 from .live_config import default_run_id, load_live_config
+
+
+def _anchor(text: str) -> int:
+    try:
+        anchor = timebase.parse_anchor_ns(text, "--time-anchor-unix-ns")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    assert anchor is not None
+    return anchor
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -20,6 +30,9 @@ def main(argv: list[str] | None = None) -> int:
                     "this UAV, tcp 5760 + 10 id)")
     ap.add_argument("--log-dir", default="logs", help="where <run-id>/uav<K>.mcap goes")
     ap.add_argument("--run-id", help="run directory name (default: a timestamp)")
+    ap.add_argument("--time-anchor-unix-ns", type=_anchor, metavar="NS",
+                    help="the run's time anchor, UTC ns (log_time = anchor + vehicle time; "
+                    "default: the wall clock minus the vehicle clock at the first position)")
     ap.add_argument("--quiet", action="store_true", help="only warnings on stderr")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,
@@ -38,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
 
     run_id = args.run_id or default_run_id()
     url = args.mavlink or cfg.mavlink_url(args.uav_id)
-    return run_companion(cfg, args.uav_id, url, Path(args.log_dir), run_id)
+    return run_companion(cfg, args.uav_id, url, Path(args.log_dir), run_id,
+                         time_anchor_ns=args.time_anchor_unix_ns)
 
 
 if __name__ == "__main__":

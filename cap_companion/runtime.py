@@ -7,7 +7,12 @@ HEARTBEAT goes out once per second of vehicle time, which is what an autopilot's
 failsafe measures.
 
 Log: logs/<run-id>/uav<K>.mcap with the topics of DESIGN.md (/uavK/gps, state, decision,
-hello_tx, hello_rx, pheromone, mavlink, events); log_time is vehicle time in ns.
+hello_tx, hello_rx, pheromone, mavlink, events). log_time is UTC: the run's time anchor plus
+vehicle time (cap_companion/timebase.py, docs/logs.md). The anchor is given by the launcher
+(so that every file of a run lines up) or, for a companion started on its own, fixed at the
+first position report (wall clock minus vehicle time: the vehicle clock's UTC). Nothing is
+stamped before the vehicle clock is known: earlier records wait and get the first
+position's time.
 Progress: one JSON line per wall second on stdout (the launcher reads it).
 """
 
@@ -17,12 +22,14 @@ import asyncio
 import base64
 import contextlib
 import dataclasses
+import functools
 import json
 import logging
 import math
 import signal
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -30,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from . import hello as wire
+from . import timebase
 from .adapters.mavlink_commands import CommandOutcome
 from .adapters.mavlink_link import VehicleLink
 from .adapters.mcap_log import McapLog, grid_entry, location_fix, log_entry
@@ -49,14 +57,26 @@ EventSink = Callable[..., None]  # (level, message, **fields) -> /uavK/events
 VehicleFactory = Callable[[FrameSink, OutcomeSink, EventSink], Vehicle]
 
 
-def _ns(t_s: float) -> int:
-    return max(0, round(t_s * 1e9))
+def _pheromone_grid(t_ns: int, values: Any, cell_size_m: float) -> dict[str, Any]:
+    return grid_entry(t_ns, values, cell_size_m, "enu", field="pheromone")
+
+
+# Records written before the vehicle clock is known wait in memory; a vehicle that never
+# reports a position cannot make them grow without bound (the oldest go, counted).
+HELD_RECORDS_MAX = 20_000
 
 
 class CompanionRuntime:
     def __init__(self, cfg: LiveConfig, uav_id: int, mavlink_url: str, log_dir: Path,
-                 run_id: str, vehicle: VehicleFactory | None = None) -> None:
+                 run_id: str, vehicle: VehicleFactory | None = None,
+                 time_anchor_ns: int | None = None) -> None:
         self.cfg, self.uav_id, self.url = cfg, uav_id, mavlink_url
+        self.started_unix_s = round(time.time(), 3)
+        self.anchor_ns = time_anchor_ns
+        self._clock_known = False  # a position report has given the vehicle clock
+        self._held: deque[tuple[str, float | None, Any, float | None]] = deque(
+            maxlen=HELD_RECORDS_MAX)
+        self.held_dropped = 0
         self.run_id = run_id
         self.run_key = draws.run_key(cfg.seed)
         self.companion = Companion(cfg.swarm, cfg.model, cfg.speed_m_s, cfg.n_uavs, uav_id,
@@ -119,23 +139,76 @@ class CompanionRuntime:
         m.raw_channel(f"{p}/mavlink", "application/x-mavlink",
                       {"direction": "both; outgoing frames have component 191"})
         m.attach("config.yaml", resolved_yaml(self.cfg))
-        m.metadata("run", {"run_id": self.run_id, "uav_id": self.uav_id,
-                           "n_uavs": self.cfg.n_uavs, "model": self.cfg.model.name,
-                           "param": self.cfg.model.param, "speed_m_s": self.cfg.speed_m_s,
-                           "seed": self.cfg.seed, "mavlink": self.url,
-                           "origin_lat_deg": self.origin.lat_deg,
-                           "origin_lon_deg": self.origin.lon_deg,
-                           "started_unix_s": round(time.time(), 3)})
+        if self.anchor_ns is not None:
+            self._run_metadata()
+
+    def _run_metadata(self) -> None:
+        """The run's key facts, written once the time anchor is known."""
+        self.mcap.metadata("run", {
+            "run_id": self.run_id, "uav_id": self.uav_id, "n_uavs": self.cfg.n_uavs,
+            "model": self.cfg.model.name, "param": self.cfg.model.param,
+            "speed_m_s": self.cfg.speed_m_s, "seed": self.cfg.seed, "mavlink": self.url,
+            "origin_lat_deg": self.origin.lat_deg, "origin_lon_deg": self.origin.lon_deg,
+            "started_unix_s": self.started_unix_s, timebase.ANCHOR_KEY: self.anchor_ns,
+            "time_base": timebase.TIME_BASE_TEXT})
+
+    def _write(self, topic: str, t_s: float | None, payload: Any,
+               publish_t_s: float | None = None) -> None:
+        """One record on `topic` at vehicle time `t_s` (None: now). `payload` is a JSON
+        object, raw bytes, or a function of the log_time (ns) for messages that carry their
+        own stamp. Held until the vehicle clock is known."""
+        if not self._clock_known:
+            if len(self._held) == HELD_RECORDS_MAX:
+                self.held_dropped += 1
+            self._held.append((topic, t_s, payload, publish_t_s))
+            return
+        self._emit(topic, self.t_s if t_s is None else t_s, payload, publish_t_s)
+
+    def _emit(self, topic: str, t_s: float, payload: Any, publish_t_s: float | None) -> None:
+        assert self.anchor_ns is not None
+        t = timebase.log_time_ns(self.anchor_ns, t_s)
+        pub = None if publish_t_s is None else timebase.log_time_ns(self.anchor_ns, publish_t_s)
+        obj = payload(t) if callable(payload) else payload
+        if isinstance(obj, bytes):
+            self.mcap.write_raw(topic, t, obj, publish_time_ns=pub)
+        else:
+            self.mcap.write(topic, t, obj, publish_time_ns=pub)
+
+    def _clock_now_known(self, t_s: float) -> None:
+        """The first position report: fix the anchor if the launcher gave none, and write
+        what waited, stamped with this first vehicle time (or its own, if it had one)."""
+        if self.anchor_ns is None:
+            self.anchor_ns = time.time_ns() - round(t_s * 1e9)
+            self._run_metadata()
+        self._clock_known = True
+        while self._held:
+            topic, held_t, payload, pub = self._held.popleft()
+            self._emit(topic, t_s if held_t is None else max(held_t, 0.0), payload, pub)
+
+    def _finish_held(self) -> None:
+        """At the end with no position ever: the held records at vehicle time 0 of an anchor
+        taken from the wall clock now (there is no vehicle clock to tie them to)."""
+        if self._clock_known:
+            return
+        if self.anchor_ns is None:
+            self.anchor_ns = time.time_ns()
+            self._run_metadata()
+        self._clock_now_known(0.0)
 
     def _event(self, level: str, message: str, **fields: Any) -> None:
         text = json.dumps({"event": message, **fields}, default=str)
-        self.mcap.write(f"{self.prefix}/events", _ns(self.t_s),
-                        log_entry(_ns(self.t_s), level, text, f"uav{self.uav_id}"))
+        self._write(f"{self.prefix}/events", None,
+                    lambda t: log_entry(t, level, text, f"uav{self.uav_id}"))
         getattr(log, "warning" if level in ("warning", "error") else "info")(
             "uav%d %s", self.uav_id, text)
 
     def _frame(self, data: bytes, outgoing: bool) -> None:
-        self.mcap.write_raw(f"{self.prefix}/mavlink", _ns(self.t_s), data)
+        # Stamped with the link's latest vehicle time: a frame read in the same burst as a
+        # later position report is not given that report's time.
+        self._write(f"{self.prefix}/mavlink", self.link_time_s(), data)
+
+    def link_time_s(self) -> float | None:
+        return self.link.vehicle_time_s
 
     # --- hellos -------------------------------------------------------------------------
 
@@ -146,11 +219,11 @@ class CompanionRuntime:
         # it over the radio, and are logged without being decoded or authenticated.
         fate = self.companion.screen(head.pos_enu_m, own) if head is not None else None
         if fate == "range":
-            self.mcap.write(f"{self.prefix}/hello_rx", _ns(self.t_s), {
+            self._write(f"{self.prefix}/hello_rx", self.t_s, {
                 "uav_id": head.uav_id, "seq": head.seq, "t_s": head.t_s,
                 "pos_enu_m": list(head.pos_enu_m), "bytes": len(data), "fate": fate,
                 "rx_pos_enu_m": list(own) if own is not None else None},
-                publish_time_ns=_ns(head.t_s))
+                publish_t_s=head.t_s)
             return
         hello = self.inbox.accept(data)
         if hello is None:
@@ -166,9 +239,9 @@ class CompanionRuntime:
         fate = self.companion.hear(hello, own, draw, self.t_s)
         if fate == "queued":
             self._rx += 1
-        self.mcap.write(f"{self.prefix}/hello_rx", _ns(self.t_s), self._hello_json(
+        self._write(f"{self.prefix}/hello_rx", self.t_s, self._hello_json(
             hello, data, fate=fate, rx_pos_enu_m=list(own) if own is not None else None),
-            publish_time_ns=_ns(hello.t_s))
+            publish_t_s=hello.t_s)
 
     @staticmethod
     def _hello_json(h: wire.Hello, raw: bytes, **extra: Any) -> dict[str, Any]:
@@ -187,7 +260,7 @@ class CompanionRuntime:
             if cmd.kind == "none":
                 self._event("error", "vehicle refused", why=cmd.reason)
                 continue
-            self.mcap.write(f"{self.prefix}/command", _ns(self.t_s), {
+            self._write(f"{self.prefix}/command", self.t_s, {
                 "t_s": self.t_s, "kind": cmd.kind, "mode": cmd.mode,
                 "target_enu_m": list(cmd.target_enu_m), "alt_m": cmd.alt_m,
                 "speed_m_s": cmd.speed_m_s, "reason": cmd.reason})
@@ -199,18 +272,18 @@ class CompanionRuntime:
             if self.transport is not None:
                 self.transport.send(data)
             self._tx += 1
-            self.mcap.write(f"{self.prefix}/hello_tx", _ns(h.t_s), self._hello_json(h, data))
+            self._write(f"{self.prefix}/hello_tx", h.t_s, self._hello_json(h, data))
         for topic, rec in out.records:
             if topic == "pheromone":
-                grid = grid_entry(_ns(rec["t_s"]), rec["map"], self.cfg.swarm.grid.cell_size_m,
-                                  "enu", field="pheromone")
-                self.mcap.write(f"{self.prefix}/pheromone", _ns(rec["t_s"]), grid)
+                self._write(f"{self.prefix}/pheromone", rec["t_s"], functools.partial(
+                    _pheromone_grid, values=rec["map"],
+                    cell_size_m=self.cfg.swarm.grid.cell_size_m))
             elif topic == "events":
                 self._event("info", rec.pop("event"), **rec)
             else:
                 if topic == "cells":
                     self._new_cells.append(rec["cell"])
-                self.mcap.write(f"{self.prefix}/{topic}", _ns(rec["t_s"]), rec)
+                self._write(f"{self.prefix}/{topic}", rec["t_s"], rec)
 
     async def _execute(self, cmd: Command) -> None:
         await self.link.execute(cmd)
@@ -218,7 +291,7 @@ class CompanionRuntime:
     def _outcome(self, outcome: CommandOutcome) -> None:
         """Every command's end, logged: ACK result, attempts, latency, superseded or not."""
         cmd = outcome.command
-        self.mcap.write(f"{self.prefix}/command_outcome", _ns(self.t_s), {
+        self._write(f"{self.prefix}/command_outcome", self.t_s, {
             "t_s": self.t_s, "kind": cmd.kind, "mode": cmd.mode, "reason": cmd.reason,
             "mav_command": outcome.mav_command, "result": outcome.result,
             "text": outcome.text, "attempts": outcome.attempts,
@@ -228,14 +301,18 @@ class CompanionRuntime:
             self._event("warning", "command refused or unanswered", kind=cmd.kind,
                         mode=cmd.mode, result=outcome.text, attempts=outcome.attempts)
 
-    def _state(self, tel: Telemetry, phase: str) -> None:
+    def _gps(self, tel: Telemetry) -> None:
+        """Every position report on /uavK/gps, stepped on or not."""
         lat, lon = self.origin.to_lat_lon_deg(np.array(tel.pos_enu_m))
+        alt = self.origin.alt_amsl_m + tel.alt_m
+        name = f"uav{self.uav_id}"
+        self._write(f"{self.prefix}/gps", tel.t_s, lambda t: location_fix(
+            t, float(lat), float(lon), alt, name))
+
+    def _state(self, tel: Telemetry, phase: str) -> None:
         st = self.link.status
-        t = _ns(tel.t_s)
-        self.mcap.write(f"{self.prefix}/gps", t, location_fix(
-            t, float(lat), float(lon), self.origin.alt_amsl_m + tel.alt_m, f"uav{self.uav_id}"))
         wp = self.companion.waypoint_enu_m()
-        self.mcap.write(f"{self.prefix}/state", t, {
+        self._write(f"{self.prefix}/state", tel.t_s, {
             "t_s": tel.t_s, "pos_enu_m": list(tel.pos_enu_m), "alt_m": tel.alt_m,
             "vel_enu_m_s": list(tel.vel_enu_m_s), "phase": phase, "mode": st.mode,
             "armed": st.armed, "waypoint_enu_m": list(wp) if wp else None,
@@ -313,6 +390,10 @@ class CompanionRuntime:
         # Hellos that arrived since the last telemetry, judged (range, log time) as of it,
         # as they would have been had each woken the loop on arrival.
         self.clock.observe(tel.t_s, time.monotonic())
+        if not self._clock_known:
+            self._clock_now_known(tel.t_s)
+        self.t_s = tel.t_s
+        self._gps(tel)
         self._heartbeat_due(tel.t_s)
         # Step at the companion's position rate, whatever the autopilot streams (a ground
         # station may have asked for 10 Hz): the batch simulator's physics step, and a CPU
@@ -321,7 +402,6 @@ class CompanionRuntime:
         if self._last_tel is not None and 0 <= tel.t_s - self._last_tel.t_s < 0.9 * step_s:
             return
         self.transport.receive_pending()
-        self.t_s = tel.t_s
         self._last_tel = tel
         out = self.companion.step(tel, self._guard_loss(self.link.current_status()))
         self._apply(out)
@@ -394,20 +474,24 @@ class CompanionRuntime:
         c = self.companion.counts
         with contextlib.suppress(Exception):
             self._event("info", "companion stop", counts=c, malformed_hellos=self.malformed,
-                        inbox=dict(self.inbox.counts), link=self.link.counts)
+                        inbox=dict(self.inbox.counts), link=self.link.counts,
+                        held_dropped=self.held_dropped)
         self._progress(force=True)
+        with contextlib.suppress(Exception):
+            self._finish_held()
         self.mcap.close()
 
 
 def run_companion(cfg: LiveConfig, uav_id: int, mavlink_url: str, log_dir: Path,
-                  run_id: str) -> int:
+                  run_id: str, time_anchor_ns: int | None = None) -> int:
     """Run until SIGINT/SIGTERM; the MCAP file is finished either way."""
     async def main() -> int:
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
-        runtime = CompanionRuntime(cfg, uav_id, mavlink_url, log_dir, run_id)
+        runtime = CompanionRuntime(cfg, uav_id, mavlink_url, log_dir, run_id,
+                                   time_anchor_ns=time_anchor_ns)
         return await runtime.run(stop)
 
     return asyncio.run(main())

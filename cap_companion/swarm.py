@@ -189,6 +189,9 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
     config_path.write_text(resolved_yaml(cfg))
     airframe_path = write_airframe_parm(cfg, out_dir)
     homes = home_positions(cfg)
+    # The run's time anchor: every process stamps log_time = anchor + simulated time, so the
+    # files of one run line up (cap_companion/timebase.py).
+    anchor = str(time.time_ns())
     g = cfg.swarm.grid
     origin = cfg.geo
     sim_cmd = [*_tool("sim-vehicle"), "--count", str(cfg.n_uavs), "--instance",
@@ -197,7 +200,8 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
                "--log", str(out_dir), "--heading-deg", f"{cfg.swarm.start.heading_deg:g}",
                "--fence-origin", f"{origin.origin_lat_deg},{origin.origin_lon_deg}",
                "--fence-size-m", f"{g.width_m:g},{g.height_m:g}", "--fence-margin-m", "500",
-               "--defaults", str(airframe_path), "--quiet", *cfg.sim.extra_args]
+               "--defaults", str(airframe_path), "--time-anchor-unix-ns", anchor, "--quiet",
+               *cfg.sim.extra_args]
     for lat, lon, alt in homes:
         sim_cmd += ["--home", f"{lat:.8f},{lon:.8f},{alt:.1f}"]
     procs: list[subprocess.Popen] = []
@@ -217,7 +221,8 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
             with open(out_dir / f"uav{k}.log", "w") as err:
                 p = subprocess.Popen(
                     [*_tool("cap-companion"), "--config", str(config_path), "--uav-id", str(k),
-                     "--log-dir", str(out_dir.parent), "--run-id", out_dir.name, "--quiet"],
+                     "--log-dir", str(out_dir.parent), "--run-id", out_dir.name,
+                     "--time-anchor-unix-ns", anchor, "--quiet"],
                     stdout=subprocess.PIPE, stderr=err, text=True, start_new_session=True,
                     preexec_fn=_yield_to_sim(cfg.sim.companion_nice))
             procs.append(p)

@@ -30,7 +30,11 @@ class Vehicle(Protocol):
         """Begin connecting in the background; never blocks."""
 
     async def next_telemetry(self) -> Telemetry:
-        """The next position report."""
+        """The next position report: every one, in order (none is skipped)."""
+
+    @property
+    def vehicle_time_s(self) -> float | None:
+        """The vehicle clock of the latest position report received (None before one)."""
 
     def current_status(self) -> VehicleStatus:
         """The status now, `connected` false once the autopilot has gone quiet."""

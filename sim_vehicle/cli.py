@@ -18,6 +18,7 @@ from pathlib import Path
 
 import yaml
 
+from cap_companion import timebase
 from mavlink_vocab.modes import FLAVOURS
 
 from .mavlink_server import UDP_IN, UDP_OUT, Fence, SimConfig, SimServer, UdpEndpoint
@@ -192,6 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--boot-s", type=float, default=3.0,
                    help="simulated seconds before pre-arm checks pass (default 3)")
     p.add_argument("--bind", default="127.0.0.1", help="TCP listen address")
+    p.add_argument("--time-anchor-unix-ns", type=_anchor_ns, metavar="NS",
+                   help="the run's time anchor for sim.mcap, UTC ns (log_time = anchor + "
+                   "simulated time; default: when the simulator starts)")
     p.add_argument("--quiet", action="store_true", help="only warnings and errors")
     p.add_argument("--verbose", action="store_true", help="also log every command")
     return p
@@ -260,6 +264,15 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         boot_s=args.boot_s, params=params)
 
 
+def _anchor_ns(text: str) -> int:
+    try:
+        anchor = timebase.parse_anchor_ns(text, "--time-anchor-unix-ns")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    assert anchor is not None
+    return anchor
+
+
 def _recorder(cfg: SimConfig, args: argparse.Namespace) -> SimRecorder:
     out_dir = Path(cfg.log_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -281,10 +294,9 @@ def _recorder(cfg: SimConfig, args: argparse.Namespace) -> SimRecorder:
     facts = {"program": "sim-vehicle", "started_utc": dt.datetime.now(dt.UTC).isoformat(),
              "count": cfg.count, "sysids": ",".join(map(str, sysids)),
              "ports": ",".join(str(cfg.port(i)) for i in range(cfg.count)),
-             "speedup": cfg.speedup, "flavour": cfg.flavour, "rate_hz": cfg.rate_hz,
-             "time_base": "log_time = simulated ns since the simulator started"}
+             "speedup": cfg.speedup, "flavour": cfg.flavour, "rate_hz": cfg.rate_hz}
     return SimRecorder(out_dir / "sim.mcap", sysids, yaml.safe_dump(resolved, sort_keys=False),
-                       facts, cfg.truth_hz)
+                       facts, cfg.truth_hz, time_anchor_ns=args.time_anchor_unix_ns)
 
 
 def _attach_values(argv: list[str]) -> list[str]:

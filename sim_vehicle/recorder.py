@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
 
+from cap_companion import timebase
 from cap_companion.adapters.mcap_log import McapLog, log_entry
 
 from .autopilot import Autopilot, Event
@@ -32,8 +34,6 @@ CLOCK_SCHEMA = {"title": "cap.sim.Clock", "type": "object", "properties": {
 _ZERO_COVARIANCE = "[0,0,0,0,0,0,0,0,0]"
 
 
-def _ns(t_s: float) -> int:
-    return round(t_s * 1e9)
 
 
 class SimRecorder:
@@ -41,8 +41,14 @@ class SimRecorder:
     /sim/clock and /sim/log. Ground truth is sampled at `truth_hz` of simulated time."""
 
     def __init__(self, path: str | Path, sysids: list[int], config_yaml: str,
-                 run_facts: dict[str, object], truth_hz: float = 2.0) -> None:
+                 run_facts: dict[str, object], truth_hz: float = 2.0,
+                 time_anchor_ns: int | None = None) -> None:
         self.log = McapLog(path)
+        # log_time = the run's anchor + simulated time (cap_companion.timebase); on its own
+        # the simulator's start is the run's start.
+        self.anchor_ns = time.time_ns() if time_anchor_ns is None else int(time_anchor_ns)
+        run_facts = {**run_facts, timebase.ANCHOR_KEY: self.anchor_ns,
+                     "time_base": timebase.TIME_BASE_TEXT}
         self.sysids = sysids
         self.period_s = 1.0 / truth_hz if truth_hz > 0 else math.inf
         self._next_truth_s = 0.0
@@ -74,7 +80,7 @@ class SimRecorder:
             st.airspeed_m_s.tolist(), np.hypot(vel[:, 0], vel[:, 1]).tolist(),
             np.degrees(st.bank_rad).tolist(), st.climb_m_s.tolist(), ap.mode_names(),
             ap.armed.tolist(), ap.landed.tolist(), strict=True)
-        t_ns = _ns(ap.t_s)
+        t_ns = self._ns(ap.t_s)
         stamp = f'{{"sec":{t_ns // 1_000_000_000},"nsec":{t_ns % 1_000_000_000}}}'
         for sid, row in zip(self.sysids, columns, strict=True):
             (east, north, alt, la, lo, amsl, hdg, crs, air, gnd, bank, climb, mode, armed,
@@ -91,27 +97,31 @@ class SimRecorder:
                 f'"longitude":{lo:.8f},"altitude":{amsl:.3f},"position_covariance":'
                 f'{_ZERO_COVARIANCE},"position_covariance_type":0}}').encode())
 
+    def _ns(self, t_s: float) -> int:
+        return timebase.log_time_ns(self.anchor_ns, t_s)
+
     def event(self, event: Event) -> None:
         sid = self.sysids[event.vehicle]
-        self.log.write(f"/sim/vehicle{sid}/events", _ns(event.t_s), {
+        self.log.write(f"/sim/vehicle{sid}/events", self._ns(event.t_s), {
             "t_s": event.t_s, "sysid": sid, "kind": event.kind, "text": event.text,
             "severity": int(event.severity), "data": dict(event.data)})
 
     def command(self, t_s: float, vehicle: int, kind: str, data: dict) -> None:
         sid = self.sysids[vehicle]
-        self.log.write(f"/sim/vehicle{sid}/commands", _ns(t_s),
+        self.log.write(f"/sim/vehicle{sid}/commands", self._ns(t_s),
                        {"t_s": t_s, "sysid": sid, "kind": kind, "data": data})
 
     def clock(self, t_s: float, wall_s: float, speedup: float, achieved: float,
               lag_s: float, monotonic_s: float | None = None) -> None:
         """`wall_s` counts from the sim's start; `monotonic_s` is the host's monotonic clock,
         which other processes on the host can compare their own stamps with."""
-        self.log.write("/sim/clock", _ns(t_s), {
+        self.log.write("/sim/clock", self._ns(t_s), {
             "t_s": t_s, "wall_s": wall_s, "monotonic_s": monotonic_s, "speedup": speedup,
             "achieved_speedup": achieved, "lag_s": lag_s})
 
     def log_line(self, t_s: float, level: str, text: str) -> None:
-        self.log.write("/sim/log", _ns(t_s), log_entry(_ns(t_s), level, text, "sim-vehicle"))
+        t_ns = self._ns(t_s)
+        self.log.write("/sim/log", t_ns, log_entry(t_ns, level, text, "sim-vehicle"))
 
     def maybe_flush(self) -> None:
         self.log.maybe_flush()

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import yaml
 from mcap.reader import make_reader
 from pymavlink import mavutil
 
+from cap_companion import timebase
 from sim_vehicle.testing import Sim, command, connect, recv, set_mode, wait_armable
 
 mav = mavutil.mavlink
@@ -50,7 +52,12 @@ def test_sim_mcap_has_truth_fixes_events_commands_and_reports_lag(tmp_path: Path
                 (message.log_time, json.loads(message.data)))
     truth = by_topic[f"/sim/vehicle{sysids[1]}/truth"]
     last_ns, last = truth[-1]
-    assert abs(last_ns - last["t_s"] * 1e9) < 1e6  # log_time is simulated time (t_s to ms)
+    # log_time is UTC: the anchor in the metadata (the simulator's start here) + simulated
+    # time, to the ms of t_s.
+    anchor = int(run.metadata[timebase.ANCHOR_KEY])
+    assert abs(anchor - time.time_ns()) < 120e9
+    assert abs(last_ns - anchor - last["t_s"] * 1e9) < 1e6
+    assert min(t for rows in by_topic.values() for t, _ in rows) >= anchor
     assert last["t_s"] > 60 and last["alt_m"] > 20 and last["mode"] == "TAKEOFF"
     assert by_topic[f"/sim/vehicle{sysids[0]}/truth"][-1][1]["alt_m"] == 0
     events = [e for _t, e in by_topic[f"/sim/vehicle{sysids[1]}/events"]]

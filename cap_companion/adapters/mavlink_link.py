@@ -25,6 +25,7 @@ import dataclasses
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -55,6 +56,7 @@ NOT_STREAMS = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
     "FILE_TRANSFER_PROTOCOL", "PARAM_EXT_VALUE")}
 # Seconds from the MAVLink signing epoch (2015-01-01) in 10 us units, as the spec has it.
 SIGNING_EPOCH_UNIX_S = 1420070400
+TELEMETRY_BACKLOG = 1000  # position reports held for a runtime that is behind
 
 
 class _Sink:
@@ -102,6 +104,10 @@ class VehicleLink:
         self._sink.transport = self.transport
         self.last_heartbeat_wall = -math.inf
         self._telemetry_event = asyncio.Event()
+        # Every position report, in order, until the runtime takes it: one TCP read may carry
+        # several, and each is logged and fed to the companion (a runtime that falls this far
+        # behind loses the oldest, counted).
+        self._telemetry: deque[Telemetry] = deque(maxlen=TELEMETRY_BACKLOG)
         self._tasks: set[asyncio.Task] = set()
         # msg id -> [vehicle t_s the count started, messages since]: the stream check's count
         self._stream_seen: dict[int, list[float]] = {}
@@ -110,7 +116,7 @@ class VehicleLink:
         self._params_done = False
         self.counts = {"rx": 0, "tx": 0, "ignored_other_system": 0, "bad_frames": 0,
                        "acks_for_others": 0, "timesync_requests": 0, "timesync_answered": 0,
-                       "stream_requests": 0}
+                       "stream_requests": 0, "telemetry_overrun": 0}
 
     # --- the Vehicle interface -----------------------------------------------------------
 
@@ -127,11 +133,17 @@ class VehicleLink:
             task.add_done_callback(self._tasks.discard)
 
     async def next_telemetry(self) -> Telemetry:
-        """Wait for the next GLOBAL_POSITION_INT."""
-        self._telemetry_event.clear()
-        await self._telemetry_event.wait()
-        assert self.view.telemetry is not None
-        return self.view.telemetry
+        """The next GLOBAL_POSITION_INT not yet taken (waits for one)."""
+        while not self._telemetry:
+            self._telemetry_event.clear()
+            await self._telemetry_event.wait()
+        return self._telemetry.popleft()
+
+    @property
+    def vehicle_time_s(self) -> float | None:
+        """The vehicle clock of the latest position report (None before the first)."""
+        tel = self.view.telemetry
+        return None if tel is None else tel.t_s
 
     def current_status(self) -> VehicleStatus:
         """Status, with `connected` dropping when heartbeats stop."""
@@ -201,6 +213,10 @@ class VehicleLink:
                 self._params_done = False
                 self._request_params()
         elif changed == "GLOBAL_POSITION_INT":
+            if len(self._telemetry) == TELEMETRY_BACKLOG:
+                self.counts["telemetry_overrun"] += 1
+            assert self.view.telemetry is not None
+            self._telemetry.append(self.view.telemetry)
             self._telemetry_event.set()
         elif kind == "COMMAND_ACK":
             self._on_ack(msg)

@@ -1,0 +1,56 @@
+"""The time base of every MCAP file of a run: one rule, used by the writers (companion,
+simulator) and the readers (replay, merge, tlog).
+
+log_time (ns) = the run's time anchor (UTC ns, the wall clock when the run started) +
+simulated (vehicle) time. Every process of a run gets the same anchor, so its files line up
+and viewers show real dates; the anchor is in each file's `run` metadata under
+`time_anchor_unix_ns`. Files written before this rule stamped log_time with simulated ns
+since the simulator started (anchor 0); their companions recorded only `started_unix_s`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+ANCHOR_KEY = "time_anchor_unix_ns"
+TIME_BASE_TEXT = ("log_time = time_anchor_unix_ns (UTC ns when the run started) + "
+                  "simulated time in ns")
+
+
+def log_time_ns(anchor_ns: int, t_s: float) -> int:
+    """The log_time of simulated time `t_s` (never before the anchor)."""
+    return int(anchor_ns) + max(0, round(t_s * 1e9))
+
+
+def sim_time_s(anchor_ns: int, log_time: int) -> float:
+    """Simulated time of a log_time (inverse of `log_time_ns`)."""
+    return (int(log_time) - int(anchor_ns)) / 1e9
+
+
+def parse_anchor_ns(value: str | int | None, what: str = ANCHOR_KEY) -> int | None:
+    """An anchor from a CLI flag or metadata: a non-negative integer of ns, or None."""
+    if value is None or value == "":
+        return None
+    try:
+        ns = int(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}: an integer of ns since 1970-01-01 UTC, got {value!r}") \
+            from None
+    if ns < 0:
+        raise ValueError(f"{what}: must be >= 0, got {ns}")
+    return ns
+
+
+def log_anchor_ns(run_meta: Mapping[str, str]) -> int:
+    """What a file's log_times count from: its anchor, or 0 for files from before the rule."""
+    return parse_anchor_ns(run_meta.get(ANCHOR_KEY)) or 0
+
+
+def utc_anchor_ns(run_meta: Mapping[str, str]) -> int:
+    """UTC ns of simulated time 0: the anchor, or for an old companion file its recorded
+    wall-clock start (`started_unix_s`, a close stand-in), else 0."""
+    anchor = parse_anchor_ns(run_meta.get(ANCHOR_KEY))
+    if anchor is not None:
+        return anchor
+    started = run_meta.get("started_unix_s")
+    return round(float(started) * 1e9) if started else 0
