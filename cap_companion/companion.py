@@ -34,11 +34,12 @@ from typing import Any
 
 import numpy as np
 
+from . import decision_log
 from . import hello as wire
 from .core import pheromone
 from .core import radio as core_radio
 from .core.agent import Agents, HelloBatch
-from .core.mobility import DEFAULT_LOITER_RADIUS_M, Decision, Model, heading_deg_of
+from .core.mobility import DEFAULT_LOITER_RADIUS_M, Model, heading_deg_of
 from .core.params import SwarmParams
 from .radio import DelayLine, RadioModel
 
@@ -186,22 +187,6 @@ def hello_batch(hellos: list[wire.Hello]) -> HelloBatch:
 
 def _list(a: np.ndarray) -> list:
     return np.asarray(a).tolist()
-
-
-def decision_record(t_s: float, dec: Decision, i: int, window: dict[str, Any],
-                    inputs: dict[str, Any]) -> dict[str, Any]:
-    """Everything a decision was made from and what it chose (replay re-runs it)."""
-    return {
-        "t_s": t_s,
-        "base_cell": _list(dec.base_cell[i]), "heading_bin": int(dec.heading_bin[i]),
-        "candidates": _list(dec.candidate_cells[i]), "valid": _list(dec.valid[i]),
-        "look_ahead": _list(dec.look_ahead[i]), "degree": _list(dec.degree[i]),
-        "alpha": _list(dec.alpha[i]), "weight": _list(dec.weight[i]),
-        "choice": int(dec.choice[i]), "next_cell": _list(dec.next_cell[i]),
-        "next_wp_enu_m": _list(dec.next_wp_enu_m[i]), "rho": float(dec.rho[i]),
-        "chaos_index_after": int(dec.chaos_index[i]),
-        "inputs": inputs, "map_window": window,
-    }
 
 
 def warm_up(swarm: SwarmParams, model: Model, speed_m_s: float, n_uavs: int) -> None:
@@ -568,30 +553,12 @@ class Companion:
         if dec is None:
             return
         self.counts["decisions"] += 1
-        valid = ag.neighbor_valid(np.array([0]), tel.t_s)[0]
-        nbrs = np.nonzero(valid)[0]
-        inputs = {
-            "pos_enu_m": _list(pos[0]), "course_deg": float(course[0]),
-            "loiter_radius_m": self._loiter_radius_m, "bank_limit_deg": self._bank_limit_deg,
-            "decisions_before": decisions_before, "chaos_index": chaos_before,
-            "neighbors": [{"id": int(j), "next_wp_enu_m": _list(ag.nbr_wp[0, j]),
-                           "pos_enu_m": _list(ag.nbr_pos[0, j]),
-                           "heading_deg": float(ag.nbr_heading[0, j])} for j in nbrs],
-        }
-        out.records.append(("decision", decision_record(
-            tel.t_s, dec, 0, self._map_window(dec), inputs)))
+        inputs = decision_log.inputs(ag, 0, tel.t_s, pos[0], float(course[0]),
+                                     self._loiter_radius_m, self._bank_limit_deg,
+                                     decisions_before, chaos_before)
+        out.records.append(("decision", decision_log.written(
+            tel.t_s, dec, 0, decision_log.map_window(ag, 0, dec), inputs)))
         self._goto(tel.t_s, dec.next_wp_enu_m[0], "cap decision", out)
-
-    def _map_window(self, dec: Decision) -> dict[str, Any]:
-        """The map cells a decision can read: a square of radius hop + 1 around the UAV."""
-        ag = self.agents
-        assert ag is not None
-        r = ag.rules.hop_cells + 1
-        cx, cy = (int(v) for v in dec.base_cell[0])
-        size = 2 * r + 1
-        values = pheromone.read_patch(ag.maps, np.array([0]), np.array([[cx, cy]]), size,
-                                      self.swarm.grid)[0]
-        return {"center": [cx, cy], "size": size, "values": values.tolist()}
 
     # --- what the runtime shows ----------------------------------------------------------
 

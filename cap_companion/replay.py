@@ -25,9 +25,10 @@ import yaml
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
-from .core import connectivity, draws, metrics, pheromone
-from .core.grid import in_grid
-from .core.mobility import Observation, circled_radius_m, decide
+from . import decision_log
+from .adapters.mcap_log import encode_json
+from .core import connectivity, draws, metrics
+from .core.mobility import decide
 from .live_config import LiveConfig, load_live_config
 
 
@@ -145,6 +146,9 @@ def positions_at(log: UavLog, t_s: np.ndarray) -> np.ndarray:
     return out
 
 
+_RUN0 = np.zeros(1, np.int64)
+
+
 def compute_metrics(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
     """The paper's metrics of a live run, over the mission (start .. end or last log)."""
     grid = cfg.swarm.grid
@@ -152,19 +156,13 @@ def compute_metrics(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
     last = max(float(lg.t_s[-1]) for lg in logs if lg.t_s.size) if logs else start
     end = min(cfg.mission.end_s, last)
     entries = sorted((t, x, y) for lg in logs for (t, x, y) in lg.cells if t <= end)
-    counts = np.zeros((grid.n_cells_y, grid.n_cells_x), np.int64)
-    covered = 0
+    cover = metrics.CoverageCounter(1, grid.n_cells_y, grid.n_cells_x)
     curve_t, curve_v = [], []
     for t, x, y in entries:
-        if not in_grid(np.array([x, y]), grid):
-            continue
-        if counts[y, x] == 0:
-            covered += 1
+        if cover.enter(_RUN0, np.array([[x, y]]), t - start)[0]:
             curve_t.append(t - start)
-            curve_v.append(covered / grid.n_cells)
-        counts[y, x] += 1
-    tc = float(metrics.first_time_at_or_above(np.array(curve_t), np.array(curve_v))) \
-        if curve_t else math.nan
+            curve_v.append(float(cover.coverage[0]))
+    counts, covered, tc = cover.counts[0], int(cover.covered[0]), float(cover.tc_s[0])
     samples = np.arange(start, end + 1e-9, cfg.swarm.metric_period_s)
     pos = np.stack([positions_at(lg, samples) for lg in logs], axis=1)  # (T, N, 2)
     flying = ~np.isnan(pos).any(axis=(1, 2))
@@ -188,47 +186,22 @@ def compute_metrics(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
 
 def check_decisions(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
     """Re-run each logged decision from its logged inputs; count agreements."""
-    grid = cfg.swarm.grid
     key = draws.run_key(cfg.seed)
     checked = agreed = 0
     mismatches = []
     for lg in logs:
         for rec in lg.decisions:
-            inp = rec["inputs"]
-            # The rules as the companion had them: its autopilot's loiter radius sets the hop
-            # (logs from before it was recorded: the rule they were made with).
-            rules = cfg.swarm.rules(cfg.speed_m_s, circled_radius_m(
-                inp.get("loiter_radius_m"), cfg.speed_m_s, inp.get("bank_limit_deg")))
-            # The logged window into an empty map: merging into zeros writes it as it was.
-            maps = pheromone.new_maps((1,), grid)
-            win = rec["map_window"]
-            pheromone.merge_patches(maps, np.array([0]), np.array([win["center"]]),
-                                    np.array([win["values"]], dtype=np.float32), grid)
-            n = cfg.n_uavs
-            nbr_pos = np.zeros((1, n, 2))
-            nbr_wp = np.zeros((1, n, 2))
-            nbr_heading = np.zeros((1, n))
-            valid = np.zeros((1, n), bool)
-            for nb in inp["neighbors"]:
-                j = nb["id"]
-                nbr_pos[0, j], nbr_wp[0, j] = nb["pos_enu_m"], nb["next_wp_enu_m"]
-                nbr_heading[0, j] = nb["heading_deg"]
-                valid[0, j] = True
-            obs = Observation(
-                pos_enu_m=np.array([inp["pos_enu_m"]]),
-                heading_deg=np.array([inp["course_deg"]]), maps=maps, map_index=np.array([0]),
-                nbr_pos_enu_m=nbr_pos, nbr_next_wp_enu_m=nbr_wp, nbr_heading_deg=nbr_heading,
-                nbr_valid=valid,
-                tie_draw=np.atleast_1d(draws.uniform(key, draws.STREAM_TIE_BREAK, lg.uav_id,
-                                                     inp["decisions_before"])),
-                chaos_index=np.array([inp["chaos_index"]]))
-            dec = decide(cfg.model, rules, obs)
+            sit = decision_log.situation(rec, cfg.swarm, cfg.speed_m_s, cfg.n_uavs, key,
+                                         lg.uav_id)
+            dec = decide(cfg.model, sit.rules, sit.obs)
             checked += 1
-            same = (int(dec.choice[0]) == rec["choice"]
-                    and np.allclose(dec.next_wp_enu_m[0], rec["next_wp_enu_m"], atol=1e-9))
-            agreed += same
-            if not same and len(mismatches) < 10:
-                mismatches.append({"uav": lg.uav_id, "t_s": rec["t_s"],
+            # Every computed field, as the log spells it (NaN is null in JSON): a record
+            # whose P', K, alpha or W were altered fails even when its choice stands.
+            again = json.loads(encode_json(decision_log.result_fields(dec)))
+            differ = [k for k in decision_log.RESULT_FIELDS if again[k] != rec.get(k)]
+            agreed += not differ
+            if differ and len(mismatches) < 10:
+                mismatches.append({"uav": lg.uav_id, "t_s": rec["t_s"], "fields": differ,
                                    "logged": rec["choice"], "replayed": int(dec.choice[0])})
     return {"checked": checked, "agreed": agreed, "mismatches": mismatches}
 

@@ -30,7 +30,7 @@ from sim_vehicle import dynamics, guidance, params
 
 from . import replay
 from .config import ConfigError
-from .core import connectivity, draws
+from .core import connectivity, draws, metrics
 from .core.params import start_positions_enu_m
 from .live_config import LiveConfig, default_run_id, load_live_config, resolved_yaml
 from .model_config import MODEL_CLASSES, load_model
@@ -119,7 +119,8 @@ class Progress:
         self.cfg = cfg
         self.lock = threading.Lock()
         self.latest: dict[int, dict[str, Any]] = {}
-        self.cells: set[tuple[int, int]] = set()
+        self.cover = metrics.CoverageCounter(1, cfg.swarm.grid.n_cells_y,
+                                             cfg.swarm.grid.n_cells_x)
         self.t0 = time.monotonic()
         self.last_tx = 0
         self.last_wall = self.t0
@@ -132,10 +133,10 @@ class Progress:
             return
         with self.lock:
             self.latest[uav] = d
-            g = self.cfg.swarm.grid
-            for x, y in d.get("new_cells") or []:
-                if 0 <= x < g.n_cells_x and 0 <= y < g.n_cells_y:
-                    self.cells.add((x, y))
+            cells = d.get("new_cells") or []
+            if cells:
+                self.cover.enter(np.zeros(len(cells), np.int64), np.array(cells),
+                                 float(d.get("t_s", 0.0)))
 
     def reporting(self) -> int:
         with self.lock:
@@ -144,7 +145,7 @@ class Progress:
     def snapshot(self) -> dict[str, Any]:
         with self.lock:
             latest = dict(self.latest)
-            covered = len(self.cells)
+            coverage = float(self.cover.coverage[0])
         now = time.monotonic()
         tx = sum(d.get("hello_tx", 0) for d in latest.values())
         rate = (tx - self.last_tx) / max(now - self.last_wall, 1e-6)
@@ -159,7 +160,7 @@ class Progress:
         for d in latest.values():
             phases[d.get("phase", "?")] = phases.get(d.get("phase", "?"), 0) + 1
         t = min((d["t_s"] for d in latest.values()), default=0.0)
-        return {"t_s": t, "coverage": covered / self.cfg.swarm.grid.n_cells, "ncc": ncc,
+        return {"t_s": t, "coverage": coverage, "ncc": ncc,
                 "anc": anc, "hellos_per_s": rate, "phases": phases, "reporting": len(latest),
                 "wall_s": now - self.t0}
 

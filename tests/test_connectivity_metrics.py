@@ -73,3 +73,18 @@ def test_mean_and_standard_error():
     assert (mean, n) == (2.0, 3)
     assert sem == pytest.approx(1.0 / math.sqrt(3))
     assert np.isnan(metrics.mean_sem(np.array([np.nan]))[0])
+
+
+def test_coverage_counter_counts_a_fresh_cell_once_ignores_off_grid_and_stamps_tc():
+    from cap_companion.core.metrics import CoverageCounter
+
+    cover = CoverageCounter(2, 2, 5)  # 10 cells per run; 90 % = 9 cells
+    fresh = cover.enter(np.array([0, 0, 1, 0]), np.array([[0, 0], [0, 0], [0, 0], [7, 0]]), 1.0)
+    assert fresh.tolist() == [1, 1] and cover.counts[0, 0, 0] == 2
+    cells = np.array([[x, y] for y in range(2) for x in range(5)])
+    cover.enter(np.zeros(7, np.int64), cells[1:8], 2.0)
+    assert np.isnan(cover.tc_s[0])
+    cover.enter(np.zeros(1, np.int64), cells[8:9], 3.5)
+    assert cover.tc_s[0] == 3.5 and cover.coverage[0] == 0.9 and np.isnan(cover.tc_s[1])
+    cover.enter(np.zeros(1, np.int64), cells[9:], 4.0)
+    assert cover.tc_s[0] == 3.5  # the first time only

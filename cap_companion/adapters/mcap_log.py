@@ -5,8 +5,8 @@ Conventions (DESIGN.md, "MCAP conventions"):
     schema name, so `foxglove.LocationFix`, `foxglove.Log` and `foxglove.Grid` channels use
     those names; everything else uses the caller's own schema names.
   - Raw-bytes channels (no schema) for captured traffic such as MAVLink.
-  - log_time is the run's time anchor (UTC ns) + simulated time, cap_companion/timebase.py; publish_time is the
-    sender's stamp and defaults to log_time.
+  - log_time is the run's time anchor (UTC ns) + simulated time (cap_companion/timebase.py);
+    publish_time is the sender's stamp and defaults to log_time.
   - The run's resolved config as attachment `config.yaml`, key facts as metadata `run`.
   - A killed writer loses at most about `flush_interval_s` of data: chunks are closed and
     written out at least that often (on writes, and whenever the owner calls

@@ -130,9 +130,7 @@ class World:
         self._refresh_motion()
 
         grid = sw.grid
-        self.entry_counts = np.zeros((R, grid.n_cells_y, grid.n_cells_x), np.int64)
-        self.covered = np.zeros(R, np.int64)
-        self.tc_s = np.full(R, np.nan)
+        self.coverage = metrics.CoverageCounter(R, grid.n_cells_y, grid.n_cells_x)
         # Guided vehicles circle each waypoint at the loiter radius, as the live autopilot
         # does; tracking ones fly through it: the decision rule follows (Timing.reach_m).
         loiter = sc.guidance.loiter_radius_m if sc.vehicle_guidance == "guided" else None
@@ -185,22 +183,21 @@ class World:
 
     def _count_entries(self, rows: np.ndarray, t_s: float) -> None:
         """Ground truth of cells scanned: per-run entry counts, coverage and Tc."""
-        if rows.size == 0:
-            return
-        grid = self.sc.swarm.grid
-        cell = self.agents.cell[rows]
-        runs = self.run_of[rows]
-        flat = (runs * grid.n_cells_y + cell[:, 1]) * grid.n_cells_x + cell[:, 0]
-        counts = self.entry_counts.reshape(-1)
-        before = counts[flat] == 0
-        np.add.at(counts, flat, 1)
-        # Several UAVs of a run may enter the same fresh cell in one step: count it once.
-        fresh = np.unique(flat[before])
-        np.add.at(self.covered, fresh // grid.n_cells, 1)
-        reached = (self.covered >= metrics.TC_COVERAGE_FRACTION * grid.n_cells) & np.isnan(
-            self.tc_s
-        )
-        self.tc_s[reached] = t_s
+        if rows.size:
+            self.coverage.enter(self.run_of[rows], self.agents.cell[rows], t_s)
+
+    # Views of the ground truth, by their old names (tests and tools read them).
+    @property
+    def entry_counts(self) -> np.ndarray:
+        return self.coverage.counts
+
+    @property
+    def covered(self) -> np.ndarray:
+        return self.coverage.covered
+
+    @property
+    def tc_s(self) -> np.ndarray:
+        return self.coverage.tc_s
 
     def _hello(self, senders: np.ndarray, t_s: float) -> None:
         """Senders broadcast; delivery by true range (positions now) and the loss model."""
@@ -228,7 +225,7 @@ class World:
         self.ncc_sum += connectivity.n_components(links)
         self.anc_sum += connectivity.mean_degree(links)
         self.n_samples += 1
-        self.coverage_samples.append(self.covered / self.sc.swarm.grid.n_cells)
+        self.coverage_samples.append(self.coverage.coverage)
 
     def _fly(self, dt_s: float, t_end_s: float) -> None:
         sc = self.sc

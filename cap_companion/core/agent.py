@@ -24,6 +24,7 @@ from .grid import cell_of, in_grid
 from .mobility import (
     Cacoc2Model,
     Decision,
+    DecisionRules,
     Model,
     Observation,
     circled_radius_m,
@@ -51,6 +52,36 @@ class HelloBatch:
         return HelloBatch(*(getattr(self, f)[index] for f in self.__dataclass_fields__))
 
 
+def observe(
+    pos_enu_m: np.ndarray, course_deg: np.ndarray, maps: np.ndarray, map_index: np.ndarray,
+    nbr_pos_enu_m: np.ndarray, nbr_next_wp_enu_m: np.ndarray, nbr_heading_deg: np.ndarray,
+    nbr_valid: np.ndarray, key: np.ndarray, uav_id: np.ndarray, decisions_before: np.ndarray,
+    chaos_index: np.ndarray,
+) -> Observation:
+    """What B deciding UAVs read: the one construction of a decision's Observation, used by
+    `Agents.decide` (batch and live) and by replay from a logged decision
+    (cap_companion/decision_log.py). The tie-break draw is keyed by (run key, UAV, number of
+    decisions it made before)."""
+    return Observation(
+        pos_enu_m=np.asarray(pos_enu_m, np.float64), heading_deg=np.asarray(course_deg,
+                                                                           np.float64),
+        maps=maps, map_index=np.asarray(map_index, np.int64),
+        nbr_pos_enu_m=nbr_pos_enu_m, nbr_next_wp_enu_m=nbr_next_wp_enu_m,
+        nbr_heading_deg=nbr_heading_deg, nbr_valid=nbr_valid,
+        tie_draw=np.atleast_1d(draws.uniform(key, draws.STREAM_TIE_BREAK, uav_id,
+                                             decisions_before)),
+        chaos_index=np.asarray(chaos_index, np.int64),
+    )
+
+
+def decision_rules(swarm: SwarmParams, speed_m_s: float, loiter_radius_m: float | None,
+                   bank_limit_deg: float | None) -> tuple[float | None, DecisionRules]:
+    """(the radius targets are really circled at, the decision rules) for UAVs at
+    `speed_m_s` whose autopilots report this loiter radius and bank limit."""
+    circled = circled_radius_m(loiter_radius_m, speed_m_s, bank_limit_deg)
+    return circled, swarm.rules(speed_m_s, circled)
+
+
 class Agents:
     """Mutable state of B UAVs of swarms of `n_slots` UAVs (ids 0..n_slots-1).
 
@@ -67,14 +98,14 @@ class Agents:
         # How the vehicles' autopilots fly a waypoint: circled at their loiter radius, or
         # wider where they cannot turn that tight (None: flown through). It sets the reach
         # radius and the hop (Timing).
-        self.loiter_radius_m = loiter_radius_m = circled_radius_m(
-            loiter_radius_m, speed_m_s, bank_limit_deg)
+        self.loiter_radius_m, self.rules = decision_rules(swarm, speed_m_s, loiter_radius_m,
+                                                          bank_limit_deg)
+        loiter_radius_m = self.loiter_radius_m
         self.reach_m = swarm.timing.reach_m(loiter_radius_m)
         self.uav_id = np.asarray(uav_id, dtype=np.int64)
         self.key = np.asarray(key, dtype=np.uint64)
         b = self.B = len(self.uav_id)
         self.rows = np.arange(b)
-        self.rules = swarm.rules(speed_m_s, loiter_radius_m)
         self.timeout_s = swarm.timing.timeout_s(speed_m_s)
         self.escape_m = swarm.escape_distance_m(speed_m_s, loiter_radius_m)
         grid = swarm.grid
@@ -215,19 +246,10 @@ class Agents:
         idx = np.nonzero(due)[0]
         if idx.size == 0:
             return idx, None
-        obs = Observation(
-            pos_enu_m=pos_enu_m[idx],
-            heading_deg=course_deg[idx],
-            maps=self.maps,
-            map_index=idx,
-            nbr_pos_enu_m=self.nbr_pos[idx],
-            nbr_next_wp_enu_m=self.nbr_wp[idx],
-            nbr_heading_deg=self.nbr_heading[idx],
-            nbr_valid=self.neighbor_valid(idx, t_s),
-            tie_draw=draws.uniform(self.key[idx], draws.STREAM_TIE_BREAK, self.uav_id[idx],
-                                   self.decisions[idx]),
-            chaos_index=self.chaos_index[idx],
-        )
+        obs = observe(pos_enu_m[idx], course_deg[idx], self.maps, idx, self.nbr_pos[idx],
+                      self.nbr_wp[idx], self.nbr_heading[idx], self.neighbor_valid(idx, t_s),
+                      self.key[idx], self.uav_id[idx], self.decisions[idx],
+                      self.chaos_index[idx])
         dec = decide(self.model, self.rules, obs)
         self.waypoint[idx] = dec.next_wp_enu_m
         self.wp_cell[idx] = dec.next_cell

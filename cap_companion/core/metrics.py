@@ -53,3 +53,41 @@ def mean_sem(samples: np.ndarray) -> tuple[float, float, int]:
     mean = float(x.mean())
     sem = float(x.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan
     return mean, sem, n
+
+
+class CoverageCounter:
+    """Cells entered, per run: entry counts, cells covered and Tc. The one definition of
+    coverage and Tc that the batch world (many runs), replay (a run's logs) and the
+    launcher's live progress (one run) all count with. Entries outside the grid are not
+    counted; Tc is the time of the entry that brought coverage to 90 %."""
+
+    def __init__(self, n_runs: int, n_cells_y: int, n_cells_x: int) -> None:
+        self.counts = np.zeros((n_runs, n_cells_y, n_cells_x), np.int64)
+        self.n_cells = n_cells_y * n_cells_x
+        self.covered = np.zeros(n_runs, np.int64)
+        self.tc_s = np.full(n_runs, np.nan)
+
+    def enter(self, runs: np.ndarray, cells_xy: np.ndarray, t_s: float) -> np.ndarray:
+        """Run runs[i] entered cell cells_xy[i] (x, y) at `t_s`. Returns the cells each run
+        covered for the first time (several UAVs of a run entering one fresh cell at once
+        count it once)."""
+        _, ny, nx = self.counts.shape
+        runs = np.asarray(runs, np.int64).reshape(-1)
+        cells = np.asarray(cells_xy, np.int64).reshape(-1, 2)
+        on = (cells[:, 0] >= 0) & (cells[:, 0] < nx) & (cells[:, 1] >= 0) & (cells[:, 1] < ny)
+        runs, cells = runs[on], cells[on]
+        flat = (runs * ny + cells[:, 1]) * nx + cells[:, 0]
+        counts = self.counts.reshape(-1)
+        before = counts[flat] == 0
+        np.add.at(counts, flat, 1)
+        fresh = np.bincount(np.unique(flat[before]) // self.n_cells,
+                            minlength=len(self.covered))
+        self.covered += fresh
+        reached = (self.covered >= TC_COVERAGE_FRACTION * self.n_cells) & np.isnan(self.tc_s)
+        self.tc_s[reached] = t_s
+        return fresh
+
+    @property
+    def coverage(self) -> np.ndarray:
+        """Fraction of cells covered, per run."""
+        return self.covered / self.n_cells
