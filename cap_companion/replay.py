@@ -16,6 +16,7 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,7 @@ import yaml
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
-from . import decision_log
+from . import decision_log, timebase
 from .adapters.mcap_log import encode_json
 from .core import connectivity, draws, metrics
 from .core.mobility import decide
@@ -45,13 +46,14 @@ class UavLog:
     events: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _messages(path: Path):
-    """(topic, log_time_ns, data) of every message; a truncated file is read to its end."""
+def _messages(path: Path, log_time_order: bool = True):
+    """(topic, log_time_ns, data) of every message; a truncated file is read to its end.
+    `log_time_order=False`: in the order they were written."""
     with open(path, "rb") as f:
         try:
             reader = make_reader(f)
             reader.get_summary()
-            for _schema, channel, msg in reader.iter_messages():
+            for _schema, channel, msg in reader.iter_messages(log_time_order=log_time_order):
                 yield channel.topic, msg.log_time, msg.data
             return
         except Exception:  # unfinished file: fall back to streaming
@@ -68,6 +70,39 @@ def _messages(path: Path):
                     yield channels[record.channel_id], record.log_time, record.data
         except Exception:  # the cut: keep what was complete
             return
+
+
+def read_metadata(path: Path) -> dict[str, dict[str, str]]:
+    """A file's metadata records by name (the last of a name wins; a truncated file is read
+    to its cut)."""
+    from mcap.records import Metadata
+
+    out: dict[str, dict[str, str]] = {}
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Metadata):
+                    out[record.name] = dict(record.metadata)
+        except Exception:  # the cut: keep what was complete
+            pass
+    return out
+
+
+def uav_files(run_dir: Path) -> dict[int, list[Path]]:
+    """Each UAV's files (a restarted companion's uav3-1.mcap after uav3.mcap), by UAV id."""
+    files: dict[int, list[Path]] = {}
+    for p in sorted(run_dir.glob("uav*.mcap"), key=lambda q: (_uav_of(q), _restart_of(q))):
+        files.setdefault(_uav_of(p), []).append(p)
+    if not files:
+        raise FileNotFoundError(f"{run_dir}: no uav*.mcap files")
+    return files
+
+
+def utc_of(path: Path) -> Callable[[int], int]:
+    """log_time -> UTC ns for one file, new (anchored) or old (simulated ns) alike."""
+    meta = read_metadata(path).get("run", {})
+    shift = timebase.utc_anchor_ns(meta) - timebase.log_anchor_ns(meta)
+    return lambda log_time: int(log_time) + shift
 
 
 def read_config(run_dir: Path) -> LiveConfig:
@@ -89,6 +124,11 @@ def read_config(run_dir: Path) -> LiveConfig:
 def _uav_of(path: Path) -> int:
     """uav3.mcap and a restarted companion's uav3-1.mcap both belong to UAV 3."""
     return int(path.stem.removeprefix("uav").split("-")[0])
+
+
+def _restart_of(path: Path) -> int:
+    parts = path.stem.split("-")
+    return int(parts[1]) if len(parts) > 1 else 0
 
 
 def read_uav(paths: list[Path]) -> UavLog:
@@ -129,11 +169,7 @@ def read_uav(paths: list[Path]) -> UavLog:
 
 def read_run(run_dir: Path) -> tuple[LiveConfig, list[UavLog]]:
     cfg = read_config(run_dir)
-    files: dict[int, list[Path]] = {}
-    for p in sorted(run_dir.glob("uav*.mcap")):
-        files.setdefault(_uav_of(p), []).append(p)
-    if not files:
-        raise FileNotFoundError(f"{run_dir}: no uav*.mcap files")
+    files = uav_files(run_dir)
     return cfg, [read_uav(files[k]) for k in sorted(files)]
 
 
@@ -252,10 +288,24 @@ def plot_run(cfg: LiveConfig, logs: list[UavLog], out_png: Path,
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="cap-replay", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("command", choices=("metrics", "plot", "check"))
-    ap.add_argument("run_dir", type=Path)
+    sub = ap.add_subparsers(dest="command", required=True)
+    for name, what in (("metrics", "Tc, F, NCC, ANC -> RUN_DIR/metrics.json"),
+                       ("plot", "trajectories and coverage -> RUN_DIR/run.png"),
+                       ("check", "re-decide every logged decision from its logged inputs")):
+        sub.add_parser(name, help=what).add_argument("run_dir", type=Path)
+    t = sub.add_parser("tlog", help="a UAV's MAVLink traffic as a .tlog")
+    t.add_argument("run_dir", type=Path)
+    t.add_argument("--uav", type=int, required=True, help="UAV id")
+    t.add_argument("-o", "--out", type=Path, help="default RUN_DIR/uav<K>.tlog")
     args = ap.parse_args(argv)
     try:
+        if args.command == "tlog":
+            from .tlog import export_tlog
+
+            res = export_tlog(args.run_dir, args.uav,
+                              args.out or args.run_dir / f"uav{args.uav}.tlog")
+            print(json.dumps(res))
+            return 0
         cfg, logs = read_run(args.run_dir)
     except FileNotFoundError as exc:
         print(f"cap-replay: {exc}", file=sys.stderr)

@@ -471,6 +471,14 @@ class CompanionRuntime:
                 await self.transport.close()
         with contextlib.suppress(Exception):
             await self.link.close()
+        # Positions that arrived while the companion was stopping are logged too (no step:
+        # every frame of the vehicle is in the log, every position on /uavK/gps).
+        with contextlib.suppress(Exception):
+            for tel in self.link.take_telemetry():
+                if not self._clock_known:
+                    self._clock_now_known(tel.t_s)
+                self.t_s = tel.t_s
+                self._gps(tel)
         c = self.companion.counts
         with contextlib.suppress(Exception):
             self._event("info", "companion stop", counts=c, malformed_hellos=self.malformed,

@@ -32,6 +32,9 @@ class Vehicle(Protocol):
     async def next_telemetry(self) -> Telemetry:
         """The next position report: every one, in order (none is skipped)."""
 
+    def take_telemetry(self) -> list[Telemetry]:
+        """The position reports received and not yet taken by `next_telemetry`."""
+
     @property
     def vehicle_time_s(self) -> float | None:
         """The vehicle clock of the latest position report received (None before one)."""

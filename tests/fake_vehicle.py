@@ -72,6 +72,9 @@ class FakeVehicle:
         return Telemetry(self.t_s, (self.pos[0], self.pos[1]), self.alt_m,
                          (v * math.sin(self.heading_rad), v * math.cos(self.heading_rad)))
 
+    def take_telemetry(self) -> list[Telemetry]:
+        return []  # each position is made when asked for
+
     @property
     def vehicle_time_s(self) -> float | None:
         return self.t_s

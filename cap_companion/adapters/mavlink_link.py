@@ -139,6 +139,12 @@ class VehicleLink:
             await self._telemetry_event.wait()
         return self._telemetry.popleft()
 
+    def take_telemetry(self) -> list[Telemetry]:
+        """Every position report not yet taken, at once (what a stopping runtime still logs)."""
+        out = list(self._telemetry)
+        self._telemetry.clear()
+        return out
+
     @property
     def vehicle_time_s(self) -> float | None:
         """The vehicle clock of the latest position report (None before the first)."""
@@ -254,11 +260,11 @@ class VehicleLink:
 
     def _needed(self) -> dict[int, float]:
         """msg id -> the rate (Hz of vehicle time) the companion needs."""
-        needed = {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.position_rate_hz,
-                  mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0}
-        if self.view.flavour == modes.FLAVOUR_PX4:
-            needed[mavlink.MAVLINK_MSG_ID_GPS_RAW_INT] = 1.0  # its readiness needs the fix
-        return needed
+        # GPS_RAW_INT: PX4's readiness needs the fix; and the log is a flight recorder, whose
+        # tlog (cap-replay tlog) ground-station tools read the fix and ground speed from
+        # (pymavlink's mavflighttime counts time in the air from it alone).
+        return {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.position_rate_hz,
+                mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0}
 
     def _interval(self, msg_id: int, interval_us: float) -> None:
         cmd = Command("message_interval", reason=f"{msg_id}:{interval_us}")

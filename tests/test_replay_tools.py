@@ -1,0 +1,104 @@
+"""cap-replay's tools on one live run of real parts (a real `cap-swarm run`: sim-vehicle, three
+cap-companion processes, MAVLink over TCP, hellos over UDP multicast), read back with the
+mcap package and pymavlink's own tools."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from cap_companion import replay, timebase
+from tests.test_live_swarm import _config, _exe
+
+BIN = Path(sys.executable).parent
+N_UAVS = 3
+
+
+@pytest.fixture(scope="module")
+def live_run(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("replay")
+    cfg_path = _config(tmp, n_uavs=N_UAVS, mission={"start_s": 30, "duration_s": 150})
+    out = tmp / "run"
+    proc = subprocess.run([*_exe("cap-swarm"), "run", str(cfg_path), "--out", str(out),
+                           "--quiet"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out
+
+
+def _read(path: Path):
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        msgs = [(ch.topic, m.log_time, m.data) for _, ch, m in
+                reader.iter_messages(log_time_order=False)]
+    return meta, msgs
+
+
+def _frames(msgs, topic):
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    for t, log_time, data in msgs:
+        if t == topic:
+            for msg in parser.parse_buffer(data) or []:
+                yield log_time, msg
+
+
+def test_every_file_of_a_run_shares_one_utc_time_base_and_logs_every_position(live_run):
+    anchors = set()
+    for path in sorted(live_run.glob("*.mcap")):
+        meta, msgs = _read(path)
+        anchor = int(meta["run"][timebase.ANCHOR_KEY])
+        anchors.add(anchor)
+        # Nothing at 0, nothing before its process knew the vehicle clock: the simulator's
+        # starts at 0, a companion's at its first position report.
+        first = min(t for _, t, _ in msgs)
+        assert first >= anchor > 1e18, path
+        if path.name.startswith("uav"):
+            assert first == min(t for topic, t, _ in msgs if topic.endswith("/gps")), path
+    assert len(anchors) == 1  # the simulator and every companion: one anchor
+    for k in range(N_UAVS):
+        _meta, msgs = _read(live_run / f"uav{k}.mcap")
+        received = [(t, m) for t, m in _frames(msgs, f"/uav{k}/mavlink")
+                    if m.get_type() == "GLOBAL_POSITION_INT"]
+        gps = [(t, json.loads(d)) for topic, t, d in msgs if topic == f"/uav{k}/gps"]
+        states = [d for topic, _, d in msgs if topic == f"/uav{k}/state"]
+        # Every GLOBAL_POSITION_INT is on /uavK/gps (the companion steps on fewer), each
+        # stamped with its own time_boot_ms on the run's time base.
+        assert len(gps) == len(received) >= len(states) > 300
+        assert [t for t, _ in gps] == [
+            timebase.log_time_ns(anchor, m.time_boot_ms / 1000) for _, m in received]
+        # A frame is stamped with the vehicle time of the latest position report before it.
+        frames = [t for t, _ in _frames(msgs, f"/uav{k}/mavlink")]
+        assert min(frames) >= gps[0][0]
+
+
+def test_tlog_is_read_by_pymavlink_tools_with_real_dates_and_a_flight_time(live_run):
+    out = live_run / "uav1.tlog"
+    assert replay.main(["tlog", str(live_run), "--uav", "1", "-o", str(out)]) == 0
+    py = sys.executable
+    dump = subprocess.run([py, str(BIN / "mavlogdump.py"), "--types", "GLOBAL_POSITION_INT",
+                           str(out)], capture_output=True, text=True, timeout=120)
+    assert dump.returncode == 0, dump.stderr
+    lines = [ln for ln in dump.stdout.splitlines() if "GLOBAL_POSITION_INT" in ln]
+    _meta, msgs = _read(live_run / "uav1.mcap")
+    gps = [t for topic, t, _ in msgs if topic == "/uav1/gps"]
+    assert len(lines) == len(gps)
+    anchor = int(_read(live_run / "sim.mcap")[0]["run"][timebase.ANCHOR_KEY])
+    import datetime as dt
+
+    year = dt.datetime.fromtimestamp(anchor / 1e9).year
+    assert lines[0].startswith(f"{year}-") and not lines[0].startswith("1970")
+    flight = subprocess.run([py, str(BIN / "mavflighttime.py"), str(out)],
+                            capture_output=True, text=True, timeout=120)
+    assert flight.returncode == 0, flight.stderr
+    line = next(ln for ln in flight.stdout.splitlines() if ln.startswith("Total time in air"))
+    minutes, seconds = line.rsplit(" ", 1)[1].split(":")
+    in_air_s = 60 * int(minutes) + int(seconds)
+    # The mission is 150 s of vehicle time after a takeoff, all of it in the air.
+    assert in_air_s >= 150, flight.stdout
