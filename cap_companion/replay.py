@@ -4,6 +4,8 @@ every logged decision through the same core decide().
   cap-replay metrics RUN_DIR   Tc, F, NCC, ANC (as DESIGN.md defines them) -> metrics.json
   cap-replay plot RUN_DIR      trajectories and coverage over time -> run.png
   cap-replay check RUN_DIR     re-decide every logged decision from its logged inputs
+  cap-replay tlog RUN_DIR --uav K [-o FILE]   a UAV's MAVLink traffic as a .tlog
+  cap-replay merge RUN_DIR [-o FILE]          the whole run in one MCAP file (Foxglove)
 
 Time zero of the metrics is the mission start (the swarm's common search start). A file cut
 short by a killed process is read up to its last complete chunk (mcap-salvage makes such a
@@ -297,8 +299,16 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("run_dir", type=Path)
     t.add_argument("--uav", type=int, required=True, help="UAV id")
     t.add_argument("-o", "--out", type=Path, help="default RUN_DIR/uav<K>.tlog")
+    m = sub.add_parser("merge", help="the whole run in one MCAP file, for Foxglove")
+    m.add_argument("run_dir", type=Path)
+    m.add_argument("-o", "--out", type=Path, help="default RUN_DIR/run.mcap")
     args = ap.parse_args(argv)
     try:
+        if args.command == "merge":
+            from .merge import merge_run
+
+            print(json.dumps(merge_run(args.run_dir, args.out or args.run_dir / "run.mcap")))
+            return 0
         if args.command == "tlog":
             from .tlog import export_tlog
 

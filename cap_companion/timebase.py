@@ -10,6 +10,7 @@ since the simulator started (anchor 0); their companions recorded only `started_
 
 from __future__ import annotations
 
+import datetime as dt
 from collections.abc import Mapping
 
 ANCHOR_KEY = "time_anchor_unix_ns"
@@ -47,10 +48,16 @@ def log_anchor_ns(run_meta: Mapping[str, str]) -> int:
 
 
 def utc_anchor_ns(run_meta: Mapping[str, str]) -> int:
-    """UTC ns of simulated time 0: the anchor, or for an old companion file its recorded
-    wall-clock start (`started_unix_s`, a close stand-in), else 0."""
+    """UTC ns of simulated time 0: the anchor, or for an old file its recorded wall-clock
+    start (a companion's `started_unix_s`, a simulator's `started_utc`: close stand-ins),
+    else 0."""
     anchor = parse_anchor_ns(run_meta.get(ANCHOR_KEY))
     if anchor is not None:
         return anchor
     started = run_meta.get("started_unix_s")
-    return round(float(started) * 1e9) if started else 0
+    if started:
+        return round(float(started) * 1e9)
+    started_utc = run_meta.get("started_utc")  # an old sim.mcap: its start, ISO 8601
+    if started_utc:
+        return round(dt.datetime.fromisoformat(started_utc).timestamp() * 1e9)
+    return 0

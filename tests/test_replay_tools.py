@@ -102,3 +102,58 @@ def test_tlog_is_read_by_pymavlink_tools_with_real_dates_and_a_flight_time(live_
     in_air_s = 60 * int(minutes) + int(seconds)
     # The mission is 150 s of vehicle time after a takeoff, all of it in the air.
     assert in_air_s >= 150, flight.stdout
+
+
+def test_merge_writes_one_foxglove_file_with_every_uav_the_truth_and_swarm_topics(live_run):
+    out = live_run / "run.mcap"
+    assert replay.main(["merge", str(live_run), "-o", str(out)]) == 0
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        schema_of = {ch.topic: summary.schemas[ch.schema_id].name if ch.schema_id else None
+                     for ch in summary.channels.values()}
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        by_topic: dict[str, list] = {}
+        for _, ch, m in reader.iter_messages():
+            by_topic.setdefault(ch.topic, []).append((m.log_time, m.data))
+    anchor = int(meta["run"][timebase.ANCHOR_KEY])
+    for k in range(N_UAVS):
+        assert schema_of[f"/uav{k}/gps"] == "foxglove.LocationFix"
+        assert schema_of[f"/uav{k}/pheromone"] == "foxglove.Grid"
+        # The same messages as in the UAV's own file, on the same (UTC) times.
+        _meta, own = _read(live_run / f"uav{k}.mcap")
+        assert sorted(t for topic, t, _ in own if topic == f"/uav{k}/gps") == [
+            t for t, _ in by_topic[f"/uav{k}/gps"]]
+    truth = [t for t in schema_of if t.startswith("/sim/vehicle") and t.endswith("/truth")]
+    assert len(truth) == N_UAVS and all(by_topic[t] for t in truth)
+    assert schema_of["/swarm/links"] == schema_of["/swarm/uavs"] == "foxglove.GeoJSON"
+    assert schema_of["/swarm/coverage"] == "foxglove.Grid"
+    assert min(t for rows in by_topic.values() for t, _ in rows) >= anchor
+    rows = [json.loads(d) for _, d in by_topic["/swarm/metrics"]]
+    cov = [r["coverage"] for r in rows]
+    assert cov == sorted(cov) and cov[-1] > 0
+    res = json.loads((live_run / "metrics.json").read_text())
+    assert abs(cov[-1] - res["coverage"]) < 0.01  # the union grid is replay's coverage
+    # Links: a LineString per pair within Tx, as many as the metrics count; every UAV shown.
+    for (_, links), (_, uavs), r in zip(by_topic["/swarm/links"], by_topic["/swarm/uavs"],
+                                        rows, strict=True):
+        lines = json.loads(json.loads(links)["geojson"])["features"]
+        assert len(lines) == r["links"]
+        assert all(f["geometry"]["type"] == "LineString" for f in lines)
+        points = json.loads(json.loads(uavs)["geojson"])["features"]
+        assert len(points) == r["flying"]
+    assert max(r["links"] for r in rows) >= 1 and max(r["flying"] for r in rows) == N_UAVS
+    import base64
+
+    import numpy as np
+
+    grid = json.loads(by_topic["/swarm/coverage"][-1][1])
+    counts = np.frombuffer(base64.b64decode(grid["data"]), "<f4")
+    assert grid["column_count"] == 60 and counts.size == 3600
+    assert abs((counts > 0).mean() - cov[-1]) < 1e-9
+    # The shipped layout only names topics the merged file has.
+    layout = json.loads((Path(__file__).parents[1] / "docs/foxglove-layout.json").read_text())
+    named = {p["value"].split(".")[0] for c in layout["configById"].values()
+             for p in c.get("paths", [])}
+    named |= set(layout["configById"]["3D!grids"]["topics"])
+    assert named <= set(schema_of)
