@@ -6,6 +6,8 @@ every logged decision through the same core decide().
   cap-replay check RUN_DIR     re-decide every logged decision from its logged inputs
   cap-replay tlog RUN_DIR --uav K [-o FILE]   a UAV's MAVLink traffic as a .tlog
   cap-replay merge RUN_DIR [-o FILE]          the whole run in one MCAP file (Foxglove)
+  cap-replay whatif RUN_DIR --model M [--beta B] [--f F] [--param K=V]
+                               another model's choices at every logged decision
 
 Time zero of the metrics is the mission start (the swarm's common search start). A file cut
 short by a killed process is read up to its last complete chunk (mcap-salvage makes such a
@@ -287,6 +289,30 @@ def plot_run(cfg: LiveConfig, logs: list[UavLog], out_png: Path,
     return out_png
 
 
+def _whatif(args: argparse.Namespace) -> int:
+    from .config import ConfigError
+    from .whatif import model_of, whatif
+
+    params: dict[str, Any] = {}
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        if not sep:
+            print(f"cap-replay: --param {item!r}: NAME=VALUE", file=sys.stderr)
+            return 2
+        params[name] = yaml.safe_load(value)
+    if args.beta is not None:
+        params["beta"] = args.beta
+    if args.f is not None:
+        params["flock_weight"] = args.f
+    try:
+        other = model_of(args.model, params)
+    except ConfigError as exc:
+        print(f"cap-replay: {exc}", file=sys.stderr)
+        return 2
+    print(encode_json(whatif(args.run_dir, other, args.out)).decode())
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="cap-replay", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -302,8 +328,20 @@ def main(argv: list[str] | None = None) -> int:
     m = sub.add_parser("merge", help="the whole run in one MCAP file, for Foxglove")
     m.add_argument("run_dir", type=Path)
     m.add_argument("-o", "--out", type=Path, help="default RUN_DIR/run.mcap")
+    w = sub.add_parser("whatif", help="what another model would have chosen at every "
+                       "logged decision, from the same inputs")
+    w.add_argument("run_dir", type=Path)
+    w.add_argument("--model", required=True, help="cap, pheromone or cacoc2")
+    w.add_argument("--beta", type=float, help="CAP beta")
+    w.add_argument("--f", type=float, help="CACOC2 flocking weight")
+    w.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="any other parameter of the model (repeatable)")
+    w.add_argument("-o", "--out", type=Path,
+                   help="prefix of the CSV and PNG (default RUN_DIR/whatif-MODEL-PARAM)")
     args = ap.parse_args(argv)
     try:
+        if args.command == "whatif":
+            return _whatif(args)
         if args.command == "merge":
             from .merge import merge_run
 

@@ -157,3 +157,32 @@ def test_merge_writes_one_foxglove_file_with_every_uav_the_truth_and_swarm_topic
              for p in c.get("paths", [])}
     named |= set(layout["configById"]["3D!grids"]["topics"])
     assert named <= set(schema_of)
+
+
+def test_whatif_asks_another_model_at_every_logged_decision(live_run):
+    import csv
+
+    res_metrics = json.loads((live_run / "metrics.json").read_text())
+    same = live_run / "same"
+    assert replay.main(["whatif", str(live_run), "--model", "cap", "--beta", "2",
+                        "-o", str(same)]) == 0
+    rows = list(csv.DictReader(Path(f"{same}.csv").read_text().splitlines()))
+    # The logged model itself agrees everywhere, with no difference at all.
+    assert len(rows) == res_metrics["decisions"] > 20
+    assert all(r["agree"] == "True" and float(r["max_abs_d_weight"]) == 0 for r in rows)
+    other = live_run / "repel"
+    assert replay.main(["whatif", str(live_run), "--model", "pheromone",
+                        "-o", str(other)]) == 0
+    assert (live_run / "repel.png").read_bytes()[:4] == b"\x89PNG"
+    rows = list(csv.DictReader(Path(f"{other}.csv").read_text().splitlines()))
+    _cfg, logs = replay.read_run(live_run)
+    recs = [rec for lg in logs for rec in lg.decisions]
+    assert len(rows) == len(recs)
+    for r, rec in zip(rows, recs, strict=True):
+        # The repel-pheromone model picks the least pheromone (P') among the candidates the
+        # logged decision had: what-if gave it the same inputs.
+        ok = [p for p, v in zip(rec["look_ahead"], rec["valid"], strict=True) if v]
+        assert rec["look_ahead"][int(r["other_choice"])] == min(ok)
+        assert float(r["max_abs_d_look_ahead"]) == 0  # P' does not depend on the model
+    assert replay.main(["whatif", str(live_run), "--model", "cap", "--param",
+                        "betta=3"]) == 2  # a bad parameter is named, not run
