@@ -8,6 +8,8 @@ every logged decision through the same core decide().
   cap-replay merge RUN_DIR [-o FILE]          the whole run in one MCAP file (Foxglove)
   cap-replay whatif RUN_DIR --model M [--beta B] [--f F] [--param K=V]
                                another model's choices at every logged decision
+  cap-replay rerun RUN_DIR [--uav K]          re-fly every companion from its recorded
+                                              inputs, compare its outputs bit for bit
 
 Time zero of the metrics is the mission start (the swarm's common search start). A file cut
 short by a killed process is read up to its last complete chunk (mcap-salvage makes such a
@@ -338,8 +340,21 @@ def main(argv: list[str] | None = None) -> int:
                    help="any other parameter of the model (repeatable)")
     w.add_argument("-o", "--out", type=Path,
                    help="prefix of the CSV and PNG (default RUN_DIR/whatif-MODEL-PARAM)")
+    r = sub.add_parser("rerun", help="re-fly each companion from its recorded inputs and "
+                       "compare every output, bit for bit")
+    r.add_argument("run_dir", type=Path)
+    r.add_argument("--uav", type=int, help="only this UAV's files")
     args = ap.parse_args(argv)
     try:
+        if args.command == "rerun":
+            from .rerun import rerun_run
+
+            results = rerun_run(args.run_dir, args.uav)
+            for res in results:
+                print(encode_json(res).decode())
+            if any("error" in res for res in results):
+                return 2
+            return 0 if all(res["identical"] for res in results) else 1
         if args.command == "whatif":
             return _whatif(args)
         if args.command == "merge":

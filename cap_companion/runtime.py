@@ -19,10 +19,8 @@ Progress: one JSON line per wall second on stdout (the launcher reads it).
 from __future__ import annotations
 
 import asyncio
-import base64
 import contextlib
 import dataclasses
-import functools
 import json
 import logging
 import math
@@ -36,16 +34,14 @@ from typing import Any
 
 import numpy as np
 
-from . import hello as wire
+from . import companion_core as core
 from . import timebase
 from .adapters.mavlink_commands import CommandOutcome
 from .adapters.mavlink_link import VehicleLink
-from .adapters.mcap_log import McapLog, grid_entry, location_fix, log_entry
+from .adapters.mcap_log import McapLog, location_fix, log_entry
 from .adapters.udp_hello import HelloTransport, HelloTransportConfig
-from .companion import Command, Companion, StepOutput, Telemetry, VehicleStatus, warm_up
-from .core import draws
+from .companion import Command, Telemetry, VehicleStatus, warm_up
 from .live_config import LiveConfig, resolved_yaml
-from .radio import loss_draw
 from .vehicle import Vehicle, VehicleClock
 
 log = logging.getLogger("cap.companion")
@@ -55,10 +51,6 @@ EventSink = Callable[..., None]  # (level, message, **fields) -> /uavK/events
 # Builds the runtime's vehicle from its log sinks: VehicleLink by default, any `Vehicle`
 # in tests.
 VehicleFactory = Callable[[FrameSink, OutcomeSink, EventSink], Vehicle]
-
-
-def _pheromone_grid(t_ns: int, values: Any, cell_size_m: float) -> dict[str, Any]:
-    return grid_entry(t_ns, values, cell_size_m, "enu", field="pheromone")
 
 
 # Records written before the vehicle clock is known wait in memory; a vehicle that never
@@ -78,9 +70,11 @@ class CompanionRuntime:
             maxlen=HELD_RECORDS_MAX)
         self.held_dropped = 0
         self.run_id = run_id
-        self.run_key = draws.run_key(cfg.seed)
-        self.companion = Companion(cfg.swarm, cfg.model, cfg.speed_m_s, cfg.n_uavs, uav_id,
-                                   self.run_key, cfg.mission, cfg.radio_model())
+        # Everything between what this runtime is fed and what it logs and sends; its
+        # inputs go to /uavK/input first, so that `cap-replay rerun` can feed it them again.
+        self.core = core.CompanionCore(cfg, uav_id)
+        self.companion = self.core.companion
+        self.inbox = self.core.inbox
         self.origin = cfg.geo.origin()
         self.prefix = f"/uav{uav_id}"
         out_dir = log_dir / run_id
@@ -94,8 +88,6 @@ class CompanionRuntime:
             self.log_path = out_dir / f"uav{uav_id}-{restart}.mcap"
         self.mcap = McapLog(self.log_path)
         self._register_topics()
-        self.key = cfg.hello_key()
-        self.inbox = wire.HelloInbox(swarm_id=cfg.swarm_id, own_id=uav_id, key=self.key)
         self.link: Vehicle = (vehicle or self._mavlink_vehicle)(self._frame, self._outcome,
                                                                 self._event)
         self.clock = VehicleClock()
@@ -105,10 +97,6 @@ class CompanionRuntime:
         self.t_s = 0.0  # vehicle time of the last telemetry
         self._last_heartbeat_s = -1.0
         self._tasks: set[asyncio.Task] = set()
-        self._new_cells: list[list[int]] = []
-        self._tx = 0
-        self._rx = 0
-        self.malformed = 0
         self._last_status_wall = 0.0
         self._last_tel: Telemetry | None = None
 
@@ -134,7 +122,8 @@ class CompanionRuntime:
         for topic, schema in (("state", "cap.State"), ("decision", "cap.Decision"),
                               ("hello_tx", "cap.Hello"), ("hello_rx", "cap.Hello"),
                               ("command", "cap.Command"), ("cells", "cap.CellEntry"),
-                              ("command_outcome", "cap.CommandOutcome")):
+                              ("command_outcome", "cap.CommandOutcome"),
+                              (core.INPUT_TOPIC, "cap.CompanionInput")):
             m.json_channel(f"{p}/{topic}", schema)
         m.raw_channel(f"{p}/mavlink", "application/x-mavlink",
                       {"direction": "both; outgoing frames have component 191"})
@@ -213,77 +202,30 @@ class CompanionRuntime:
     # --- hellos -------------------------------------------------------------------------
 
     def _datagram(self, data: bytes, addr: tuple) -> None:
-        own = self._last_tel.pos_enu_m if self._last_tel is not None else None
-        head = self.inbox.peek(data)
-        # Over loopback every companion hears every hello; most would never have reached
-        # it over the radio, and are logged without being decoded or authenticated.
-        fate = self.companion.screen(head.pos_enu_m, own) if head is not None else None
-        if fate == "range":
-            self._write(f"{self.prefix}/hello_rx", self.t_s, {
-                "uav_id": head.uav_id, "seq": head.seq, "t_s": head.t_s,
-                "pos_enu_m": list(head.pos_enu_m), "bytes": len(data), "fate": fate,
-                "rx_pos_enu_m": list(own) if own is not None else None},
-                publish_t_s=head.t_s)
-            return
-        hello = self.inbox.accept(data)
-        if hello is None:
-            if self.inbox.last_error is not None:
-                self.malformed += 1
-                self._event("warning", "hello dropped", reason=self.inbox.last_error.reason,
-                            source=f"{addr[0]}:{addr[1]}", bytes=len(data))
-            return
-        # The keyed loss draw only matters when hellos can be lost.
-        lossy = self.cfg.radio.loss_probability > 0 and hello.uav_id < self.cfg.n_uavs
-        draw = (loss_draw(self.run_key, hello.uav_id, self.uav_id, self.cfg.n_uavs, hello.seq)
-                if lossy else 1.0)
-        fate = self.companion.hear(hello, own, draw, self.t_s)
-        if fate == "queued":
-            self._rx += 1
-        self._write(f"{self.prefix}/hello_rx", self.t_s, self._hello_json(
-            hello, data, fate=fate, rx_pos_enu_m=list(own) if own is not None else None),
-            publish_t_s=hello.t_s)
+        t_s = self.t_s if self._clock_known else None
+        source = f"{addr[0]}:{addr[1]}"
+        self._input(core.datagram_record(data, t_s, source), t_s)
+        self._apply(self.core.datagram(data, t_s, source))
 
-    @staticmethod
-    def _hello_json(h: wire.Hello, raw: bytes, **extra: Any) -> dict[str, Any]:
-        """A hello as logged: its decoded fields, and the datagram itself (base64), which
-        also carries the pheromone values (cap_companion.hello.decode reads them back)."""
-        return {"uav_id": h.uav_id, "seq": h.seq, "t_s": h.t_s, "pos_enu_m": list(h.pos_enu_m),
-                "heading_deg": h.heading_deg, "speed_m_s": h.speed_m_s,
-                "next_wp_enu_m": list(h.next_wp_enu_m), "patch_center": list(h.patch_center),
-                "patch_shape": list(h.patch.shape),
-                "raw": base64.b64encode(raw).decode("ascii"), **extra}
+    def _input(self, rec: dict[str, Any], t_s: float | None) -> None:
+        self._write(f"{self.prefix}/{core.INPUT_TOPIC}", t_s, rec)
 
-    # --- outputs of a step --------------------------------------------------------------
+    # --- outputs ------------------------------------------------------------------------
 
-    def _apply(self, out: StepOutput) -> None:
+    def _apply(self, out: core.Out) -> None:
+        for rec in out.records:
+            self._write(f"{self.prefix}/{rec.leaf}", rec.t_s, rec.payload, rec.publish_t_s)
+            if rec.leaf == "events":
+                entry = rec.payload(0)  # type: ignore[operator]
+                getattr(log, "warning" if entry["level"] >= 3 else "info")(
+                    "uav%d %s", self.uav_id, entry["message"])
         for cmd in out.commands:
-            if cmd.kind == "none":
-                self._event("error", "vehicle refused", why=cmd.reason)
-                continue
-            self._write(f"{self.prefix}/command", self.t_s, {
-                "t_s": self.t_s, "kind": cmd.kind, "mode": cmd.mode,
-                "target_enu_m": list(cmd.target_enu_m), "alt_m": cmd.alt_m,
-                "speed_m_s": cmd.speed_m_s, "reason": cmd.reason})
             task = asyncio.get_running_loop().create_task(self._execute(cmd))
             self._tasks.add(task)
             task.add_done_callback(self._tasks.discard)
-        for h in out.hellos:
-            data = wire.encode(h, swarm_id=self.cfg.swarm_id, key=self.key)
-            if self.transport is not None:
+        if self.transport is not None:
+            for data in out.datagrams:
                 self.transport.send(data)
-            self._tx += 1
-            self._write(f"{self.prefix}/hello_tx", h.t_s, self._hello_json(h, data))
-        for topic, rec in out.records:
-            if topic == "pheromone":
-                self._write(f"{self.prefix}/pheromone", rec["t_s"], functools.partial(
-                    _pheromone_grid, values=rec["map"],
-                    cell_size_m=self.cfg.swarm.grid.cell_size_m))
-            elif topic == "events":
-                self._event("info", rec.pop("event"), **rec)
-            else:
-                if topic == "cells":
-                    self._new_cells.append(rec["cell"])
-                self._write(f"{self.prefix}/{topic}", rec["t_s"], rec)
 
     async def _execute(self, cmd: Command) -> None:
         await self.link.execute(cmd)
@@ -327,14 +269,15 @@ class CompanionRuntime:
         self._last_status_wall = now
         tel = self._last_tel
         c = self.companion.counts
+        co = self.core
         phase = self.companion.phase
         if phase == "WAIT_VEHICLE" and self._last_tel is None and not self.link.status.connected:
             phase = "STARTING"
         line = {"uav": self.uav_id, "t_s": round(self.t_s, 2), "phase": phase,
-                "pos": list(tel.pos_enu_m) if tel else None, "new_cells": self._new_cells,
-                "hello_tx": self._tx, "hello_rx": self._rx, "decisions": c["decisions"],
-                "malformed": self.malformed, "connected": self.link.status.connected}
-        self._new_cells = []
+                "pos": list(tel.pos_enu_m) if tel else None, "new_cells": co.new_cells,
+                "hello_tx": co.tx, "hello_rx": co.rx, "decisions": c["decisions"],
+                "malformed": co.malformed, "connected": self.link.status.connected}
+        co.new_cells = []
         sys.stdout.write(json.dumps(line) + "\n")
         sys.stdout.flush()
 
@@ -395,16 +338,16 @@ class CompanionRuntime:
         self.t_s = tel.t_s
         self._gps(tel)
         self._heartbeat_due(tel.t_s)
-        # Step at the companion's position rate, whatever the autopilot streams (a ground
-        # station may have asked for 10 Hz): the batch simulator's physics step, and a CPU
-        # cost that does not grow with the autopilot's rate.
-        step_s = 1.0 / self.cfg.position_rate_hz
-        if self._last_tel is not None and 0 <= tel.t_s - self._last_tel.t_s < 0.9 * step_s:
+        if not self.core.due(tel):  # the companion steps at its own position rate
+            self._input(core.telemetry_record(tel, None), tel.t_s)
+            self._apply(self.core.telemetry(tel, None))
             return
+        # Hellos that arrived since the last step, handed over before it.
         self.transport.receive_pending()
         self._last_tel = tel
-        out = self.companion.step(tel, self._guard_loss(self.link.current_status()))
-        self._apply(out)
+        status = self._guard_loss(self.link.current_status())
+        self._input(core.telemetry_record(tel, status), tel.t_s)
+        self._apply(self.core.telemetry(tel, status))
         self._state(tel, self.companion.phase)
         self._progress()
 
@@ -455,7 +398,8 @@ class CompanionRuntime:
         else:
             self._heartbeat_due(t_est)
             if self._last_tel is not None:
-                self._apply(self.companion.coast(t_est))
+                self._input(core.coast_record(t_est), t_est)
+                self._apply(self.core.coast(t_est))
         if not status.connected and not lost_reported and self._last_tel is not None:
             self._event("warning", "vehicle stopped answering; retrying",
                         last_t_s=self._last_tel.t_s)
@@ -481,7 +425,7 @@ class CompanionRuntime:
                 self._gps(tel)
         c = self.companion.counts
         with contextlib.suppress(Exception):
-            self._event("info", "companion stop", counts=c, malformed_hellos=self.malformed,
+            self._event("info", "companion stop", counts=c, malformed_hellos=self.core.malformed,
                         inbox=dict(self.inbox.counts), link=self.link.counts,
                         held_dropped=self.held_dropped)
         self._progress(force=True)
