@@ -21,6 +21,7 @@ import base64
 import dataclasses
 import functools
 import json
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -156,15 +157,24 @@ class CompanionCore:
             out.records.append(Record("hello_rx", t_s, {
                 "uav_id": head.uav_id, "seq": head.seq, "t_s": head.t_s,
                 "pos_enu_m": list(head.pos_enu_m), "bytes": len(data), "fate": fate,
-                "rx_pos_enu_m": list(own) if own is not None else None}, head.t_s))
+                "rx_pos_enu_m": list(own) if own is not None else None,
+                # Not decoded, but every byte of it is accounted for.
+                "crc32": zlib.crc32(data)}, head.t_s))
             return out
+        errors_before = self.inbox.dropped
         hello = self.inbox.accept(data)
         if hello is None:
-            if self.inbox.last_error is not None:
+            # Every datagram leaves a record, with a checksum where its bytes are not in it.
+            if self.inbox.dropped > errors_before and self.inbox.last_error is not None:
                 self.malformed += 1
                 out.records.append(Record("events", t_s, event_payload(
                     "warning", "hello dropped", self.name,
-                    reason=self.inbox.last_error.reason, source=source, bytes=len(data))))
+                    reason=self.inbox.last_error.reason, source=source, bytes=len(data),
+                    crc32=zlib.crc32(data))))
+            else:  # its own hello, looped back by multicast
+                out.records.append(Record("hello_rx", t_s, {
+                    "uav_id": self.uav_id, "bytes": len(data), "fate": "own",
+                    "crc32": zlib.crc32(data)}))
             return out
         # The keyed loss draw only matters when hellos can be lost.
         cfg = self.cfg

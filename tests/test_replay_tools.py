@@ -186,3 +186,137 @@ def test_whatif_asks_another_model_at_every_logged_decision(live_run):
         assert float(r["max_abs_d_look_ahead"]) == 0  # P' does not depend on the model
     assert replay.main(["whatif", str(live_run), "--model", "cap", "--param",
                         "betta=3"]) == 2  # a bad parameter is named, not run
+
+
+def _rewrite(src: Path, dst: Path, edit) -> int:
+    """Copy an MCAP file record by record; edit(topic, n-th on topic, log_time, data) returns
+    None to delete a message or (log_time, data). Returns how many messages it changed."""
+    from mcap.records import Attachment, Channel, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+    from mcap.writer import Writer
+
+    changed = 0
+    seen: dict[str, int] = {}
+    topics: dict[int, str] = {}
+    with open(src, "rb") as fin, open(dst, "wb") as fout:
+        w = Writer(fout)
+        w.start()
+        for r in StreamReader(fin, skip_magic=False).records:
+            if isinstance(r, Schema):
+                w.register_schema(r.name, r.encoding, r.data)  # ids are given in order
+            elif isinstance(r, Channel):
+                topics[r.id] = r.topic
+                w.register_channel(r.topic, r.message_encoding, r.schema_id, dict(r.metadata))
+            elif isinstance(r, Attachment):
+                w.add_attachment(r.create_time, r.log_time, r.name, r.media_type, r.data)
+            elif isinstance(r, Metadata):
+                w.add_metadata(r.name, dict(r.metadata))
+            elif isinstance(r, Message):
+                topic = topics[r.channel_id]
+                n = seen[topic] = seen.get(topic, -1) + 1
+                new = edit(topic, n, r.log_time, bytes(r.data))
+                if new != (r.log_time, bytes(r.data)):
+                    changed += 1
+                if new is not None:
+                    w.add_message(r.channel_id, log_time=new[0], data=new[1],
+                                  publish_time=r.publish_time)
+        w.finish()
+    return changed
+
+
+def _rerun(path: Path) -> dict:
+    from cap_companion.rerun import rerun_file
+
+    return rerun_file(path)
+
+
+def test_rerun_refies_every_companion_bit_for_bit_and_catches_every_tamper(live_run, tmp_path):
+    import base64
+
+    # The live run re-runs exactly, every companion, every output.
+    assert replay.main(["rerun", str(live_run)]) == 0
+    results = [_rerun(live_run / f"uav{k}.mcap") for k in range(N_UAVS)]
+    for res in results:
+        assert res["identical"], res
+        assert res["compared"]["decision"] > 3 and res["compared"]["hello_tx"] > 20
+        assert res["compared"]["hello_rx"] > 20 and res["compared"]["pheromone"] > 3
+    src = live_run / "uav0.mcap"
+    _meta, msgs = _read(src)
+    inputs = [json.loads(d) for topic, _, d in msgs if topic == "/uav0/input"]
+    grams = [n for n, rec in enumerate(inputs) if rec["kind"] == "datagram"]
+    rx = [json.loads(d) for topic, _, d in msgs if topic == "/uav0/hello_rx"]
+    assert len(grams) == len(rx)  # each datagram handed over has its hello_rx record
+    queued = next(n for n, r in zip(grams, rx, strict=True) if r["fate"] == "queued")
+    dropped = [n for n, r in zip(grams, rx, strict=True) if r["fate"] == "range"]
+
+    def flip_byte(which: int, at: int):
+        def edit(topic, n, log_time, data):
+            if topic != "/uav0/input" or n != which:
+                return log_time, data
+            rec = json.loads(data)
+            raw = bytearray(base64.b64decode(rec["data"]))
+            raw[at % len(raw)] ^= 0x01
+            rec["data"] = base64.b64encode(bytes(raw)).decode()
+            return log_time, json.dumps(rec).encode()
+        return edit
+
+    def shift_arrival(which: int, by_s: float):
+        def edit(topic, n, log_time, data):
+            if topic != "/uav0/input" or n != which:
+                return log_time, data
+            rec = json.loads(data)
+            rec["t_s"] += by_s
+            return log_time + round(by_s * 1e9), json.dumps(rec).encode()
+        return edit
+
+    def drop_decision(which: int):
+        return lambda topic, n, log_time, data: (
+            None if topic == "/uav0/decision" and n == which else (log_time, data))
+
+    def alter_look_ahead(which: int):
+        def edit(topic, n, log_time, data):
+            if topic != "/uav0/decision" or n != which:
+                return log_time, data
+            rec = json.loads(data)
+            k = rec["valid"].index(True)
+            rec["look_ahead"][k] += 1e-6  # P' falsified, the choice kept
+            return log_time, json.dumps(rec).encode()
+        return edit
+
+    def alter_sent_hello(which: int):
+        def edit(topic, n, log_time, data):
+            if topic != "/uav0/hello_tx" or n != which:
+                return log_time, data
+            rec = json.loads(data)
+            raw = bytearray(base64.b64decode(rec["raw"]))
+            raw[-5] ^= 0x80
+            rec["raw"] = base64.b64encode(bytes(raw)).decode()
+            return log_time, json.dumps(rec).encode()
+        return edit
+
+    cases = {
+        "hello byte (decoded)": (flip_byte(queued, 37), "hello_rx"),
+        "hello byte (dropped by range, never decoded)": (flip_byte(dropped[0], 61),
+                                                         "hello_rx"),
+        "hello sent": (alter_sent_hello(5), "hello_tx"),
+        "deleted decision": (drop_decision(2), "decision"),
+        "altered P'": (alter_look_ahead(1), "decision"),
+        "shifted arrival": (shift_arrival(queued, 0.25), "hello_rx"),
+    }
+    for name, (edit, topic) in cases.items():
+        copy = tmp_path / f"{name.split()[0]}-{len(name)}" / "uav0.mcap"
+        copy.parent.mkdir()
+        assert _rewrite(src, copy, edit) == 1, name
+        res = _rerun(copy)
+        assert not res["identical"], name
+        assert topic in res["diverging_topics"], (name, res)
+    # The report names where: the deleted record is the third decision, made by an input.
+    res = _rerun(tmp_path / f"deleted-{len('deleted decision')}" / "uav0.mcap")
+    first = res["first_divergence"]
+    assert first["topic"] == "decision" and first["index"] == 2
+    assert first["input"]["kind"] == "telemetry" and first["rerun"] is not None
+    # An untouched copy through the same rewriting re-runs exactly (the rewrite is sound).
+    same = tmp_path / "same" / "uav0.mcap"
+    same.parent.mkdir()
+    assert _rewrite(src, same, lambda topic, n, t, d: (t, d)) == 0
+    assert _rerun(same)["identical"]
