@@ -6,7 +6,8 @@ outputs with those in the log, bit for bit.
 
 Inputs, each logged on `/uavK/input` before it is fed (`input_record`):
   telemetry(tel, status)   every position report; `status` only when the companion steps
-                           on it (`due`), as the runtime read it then
+                           on it (`due`), as the runtime read it then; `stale` when a
+                           newer one was already waiting (the runtime fell behind)
   datagram(data, t_s)      every hello datagram, with the vehicle time it is handed over at
                            (None before the vehicle clock is known)
   coast(t_s)               the autopilot is silent: the estimated vehicle time
@@ -81,12 +82,15 @@ def hello_json(h: wire.Hello, raw: bytes, **extra: Any) -> dict[str, Any]:
 
 # --- the input log -------------------------------------------------------------------------
 
-def telemetry_record(tel: Telemetry, status: VehicleStatus | None) -> dict[str, Any]:
+def telemetry_record(tel: Telemetry, status: VehicleStatus | None,
+                     stale: bool = False) -> dict[str, Any]:
     rec: dict[str, Any] = {"kind": "telemetry", "t_s": tel.t_s,
                            "pos_enu_m": list(tel.pos_enu_m), "alt_m": tel.alt_m,
                            "vel_enu_m_s": list(tel.vel_enu_m_s)}
     if status is not None:
         rec["status"] = dataclasses.asdict(status)
+    if stale:
+        rec["stale"] = True
     return rec
 
 
@@ -132,9 +136,12 @@ class CompanionCore:
         last = self.last_tel
         return last is None or not 0 <= tel.t_s - last.t_s < 0.9 * self.step_s
 
-    def telemetry(self, tel: Telemetry, status: VehicleStatus | None) -> Out:
-        """A position report; `status` (needed when `due`) is the vehicle's status then."""
-        if not self.due(tel):
+    def telemetry(self, tel: Telemetry, status: VehicleStatus | None,
+                  stale: bool = False) -> Out:
+        """A position report; `status` (needed when `due`) is the vehicle's status then.
+        A `stale` one (a newer one was already waiting: the runtime fell behind) is not
+        stepped on."""
+        if stale or not self.due(tel):
             return Out()
         if status is None:
             raise ValueError(f"telemetry at t_s={tel.t_s} is due a step but has no status")

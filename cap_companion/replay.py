@@ -10,6 +10,8 @@ every logged decision through the same core decide().
                                another model's choices at every logged decision
   cap-replay rerun RUN_DIR [--uav K]          re-fly every companion from its recorded
                                               inputs, compare its outputs bit for bit
+  cap-replay serve RUN_DIR [--speed X] [--foxglove [HOST:]PORT] [--once]
+                                              play the run into a Foxglove WebSocket
 
 Time zero of the metrics is the mission start (the swarm's common search start). A file cut
 short by a killed process is read up to its last complete chunk (mcap-salvage makes such a
@@ -291,6 +293,31 @@ def plot_run(cfg: LiveConfig, logs: list[UavLog], out_png: Path,
     return out_png
 
 
+def _serve(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from .adapters.foxglove_live import LiveView, parse_host_port
+    from .serve import serve_run
+
+    try:
+        host, port = parse_host_port(args.foxglove)
+    except ValueError as exc:
+        print(f"cap-replay: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    view = LiveView(host, port, name=f"cap-replay {args.run_dir.name}")
+    print(f"cap-replay: serving {args.run_dir} on ws://{host}:{view.port} "
+          f"at {args.speed:g}x", flush=True)
+    try:
+        print(json.dumps(serve_run(args.run_dir, view, args.speed, stop, args.once)))
+    finally:
+        view.close()
+    return 0
+
+
 def _whatif(args: argparse.Namespace) -> int:
     from .config import ConfigError
     from .whatif import model_of, whatif
@@ -344,8 +371,16 @@ def main(argv: list[str] | None = None) -> int:
                        "compare every output, bit for bit")
     r.add_argument("run_dir", type=Path)
     r.add_argument("--uav", type=int, help="only this UAV's files")
+    v = sub.add_parser("serve", help="play a finished run into a Foxglove WebSocket server")
+    v.add_argument("run_dir", type=Path)
+    v.add_argument("--speed", type=float, default=10.0, help="x vehicle time (default 10)")
+    v.add_argument("--foxglove", default="127.0.0.1:8765", metavar="[HOST:]PORT",
+                   help="where to serve (default 127.0.0.1:8765; port 0: any free one)")
+    v.add_argument("--once", action="store_true", help="one pass, then exit")
     args = ap.parse_args(argv)
     try:
+        if args.command == "serve":
+            return _serve(args)
         if args.command == "rerun":
             from .rerun import rerun_run
 

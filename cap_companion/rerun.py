@@ -166,10 +166,11 @@ def rerun_file(path: Path) -> dict[str, Any]:
         try:
             if kind == "telemetry":
                 tel, status = core.telemetry_of(rec)
-                if status is not None and not companion.due(tel):
+                stale = bool(rec.get("stale", False))
+                if status is not None and (stale or not companion.due(tel)):
                     raise ValueError("a status was logged for a position the companion "
                                      "does not step on")
-                out = companion.telemetry(tel, status)
+                out = companion.telemetry(tel, status, stale)
             elif kind == "datagram":
                 out = companion.datagram(base64.b64decode(rec["data"]), t_s,
                                          rec.get("source", ""))

@@ -69,6 +69,7 @@ class CompanionRuntime:
         self._held: deque[tuple[str, float | None, Any, float | None]] = deque(
             maxlen=HELD_RECORDS_MAX)
         self.held_dropped = 0
+        self._file_done = False
         self.run_id = run_id
         # Everything between what this runtime is fed and what it logs and sends; its
         # inputs go to /uavK/input first, so that `cap-replay rerun` can feed it them again.
@@ -146,6 +147,8 @@ class CompanionRuntime:
         """One record on `topic` at vehicle time `t_s` (None: now). `payload` is a JSON
         object, raw bytes, or a function of the log_time (ns) for messages that carry their
         own stamp. Held until the vehicle clock is known."""
+        if self._file_done:
+            return  # a command's outcome that lands after the file was finished
         if not self._clock_known:
             if len(self._held) == HELD_RECORDS_MAX:
                 self.held_dropped += 1
@@ -325,22 +328,25 @@ class CompanionRuntime:
                 if lost_reported:
                     self._event("info", "vehicle answering again", t_s=tel.t_s)
                     lost_reported = False
-                self._on_telemetry(tel)
+                # A companion that fell behind (a starved CPU) acts on the newest position;
+                # the ones it skipped are still logged, as skipped.
+                backlog = [tel, *self.link.take_telemetry()]
+                for old in backlog[:-1]:
+                    self._on_telemetry(old, stale=True)
+                self._on_telemetry(backlog[-1])
         finally:
             stopper.cancel()
 
-    def _on_telemetry(self, tel: Telemetry) -> None:
-        # Hellos that arrived since the last telemetry, judged (range, log time) as of it,
-        # as they would have been had each woken the loop on arrival.
+    def _on_telemetry(self, tel: Telemetry, stale: bool = False) -> None:
         self.clock.observe(tel.t_s, time.monotonic())
         if not self._clock_known:
             self._clock_now_known(tel.t_s)
         self.t_s = tel.t_s
         self._gps(tel)
         self._heartbeat_due(tel.t_s)
-        if not self.core.due(tel):  # the companion steps at its own position rate
-            self._input(core.telemetry_record(tel, None), tel.t_s)
-            self._apply(self.core.telemetry(tel, None))
+        if stale or not self.core.due(tel):  # it steps at its own position rate
+            self._input(core.telemetry_record(tel, None, stale), tel.t_s)
+            self._apply(self.core.telemetry(tel, None, stale))
             return
         # Hellos that arrived since the last step, handed over before it.
         self.transport.receive_pending()
@@ -431,6 +437,7 @@ class CompanionRuntime:
         self._progress(force=True)
         with contextlib.suppress(Exception):
             self._finish_held()
+        self._file_done = True
         self.mcap.close()
 
 
