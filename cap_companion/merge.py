@@ -71,7 +71,7 @@ def _copy(out: McapLog, path: Path, known: set[str]) -> int:
     return n
 
 
-def _feature_lines(lat: np.ndarray, lon: np.ndarray, links: np.ndarray) -> str:
+def feature_lines(lat: np.ndarray, lon: np.ndarray, links: np.ndarray) -> str:
     i, j = np.nonzero(np.triu(links, 1))
     features = [{"type": "Feature", "properties": {"from": int(a), "to": int(b)},
                  "geometry": {"type": "LineString",
@@ -81,7 +81,7 @@ def _feature_lines(lat: np.ndarray, lon: np.ndarray, links: np.ndarray) -> str:
     return json.dumps({"type": "FeatureCollection", "features": features})
 
 
-def _feature_points(lat: np.ndarray, lon: np.ndarray, ids: list[int]) -> str:
+def feature_points(lat: np.ndarray, lon: np.ndarray, ids: list[int]) -> str:
     features = [{"type": "Feature", "properties": {"name": f"uav{k}"},
                  "geometry": {"type": "Point", "coordinates": [float(lon[n]), float(lat[n])]}}
                 for n, k in enumerate(ids) if np.isfinite(lat[n])]
@@ -151,8 +151,8 @@ def _swarm_topics(out: McapLog, cfg: Any, logs: list[replay.UavLog], anchor: int
             links[np.ix_(idx, idx)] = sub
             ncc = float(connectivity.n_components(sub[None])[0])
             anc = float(connectivity.mean_degree(sub[None])[0])
-        out.write("/swarm/links", stamp, {"geojson": _feature_lines(lat, lon, links)})
-        out.write("/swarm/uavs", stamp, {"geojson": _feature_points(lat, lon, ids)})
+        out.write("/swarm/links", stamp, {"geojson": feature_lines(lat, lon, links)})
+        out.write("/swarm/uavs", stamp, {"geojson": feature_points(lat, lon, ids)})
         out.write("/swarm/coverage", stamp, grid_entry(
             stamp, cover.counts[0].astype(np.float32), grid.cell_size_m, "enu",
             field="entries"))

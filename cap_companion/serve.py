@@ -35,6 +35,15 @@ def serve_run(run_dir: Path, view: LiveView, speed: float, stop: threading.Event
     if not speed > 0:
         raise ValueError(f"--speed must be > 0, got {speed}")
     path = _merged(run_dir)
+    # Every channel is advertised before the first message: a client sees the whole run's
+    # topics at once and subscribes before playback reaches them.
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    if summary is not None:
+        for ch in summary.channels.values():
+            sch = summary.schemas.get(ch.schema_id)
+            if ch.message_encoding == "json" and sch is not None:
+                view.channel(ch.topic, sch.name, json.loads(sch.data) if sch.data else None)
     passes = sent = 0
     while not stop.is_set():
         with open(path, "rb") as f:

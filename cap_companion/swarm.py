@@ -138,6 +138,13 @@ class Progress:
                 self.cover.enter(np.zeros(len(cells), np.int64), np.array(cells),
                                  float(d.get("t_s", 0.0)))
 
+    def frame(self) -> tuple[dict[int, dict[str, Any]], np.ndarray, float]:
+        """What the live view shows: each companion's latest line, the swarm's cell entry
+        counts and coverage (copies)."""
+        with self.lock:
+            return (dict(self.latest), self.cover.counts[0].copy(),
+                    float(self.cover.coverage[0]))
+
     def reporting(self) -> int:
         with self.lock:
             return len(self.latest)
@@ -181,7 +188,8 @@ def write_airframe_parm(cfg: LiveConfig, out_dir: Path) -> Path:
     return path
 
 
-def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dict[str, Any]:
+def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
+        foxglove: tuple[str, int] | None = None) -> dict[str, Any]:
     out_dir.mkdir(parents=True, exist_ok=True)
     if cfg.sim.quiet_streams and not cfg.link.quiet_streams:
         # N companions beside their simulator on one host: each stops what it does not read.
@@ -192,7 +200,8 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
     homes = home_positions(cfg)
     # The run's time anchor: every process stamps log_time = anchor + simulated time, so the
     # files of one run line up (cap_companion/timebase.py).
-    anchor = str(time.time_ns())
+    anchor_ns = time.time_ns()
+    anchor = str(anchor_ns)
     g = cfg.swarm.grid
     origin = cfg.geo
     sim_cmd = [*_tool("sim-vehicle"), "--count", str(cfg.n_uavs), "--instance",
@@ -214,6 +223,16 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     progress = Progress(cfg)
     ended = "interrupted"
+    view = publisher = None
+    if foxglove is not None:
+        from .adapters.foxglove_live import LiveView
+        from .live_view import SwarmPublisher
+
+        view = LiveView(*foxglove, name=f"cap-swarm {run_id}")
+        publisher = SwarmPublisher(view, cfg, anchor_ns)
+        print(f"cap-swarm: live view on ws://{foxglove[0]}:{view.port} (Foxglove: open "
+              "connection, Foxglove WebSocket)", flush=True)
+    last_view = 0.0
     try:
         # Companions first: N processes loading numpy at once would starve a running
         # simulator's clock. They retry the vehicle link until the simulator listens.
@@ -244,6 +263,9 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
         last_print = 0.0
         while not stop.is_set():
             time.sleep(0.25)
+            if publisher is not None and time.monotonic() - last_view >= 1.0:
+                last_view = time.monotonic()
+                publisher.publish(*progress.frame())
             snap = progress.snapshot() if time.monotonic() - last_print >= 2.0 else None
             if snap is not None:
                 last_print = time.monotonic()
@@ -261,6 +283,8 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
                 break
     finally:
         _stop_all(procs)
+        if view is not None:
+            view.close()
         for s, h in old.items():
             signal.signal(s, h)
     logs_cfg, logs = replay.read_run(out_dir)
@@ -322,10 +346,17 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--speed-m-s", type=float)
     r.add_argument("--out", type=Path, help="run directory (default logs/<run-id>)")
     r.add_argument("--quiet", action="store_true")
+    r.add_argument("--foxglove", metavar="[HOST:]PORT",
+                   help="serve a live Foxglove WebSocket view (host default 127.0.0.1)")
     args = ap.parse_args(argv)
     try:
         cfg = apply_overrides(load_live_config(args.config), args)
-    except ConfigError as exc:
+        foxglove = None
+        if args.foxglove is not None:
+            from .adapters.foxglove_live import parse_host_port
+
+            foxglove = parse_host_port(args.foxglove)
+    except (ConfigError, ValueError) as exc:
         print(f"cap-swarm: config error: {exc}", file=sys.stderr)
         return 2
     run_id = args.out.name if args.out else default_run_id()
@@ -334,7 +365,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{cfg.speed_m_s:g} m/s, mission {cfg.mission.duration_s:g} s from t = "
           f"{cfg.mission.start_s:g} s, speedup {cfg.sim.speedup:g} -> {out}", flush=True)
     try:
-        res = run(cfg, out, run_id, quiet=args.quiet)
+        res = run(cfg, out, run_id, quiet=args.quiet, foxglove=foxglove)
     except RuntimeError as exc:
         print(f"cap-swarm: {exc}", file=sys.stderr)
         return 1

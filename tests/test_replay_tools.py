@@ -20,14 +20,41 @@ BIN = Path(sys.executable).parent
 N_UAVS = 3
 
 
+LIVE_TOPICS = {"/uav0/gps", "/uav2/gps", "/swarm/metrics", "/swarm/links", "/swarm/coverage"}
+LIVE_VIEW: dict = {}  # what a WebSocket client saw of the live run's --foxglove view
+
+
 @pytest.fixture(scope="module")
 def live_run(tmp_path_factory) -> Path:
+    import asyncio
+    import socket
+    import threading
+    import time
+
     tmp = tmp_path_factory.mktemp("replay")
     cfg_path = _config(tmp, n_uavs=N_UAVS, mission={"start_s": 30, "duration_s": 150})
     out = tmp / "run"
-    proc = subprocess.run([*_exe("cap-swarm"), "run", str(cfg_path), "--out", str(out),
-                           "--quiet"], capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([*_exe("cap-swarm"), "run", str(cfg_path), "--out", str(out),
+                             "--quiet", "--foxglove", f"127.0.0.1:{port}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def watch() -> None:  # a real client on the live view while the swarm flies
+        for _ in range(200):
+            try:
+                LIVE_VIEW["schemas"], LIVE_VIEW["got"] = asyncio.run(_foxglove_messages(
+                    f"ws://127.0.0.1:{port}", LIVE_TOPICS, 3, 300))
+                return
+            except OSError:
+                time.sleep(0.5)  # not listening yet
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+    stdout, stderr = proc.communicate(timeout=600)
+    watcher.join(10)
+    assert proc.returncode == 0, stdout + stderr
     return out
 
 
@@ -339,40 +366,54 @@ async def _foxglove_messages(url: str, topics: set[str], want: int, timeout_s: f
         subs: dict[int, str] = {}
         schemas: dict[str, str] = {}
         got: dict[str, list] = {}
-        async with asyncio.timeout(timeout_s):
-            while not all(len(got.get(t, [])) >= want for t in topics):
-                frame = await ws.recv()
-                if isinstance(frame, str):
-                    d = json.loads(frame)
-                    for ch in d.get("channels", []) if d["op"] == "advertise" else []:
-                        if ch["topic"] in topics and ch["topic"] not in schemas:
-                            schemas[ch["topic"]] = ch["schemaName"]
-                            subs[len(subs) + 1] = ch["topic"]
-                            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                                {"id": len(subs), "channelId": ch["id"]}]}))
-                elif frame[0] == 1:
-                    sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
-                    got.setdefault(subs[sub_id], []).append((log_time, json.loads(frame[13:])))
+        deadline = asyncio.get_running_loop().time() + timeout_s
+        while not all(len(got.get(t, [])) >= want for t in topics):
+            left = deadline - asyncio.get_running_loop().time()
+            if left <= 0:
+                break  # what arrived is returned; the caller's checks say what is missing
+            try:
+                frame = await asyncio.wait_for(ws.recv(), left)
+            except TimeoutError:
+                break
+            if isinstance(frame, str):
+                d = json.loads(frame)
+                new = [ch for ch in (d.get("channels", []) if d["op"] == "advertise" else [])
+                       if ch["topic"] in topics and ch["topic"] not in schemas]
+                for ch in new:
+                    schemas[ch["topic"]] = ch["schemaName"]
+                    subs[len(subs) + 1] = ch["topic"]
+                if new:  # one subscribe op per advertisement, as Foxglove's app sends
+                    first = len(subs) - len(new) + 1
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                        {"id": first + n, "channelId": ch["id"]} for n, ch in enumerate(new)]}))
+            elif frame[0] == 1:
+                sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
+                got.setdefault(subs[sub_id], []).append((log_time, json.loads(frame[13:])))
         return schemas, got
 
 
-def test_serve_plays_a_run_to_a_real_foxglove_websocket_client(live_run):
+def test_serve_plays_a_run_to_a_real_foxglove_websocket_client(live_run, tmp_path):
     import asyncio
     import signal
 
+    # stderr to a file: a pipe nobody reads would stall the server once it filled.
+    err_file = open(tmp_path / "serve.err", "w")  # noqa: SIM115 - closed below
     proc = subprocess.Popen([sys.executable, "-m", "cap_companion.replay", "serve",
                              str(live_run), "--speed", "100", "--foxglove", "127.0.0.1:0"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=err_file, text=True)
     try:
         line = proc.stdout.readline()
         url = line.split(" on ", 1)[1].split()[0]
         assert url.startswith("ws://127.0.0.1:"), line
         topics = {"/uav0/gps", "/uav1/pheromone", "/swarm/metrics", "/swarm/links"}
         schemas, got = asyncio.run(_foxglove_messages(url, topics, 3, 60))
+        assert all(len(got.get(t, [])) >= 3 for t in topics), (
+            {t: len(v) for t, v in got.items()}, schemas)
     finally:
         proc.send_signal(signal.SIGTERM)
-        _out, err = proc.communicate(timeout=10)
-    assert proc.returncode == 0, err
+        proc.communicate(timeout=10)
+        err_file.close()
+    assert proc.returncode == 0, (tmp_path / "serve.err").read_text()
     assert schemas["/uav0/gps"] == "foxglove.LocationFix"
     assert schemas["/uav1/pheromone"] == "foxglove.Grid"
     assert schemas["/swarm/links"] == "foxglove.GeoJSON"
@@ -383,3 +424,18 @@ def test_serve_plays_a_run_to_a_real_foxglove_websocket_client(live_run):
     times = [t for t, _ in got["/swarm/metrics"]]
     assert all(t >= anchor for t in times) and times == sorted(times)
     assert {"coverage", "ncc", "anc"} <= set(got["/swarm/metrics"][0][1])
+
+
+def test_the_live_swarm_is_on_a_foxglove_websocket_while_it_flies(live_run):
+    schemas, got = LIVE_VIEW["schemas"], LIVE_VIEW["got"]
+    assert schemas["/uav0/gps"] == "foxglove.LocationFix"
+    assert schemas["/swarm/links"] == "foxglove.GeoJSON"
+    assert schemas["/swarm/coverage"] == "foxglove.Grid"
+    anchor = int(_read(live_run / "sim.mcap")[0]["run"][timebase.ANCHOR_KEY])
+    for topic in LIVE_TOPICS:
+        times = [t for t, _ in got[topic]]
+        assert len(times) >= 3 and times == sorted(times) and times[0] >= anchor, topic
+    fix = got["/uav2/gps"][-1][1]
+    assert fix["frame_id"] == "uav2" and -90 <= fix["latitude"] <= 90
+    metrics = got["/swarm/metrics"][-1][1]
+    assert 0 <= metrics["coverage"] <= 1 and metrics["t_s"] > 0

@@ -42,8 +42,8 @@ class LiveView:
         self.port = self.server.port
         self._channels: dict[str, Any] = {}
 
-    def publish(self, topic: str, schema_name: str, message: dict[str, Any] | bytes,
-                log_time_ns: int, schema: dict[str, Any] | None = None) -> None:
+    def channel(self, topic: str, schema_name: str, schema: dict[str, Any] | None = None) -> Any:
+        """The channel of `topic` (made, and advertised to clients, on first use)."""
         channel = self._channels.get(topic)
         if channel is None:
             body = schema or FOXGLOVE_SCHEMAS.get(schema_name) or {"type": "object"}
@@ -51,6 +51,11 @@ class LiveView:
                 topic, message_encoding="json", context=self.context,
                 schema=self._fox.Schema(name=schema_name, encoding="jsonschema",
                                         data=json.dumps(body).encode()))
+        return channel
+
+    def publish(self, topic: str, schema_name: str, message: dict[str, Any] | bytes,
+                log_time_ns: int, schema: dict[str, Any] | None = None) -> None:
+        channel = self.channel(topic, schema_name, schema)
         data = message if isinstance(message, bytes) else json.dumps(message).encode()
         channel.log(data, log_time=int(log_time_ns))
 
