@@ -18,6 +18,7 @@ from tests.test_live_swarm import _config, _exe
 
 BIN = Path(sys.executable).parent
 N_UAVS = 3
+pytestmark = pytest.mark.slow  # one live run (a few minutes on a busy 2-core machine)
 
 
 LIVE_TOPICS = {"/uav0/gps", "/uav2/gps", "/swarm/metrics", "/swarm/links", "/swarm/coverage"}
