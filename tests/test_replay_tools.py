@@ -43,13 +43,17 @@ def live_run(tmp_path_factory) -> Path:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     def watch() -> None:  # a real client on the live view while the swarm flies
-        for _ in range(200):
+        for _ in range(600):
             try:
                 LIVE_VIEW["schemas"], LIVE_VIEW["got"] = asyncio.run(_foxglove_messages(
                     f"ws://127.0.0.1:{port}", LIVE_TOPICS, 3, 300))
                 return
-            except OSError:
+            except OSError as exc:
+                LIVE_VIEW["error"] = repr(exc)
                 time.sleep(0.5)  # not listening yet
+            except Exception as exc:  # shown by the test that reads LIVE_VIEW
+                LIVE_VIEW["error"] = repr(exc)
+                return
 
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()
@@ -276,7 +280,9 @@ def test_rerun_refies_every_companion_bit_for_bit_and_catches_every_tamper(live_
     rx = [json.loads(d) for topic, _, d in msgs if topic == "/uav0/hello_rx"]
     assert len(grams) == len(rx)  # each datagram handed over has its hello_rx record
     queued = next(n for n, r in zip(grams, rx, strict=True) if r["fate"] == "queued")
-    dropped = [n for n, r in zip(grams, rx, strict=True) if r["fate"] == "range"]
+    # Datagrams whose bytes are not in their hello_rx record (dropped by range without being
+    # decoded, or the UAV's own looped back): a CRC-32 accounts for them.
+    unread = [n for n, r in zip(grams, rx, strict=True) if r["fate"] in ("range", "own")]
     n_decisions = sum(topic == "/uav0/decision" for topic, _, _ in msgs)
     assert n_decisions >= 1
     gone = min(2, n_decisions - 1)  # the decision record to delete
@@ -328,8 +334,8 @@ def test_rerun_refies_every_companion_bit_for_bit_and_catches_every_tamper(live_
 
     cases = {
         "hello byte (decoded)": (flip_byte(queued, 37), "hello_rx"),
-        "hello byte (dropped by range, never decoded)": (flip_byte(dropped[0], 61),
-                                                         "hello_rx"),
+        "hello byte (not kept: out of range, or its own)": (flip_byte(unread[0], 61),
+                                                            "hello_rx"),
         "hello sent": (alter_sent_hello(5), "hello_tx"),
         "deleted decision": (drop_decision(gone), "decision"),
         "altered P'": (alter_look_ahead(n_decisions - 1), "decision"),
@@ -374,8 +380,8 @@ async def _foxglove_messages(url: str, topics: set[str], want: int, timeout_s: f
                 break  # what arrived is returned; the caller's checks say what is missing
             try:
                 frame = await asyncio.wait_for(ws.recv(), left)
-            except TimeoutError:
-                break
+            except (TimeoutError, websockets.ConnectionClosed):
+                break  # out of time, or the server went away (the run ended)
             if isinstance(frame, str):
                 d = json.loads(frame)
                 new = [ch for ch in (d.get("channels", []) if d["op"] == "advertise" else [])
@@ -428,13 +434,14 @@ def test_serve_plays_a_run_to_a_real_foxglove_websocket_client(live_run, tmp_pat
 
 
 def test_the_live_swarm_is_on_a_foxglove_websocket_while_it_flies(live_run):
+    assert "got" in LIVE_VIEW, LIVE_VIEW
     schemas, got = LIVE_VIEW["schemas"], LIVE_VIEW["got"]
     assert schemas["/uav0/gps"] == "foxglove.LocationFix"
     assert schemas["/swarm/links"] == "foxglove.GeoJSON"
     assert schemas["/swarm/coverage"] == "foxglove.Grid"
     anchor = int(_read(live_run / "sim.mcap")[0]["run"][timebase.ANCHOR_KEY])
     for topic in LIVE_TOPICS:
-        times = [t for t, _ in got[topic]]
+        times = [t for t, _ in got.get(topic, [])]
         assert len(times) >= 3 and times == sorted(times) and times[0] >= anchor, topic
     fix = got["/uav2/gps"][-1][1]
     assert fix["frame_id"] == "uav2" and -90 <= fix["latitude"] <= 90
