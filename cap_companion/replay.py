@@ -4,6 +4,14 @@ every logged decision through the same core decide().
   cap-replay metrics RUN_DIR   Tc, F, NCC, ANC (as DESIGN.md defines them) -> metrics.json
   cap-replay plot RUN_DIR      trajectories and coverage over time -> run.png
   cap-replay check RUN_DIR     re-decide every logged decision from its logged inputs
+  cap-replay tlog RUN_DIR --uav K [-o FILE]   a UAV's MAVLink traffic as a .tlog
+  cap-replay merge RUN_DIR [-o FILE]          the whole run in one MCAP file (Foxglove)
+  cap-replay whatif RUN_DIR --model M [--beta B] [--f F] [--param K=V]
+                               another model's choices at every logged decision
+  cap-replay rerun RUN_DIR [--uav K]          re-fly every companion from its recorded
+                                              inputs, compare its outputs bit for bit
+  cap-replay serve RUN_DIR [--speed X] [--foxglove [HOST:]PORT] [--once]
+                                              play the run into a Foxglove WebSocket
 
 Time zero of the metrics is the mission start (the swarm's common search start). A file cut
 short by a killed process is read up to its last complete chunk (mcap-salvage makes such a
@@ -18,6 +26,7 @@ import logging
 import math
 import re
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,9 +36,10 @@ import yaml
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
-from .core import connectivity, draws, metrics, pheromone
-from .core.grid import in_grid
-from .core.mobility import Observation, circled_radius_m, decide
+from . import decision_log, timebase
+from .adapters.mcap_log import encode_json
+from .core import connectivity, draws, metrics
+from .core.mobility import decide
 from .live_config import LiveConfig, load_live_config
 
 log = logging.getLogger("cap.replay")
@@ -48,13 +58,14 @@ class UavLog:
     events: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _messages(path: Path):
-    """(topic, log_time_ns, data) of every message; a truncated file is read to its end."""
+def _messages(path: Path, log_time_order: bool = True):
+    """(topic, log_time_ns, data) of every message; a truncated file is read to its end.
+    `log_time_order=False`: in the order they were written."""
     with open(path, "rb") as f:
         try:
             reader = make_reader(f)
             reader.get_summary()
-            for _schema, channel, msg in reader.iter_messages():
+            for _schema, channel, msg in reader.iter_messages(log_time_order=log_time_order):
                 yield channel.topic, msg.log_time, msg.data
             return
         except Exception:  # unfinished file: fall back to streaming
@@ -71,6 +82,40 @@ def _messages(path: Path):
                     yield channels[record.channel_id], record.log_time, record.data
         except Exception:  # the cut: keep what was complete
             return
+
+
+def read_metadata(path: Path) -> dict[str, dict[str, str]]:
+    """A file's metadata records by name (the last of a name wins; a truncated file is read
+    to its cut)."""
+    from mcap.records import Metadata
+
+    out: dict[str, dict[str, str]] = {}
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Metadata):
+                    out[record.name] = dict(record.metadata)
+        except Exception:  # the cut: keep what was complete
+            pass
+    return out
+
+
+def uav_files(run_dir: Path) -> dict[int, list[Path]]:
+    """Each UAV's files (a restarted companion's uav3-1.mcap after uav3.mcap), by UAV id."""
+    files, ignored = run_files(run_dir)
+    for p in ignored:
+        log.warning("ignored %s: not a companion log of the run (uav<K>.mcap or "
+                    "uav<K>-<N>.mcap)", p.name)
+    if not files:
+        raise FileNotFoundError(f"{run_dir}: no uav*.mcap files")
+    return {uav: sorted(paths, key=_restart_of) for uav, paths in sorted(files.items())}
+
+
+def utc_of(path: Path) -> Callable[[int], int]:
+    """log_time -> UTC ns for one file, new (anchored) or old (simulated ns) alike."""
+    meta = read_metadata(path).get("run", {})
+    shift = timebase.utc_anchor_ns(meta) - timebase.log_anchor_ns(meta)
+    return lambda log_time: int(log_time) + shift
 
 
 def read_config(run_dir: Path) -> LiveConfig:
@@ -117,6 +162,11 @@ def _uav_of(path: Path) -> int:
     return int(m["uav"])
 
 
+def _restart_of(path: Path) -> int:
+    parts = path.stem.split("-")
+    return int(parts[1]) if len(parts) > 1 else 0
+
+
 def read_uav(paths: list[Path]) -> UavLog:
     """One UAV's log from its file and those of restarted companions, in time order."""
     uav_id = _uav_of(paths[0])
@@ -155,12 +205,7 @@ def read_uav(paths: list[Path]) -> UavLog:
 
 def read_run(run_dir: Path) -> tuple[LiveConfig, list[UavLog]]:
     cfg = read_config(run_dir)
-    files, ignored = run_files(run_dir)
-    for p in ignored:
-        log.warning("ignored %s: not a companion log of the run (uav<K>.mcap or "
-                    "uav<K>-<N>.mcap)", p.name)
-    if not files:
-        raise FileNotFoundError(f"{run_dir}: no uav*.mcap files")
+    files = uav_files(run_dir)
     return cfg, [read_uav(files[k]) for k in sorted(files)]
 
 
@@ -173,6 +218,9 @@ def positions_at(log: UavLog, t_s: np.ndarray) -> np.ndarray:
     return out
 
 
+_RUN0 = np.zeros(1, np.int64)
+
+
 def compute_metrics(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
     """The paper's metrics of a live run, over the mission (start .. end or last log)."""
     grid = cfg.swarm.grid
@@ -180,19 +228,13 @@ def compute_metrics(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
     last = max(float(lg.t_s[-1]) for lg in logs if lg.t_s.size) if logs else start
     end = min(cfg.mission.end_s, last)
     entries = sorted((t, x, y) for lg in logs for (t, x, y) in lg.cells if t <= end)
-    counts = np.zeros((grid.n_cells_y, grid.n_cells_x), np.int64)
-    covered = 0
+    cover = metrics.CoverageCounter(1, grid.n_cells_y, grid.n_cells_x)
     curve_t, curve_v = [], []
     for t, x, y in entries:
-        if not in_grid(np.array([x, y]), grid):
-            continue
-        if counts[y, x] == 0:
-            covered += 1
+        if cover.enter(_RUN0, np.array([[x, y]]), t - start)[0]:
             curve_t.append(t - start)
-            curve_v.append(covered / grid.n_cells)
-        counts[y, x] += 1
-    tc = float(metrics.first_time_at_or_above(np.array(curve_t), np.array(curve_v))) \
-        if curve_t else math.nan
+            curve_v.append(float(cover.coverage[0]))
+    counts, covered, tc = cover.counts[0], int(cover.covered[0]), float(cover.tc_s[0])
     samples = np.arange(start, end + 1e-9, cfg.swarm.metric_period_s)
     pos = np.stack([positions_at(lg, samples) for lg in logs], axis=1)  # (T, N, 2)
     flying = ~np.isnan(pos).any(axis=(1, 2))
@@ -219,47 +261,22 @@ def compute_metrics(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
 
 def check_decisions(cfg: LiveConfig, logs: list[UavLog]) -> dict[str, Any]:
     """Re-run each logged decision from its logged inputs; count agreements."""
-    grid = cfg.swarm.grid
     key = draws.run_key(cfg.seed)
     checked = agreed = 0
     mismatches = []
     for lg in logs:
         for rec in lg.decisions:
-            inp = rec["inputs"]
-            # The rules as the companion had them: its autopilot's loiter radius sets the hop
-            # (logs from before it was recorded: the rule they were made with).
-            rules = cfg.swarm.rules(cfg.speed_m_s, circled_radius_m(
-                inp.get("loiter_radius_m"), cfg.speed_m_s, inp.get("bank_limit_deg")))
-            # The logged window into an empty map: merging into zeros writes it as it was.
-            maps = pheromone.new_maps((1,), grid)
-            win = rec["map_window"]
-            pheromone.merge_patches(maps, np.array([0]), np.array([win["center"]]),
-                                    np.array([win["values"]], dtype=np.float32), grid)
-            n = cfg.n_uavs
-            nbr_pos = np.zeros((1, n, 2))
-            nbr_wp = np.zeros((1, n, 2))
-            nbr_heading = np.zeros((1, n))
-            valid = np.zeros((1, n), bool)
-            for nb in inp["neighbors"]:
-                j = nb["id"]
-                nbr_pos[0, j], nbr_wp[0, j] = nb["pos_enu_m"], nb["next_wp_enu_m"]
-                nbr_heading[0, j] = nb["heading_deg"]
-                valid[0, j] = True
-            obs = Observation(
-                pos_enu_m=np.array([inp["pos_enu_m"]]),
-                heading_deg=np.array([inp["course_deg"]]), maps=maps, map_index=np.array([0]),
-                nbr_pos_enu_m=nbr_pos, nbr_next_wp_enu_m=nbr_wp, nbr_heading_deg=nbr_heading,
-                nbr_valid=valid,
-                tie_draw=np.atleast_1d(draws.uniform(key, draws.STREAM_TIE_BREAK, lg.uav_id,
-                                                     inp["decisions_before"])),
-                chaos_index=np.array([inp["chaos_index"]]))
-            dec = decide(cfg.model, rules, obs)
+            sit = decision_log.situation(rec, cfg.swarm, cfg.speed_m_s, cfg.n_uavs, key,
+                                         lg.uav_id)
+            dec = decide(cfg.model, sit.rules, sit.obs)
             checked += 1
-            same = (int(dec.choice[0]) == rec["choice"]
-                    and np.allclose(dec.next_wp_enu_m[0], rec["next_wp_enu_m"], atol=1e-9))
-            agreed += same
-            if not same and len(mismatches) < 10:
-                mismatches.append({"uav": lg.uav_id, "t_s": rec["t_s"],
+            # Every computed field, as the log spells it (NaN is null in JSON): a record
+            # whose P', K, alpha or W were altered fails even when its choice stands.
+            again = json.loads(encode_json(decision_log.result_fields(dec)))
+            differ = [k for k in decision_log.RESULT_FIELDS if again[k] != rec.get(k)]
+            agreed += not differ
+            if differ and len(mismatches) < 10:
+                mismatches.append({"uav": lg.uav_id, "t_s": rec["t_s"], "fields": differ,
                                    "logged": rec["choice"], "replayed": int(dec.choice[0])})
     return {"checked": checked, "agreed": agreed, "mismatches": mismatches}
 
@@ -307,14 +324,118 @@ def plot_run(cfg: LiveConfig, logs: list[UavLog], out_png: Path,
     return out_png
 
 
+def _serve(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from .adapters.foxglove_live import LiveView, parse_host_port
+    from .serve import serve_run
+
+    try:
+        host, port = parse_host_port(args.foxglove)
+    except ValueError as exc:
+        print(f"cap-replay: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    view = LiveView(host, port, name=f"cap-replay {args.run_dir.name}")
+    print(f"cap-replay: serving {args.run_dir} on ws://{host}:{view.port} "
+          f"at {args.speed:g}x", flush=True)
+    try:
+        print(json.dumps(serve_run(args.run_dir, view, args.speed, stop, args.once)))
+    finally:
+        view.close()
+    return 0
+
+
+def _whatif(args: argparse.Namespace) -> int:
+    from .config import ConfigError
+    from .whatif import model_of, whatif
+
+    params: dict[str, Any] = {}
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        if not sep:
+            print(f"cap-replay: --param {item!r}: NAME=VALUE", file=sys.stderr)
+            return 2
+        params[name] = yaml.safe_load(value)
+    if args.beta is not None:
+        params["beta"] = args.beta
+    if args.f is not None:
+        params["flock_weight"] = args.f
+    try:
+        other = model_of(args.model, params)
+    except ConfigError as exc:
+        print(f"cap-replay: {exc}", file=sys.stderr)
+        return 2
+    print(encode_json(whatif(args.run_dir, other, args.out)).decode())
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="cap-replay", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("command", choices=("metrics", "plot", "check"))
-    ap.add_argument("run_dir", type=Path)
+    sub = ap.add_subparsers(dest="command", required=True)
+    for name, what in (("metrics", "Tc, F, NCC, ANC -> RUN_DIR/metrics.json"),
+                       ("plot", "trajectories and coverage -> RUN_DIR/run.png"),
+                       ("check", "re-decide every logged decision from its logged inputs")):
+        sub.add_parser(name, help=what).add_argument("run_dir", type=Path)
+    t = sub.add_parser("tlog", help="a UAV's MAVLink traffic as a .tlog")
+    t.add_argument("run_dir", type=Path)
+    t.add_argument("--uav", type=int, required=True, help="UAV id")
+    t.add_argument("-o", "--out", type=Path, help="default RUN_DIR/uav<K>.tlog")
+    m = sub.add_parser("merge", help="the whole run in one MCAP file, for Foxglove")
+    m.add_argument("run_dir", type=Path)
+    m.add_argument("-o", "--out", type=Path, help="default RUN_DIR/run.mcap")
+    w = sub.add_parser("whatif", help="what another model would have chosen at every "
+                       "logged decision, from the same inputs")
+    w.add_argument("run_dir", type=Path)
+    w.add_argument("--model", required=True, help="cap, pheromone or cacoc2")
+    w.add_argument("--beta", type=float, help="CAP beta")
+    w.add_argument("--f", type=float, help="CACOC2 flocking weight")
+    w.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="any other parameter of the model (repeatable)")
+    w.add_argument("-o", "--out", type=Path,
+                   help="prefix of the CSV and PNG (default RUN_DIR/whatif-MODEL-PARAM)")
+    r = sub.add_parser("rerun", help="re-fly each companion from its recorded inputs and "
+                       "compare every output, bit for bit")
+    r.add_argument("run_dir", type=Path)
+    r.add_argument("--uav", type=int, help="only this UAV's files")
+    v = sub.add_parser("serve", help="play a finished run into a Foxglove WebSocket server")
+    v.add_argument("run_dir", type=Path)
+    v.add_argument("--speed", type=float, default=10.0, help="x vehicle time (default 10)")
+    v.add_argument("--foxglove", default="127.0.0.1:8765", metavar="[HOST:]PORT",
+                   help="where to serve (default 127.0.0.1:8765; port 0: any free one)")
+    v.add_argument("--once", action="store_true", help="one pass, then exit")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="cap-replay: %(message)s")
     try:
+        if args.command == "serve":
+            return _serve(args)
+        if args.command == "rerun":
+            from .rerun import rerun_run
+
+            results = rerun_run(args.run_dir, args.uav)
+            for res in results:
+                print(encode_json(res).decode())
+            if any("error" in res for res in results):
+                return 2
+            return 0 if all(res["identical"] for res in results) else 1
+        if args.command == "whatif":
+            return _whatif(args)
+        if args.command == "merge":
+            from .merge import merge_run
+
+            print(json.dumps(merge_run(args.run_dir, args.out or args.run_dir / "run.mcap")))
+            return 0
+        if args.command == "tlog":
+            from .tlog import export_tlog
+
+            res = export_tlog(args.run_dir, args.uav,
+                              args.out or args.run_dir / f"uav{args.uav}.tlog")
+            print(json.dumps(res))
+            return 0
         cfg, logs = read_run(args.run_dir)
     except FileNotFoundError as exc:
         print(f"cap-replay: {exc}", file=sys.stderr)

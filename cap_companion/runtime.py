@@ -7,14 +7,18 @@ HEARTBEAT goes out once per second of vehicle time, which is what an autopilot's
 failsafe measures.
 
 Log: logs/<run-id>/uav<K>.mcap with the topics of DESIGN.md (/uavK/gps, state, decision,
-hello_tx, hello_rx, pheromone, mavlink, events); log_time is vehicle time in ns.
+hello_tx, hello_rx, pheromone, mavlink, events). log_time is UTC: the run's time anchor plus
+vehicle time (cap_companion/timebase.py, docs/logs.md). The anchor is given by the launcher
+(so that every file of a run lines up) or, for a companion started on its own, fixed at the
+first position report (wall clock minus vehicle time: the vehicle clock's UTC). Nothing is
+stamped before the vehicle clock is known: earlier records wait and get the first
+position's time.
 Progress: one JSON line per wall second on stdout (the launcher reads it).
 """
 
 from __future__ import annotations
 
 import asyncio
-import base64
 import contextlib
 import dataclasses
 import json
@@ -31,16 +35,15 @@ from typing import Any
 
 import numpy as np
 
-from . import hello as wire
+from . import companion_core as core
+from . import timebase
 from .adapters.mavlink_commands import CommandOutcome
 from .adapters.mavlink_link import VehicleLink
-from .adapters.mcap_log import McapLog, grid_entry, location_fix, log_entry
+from .adapters.mcap_log import McapLog, location_fix, log_entry
 from .adapters.udp_hello import HelloTransport, HelloTransportConfig
-from .companion import Command, Companion, StepOutput, Telemetry, VehicleStatus, warm_up
-from .core import draws
-from .hello_gate import LATE, HelloGate, SecurityLog, epoch_of
+from .companion import Command, Telemetry, VehicleStatus, warm_up
+from .hello_gate import epoch_of
 from .live_config import LiveConfig, resolved_yaml
-from .radio import loss_draw
 from .vehicle import Vehicle, VehicleClock
 
 log = logging.getLogger("cap.companion")
@@ -52,20 +55,34 @@ EventSink = Callable[..., None]  # (level, message, **fields) -> /uavK/events
 VehicleFactory = Callable[[FrameSink, OutcomeSink, EventSink], Vehicle]
 
 
-def _ns(t_s: float) -> int:
-    # A time that is not finite has no log time: 2**64 fits no MCAP record, which McapLog
-    # then refuses and counts (that record is lost, never the file).
-    return max(0, round(t_s * 1e9)) if math.isfinite(t_s) else 1 << 64
+# Records written before the vehicle clock is known wait in memory; a vehicle that never
+# reports a position cannot make them grow without bound (the oldest go, counted).
+HELD_RECORDS_MAX = 20_000
 
 
 class CompanionRuntime:
     def __init__(self, cfg: LiveConfig, uav_id: int, mavlink_url: str, log_dir: Path,
-                 run_id: str, vehicle: VehicleFactory | None = None) -> None:
+                 run_id: str, vehicle: VehicleFactory | None = None,
+                 time_anchor_ns: int | None = None) -> None:
         self.cfg, self.uav_id, self.url = cfg, uav_id, mavlink_url
+        self.started_unix_s = round(time.time(), 3)
+        self.anchor_ns = time_anchor_ns
+        self._clock_known = False  # a position report has given the vehicle clock
+        self._held: deque[tuple[str, float | None, Any, float | None]] = deque(
+            maxlen=HELD_RECORDS_MAX)
+        self.held_dropped = 0
+        self._file_done = False
         self.run_id = run_id
-        self.run_key = draws.run_key(cfg.seed)
-        self.companion = Companion(cfg.swarm, cfg.model, cfg.speed_m_s, cfg.n_uavs, uav_id,
-                                   self.run_key, cfg.mission, cfg.radio_model())
+        # Everything between what this runtime is fed and what it logs and sends; its
+        # inputs go to /uavK/input first, so that `cap-replay rerun` can feed it them again.
+        # Every hello of this run carries its epoch; the session tells this process's hellos
+        # from those of an earlier (killed) companion of the same UAV. Both are in the run
+        # metadata, so that a rerun sends the same bytes.
+        self.hello_session = int.from_bytes(os.urandom(4), "little")
+        self.core = core.CompanionCore(cfg, uav_id, epoch=epoch_of(run_id),
+                                       session=self.hello_session)
+        self.companion = self.core.companion
+        self.inbox = self.core.inbox
         self.origin = cfg.geo.origin()
         self.prefix = f"/uav{uav_id}"
         out_dir = log_dir / run_id
@@ -79,29 +96,6 @@ class CompanionRuntime:
             self.log_path = out_dir / f"uav{uav_id}-{restart}.mcap"
         self.mcap = McapLog(self.log_path)
         self._register_topics()
-        self.key = cfg.hello_key()
-        self.keys = cfg.hello_keys(uav_id)
-        self.inbox = wire.HelloInbox(swarm_id=cfg.swarm_id, own_id=uav_id, key=self.key,
-                                     keys=self.keys)
-        # Every hello of this run carries its epoch; the session tells this process's hellos
-        # from those of an earlier (killed) companion of the same UAV.
-        self.epoch = epoch_of(run_id)
-        self.session = int.from_bytes(os.urandom(4), "little")
-        hp = cfg.swarm.hello
-        patch = ((cfg.swarm.grid.n_cells_y, cfg.swarm.grid.n_cells_x) if hp.patch_cells == 0
-                 else (hp.patch_cells, hp.patch_cells))
-        self.gate = HelloGate(cfg.hello_guard, epoch=self.epoch, n_uavs=cfg.n_uavs,
-                              own_id=uav_id, patch_shape=patch, period_s=hp.period_s,
-                              cell_size_m=cfg.swarm.grid.cell_size_m)
-        self.security = SecurityLog(cfg.hello_guard.event_period_s)
-        # The last datagrams sent, until their loop-back: that is this companion's own, any
-        # other datagram with its id (a second copy included) is someone speaking for it.
-        self._sent: deque[bytes] = deque(maxlen=8)
-        self.own_loopbacks = 0
-        self.unclocked = 0  # hellos heard before this companion knew its vehicle's clock
-        self.late = 0  # hellos older than hello_guard.max_age_s when read
-        self._kernel_drops_logged = 0
-        self._kernel_drops_logged_s = -math.inf
         self.link: Vehicle = (vehicle or self._mavlink_vehicle)(self._frame, self._outcome,
                                                                 self._event)
         self.clock = VehicleClock()
@@ -111,14 +105,12 @@ class CompanionRuntime:
         self.t_s = 0.0  # vehicle time of the last telemetry
         self._last_heartbeat_s = -1.0
         self._tasks: set[asyncio.Task] = set()
-        # id(command) -> (command, vehicle time it was issued at), until its outcome.
-        self._issued_at: dict[int, tuple[Command, float]] = {}
-        self._new_cells: list[list[int]] = []
-        self._tx = 0
-        self._rx = 0
-        self.malformed = 0
         self._last_status_wall = 0.0
         self._last_tel: Telemetry | None = None
+        # id(command) -> (command, vehicle time it was issued at), until its outcome.
+        self._issued_at: dict[int, tuple[Command, float]] = {}
+        self._kernel_drops_logged = 0
+        self._kernel_drops_logged_s = -math.inf
 
     def _mavlink_vehicle(self, on_frame: FrameSink, on_outcome: OutcomeSink,
                          on_event: EventSink) -> Vehicle:
@@ -142,28 +134,85 @@ class CompanionRuntime:
         for topic, schema in (("state", "cap.State"), ("decision", "cap.Decision"),
                               ("hello_tx", "cap.Hello"), ("hello_rx", "cap.Hello"),
                               ("command", "cap.Command"), ("cells", "cap.CellEntry"),
-                              ("command_outcome", "cap.CommandOutcome")):
+                              ("command_outcome", "cap.CommandOutcome"),
+                              (core.INPUT_TOPIC, "cap.CompanionInput")):
             m.json_channel(f"{p}/{topic}", schema)
         m.raw_channel(f"{p}/mavlink", "application/x-mavlink",
                       {"direction": "both; outgoing frames have component 191"})
         m.attach("config.yaml", resolved_yaml(self.cfg))
-        m.metadata("run", {"run_id": self.run_id, "uav_id": self.uav_id,
-                           "n_uavs": self.cfg.n_uavs, "model": self.cfg.model.name,
-                           "param": self.cfg.model.param, "speed_m_s": self.cfg.speed_m_s,
-                           "seed": self.cfg.seed, "mavlink": self.url,
-                           "origin_lat_deg": self.origin.lat_deg,
-                           "origin_lon_deg": self.origin.lon_deg,
-                           "started_unix_s": round(time.time(), 3)})
+        if self.anchor_ns is not None:
+            self._run_metadata()
+
+    def _run_metadata(self) -> None:
+        """The run's key facts, written once the time anchor is known."""
+        self.mcap.metadata("run", {
+            "run_id": self.run_id, "uav_id": self.uav_id, "n_uavs": self.cfg.n_uavs,
+            "model": self.cfg.model.name, "param": self.cfg.model.param,
+            "speed_m_s": self.cfg.speed_m_s, "seed": self.cfg.seed, "mavlink": self.url,
+            "origin_lat_deg": self.origin.lat_deg, "origin_lon_deg": self.origin.lon_deg,
+            "started_unix_s": self.started_unix_s, timebase.ANCHOR_KEY: self.anchor_ns,
+            "hello_session": self.hello_session,
+            "time_base": timebase.TIME_BASE_TEXT})
+
+    def _write(self, topic: str, t_s: float | None, payload: Any,
+               publish_t_s: float | None = None) -> None:
+        """One record on `topic` at vehicle time `t_s` (None: now). `payload` is a JSON
+        object, raw bytes, or a function of the log_time (ns) for messages that carry their
+        own stamp. Held until the vehicle clock is known."""
+        if self._file_done:
+            return  # a command's outcome that lands after the file was finished
+        if not self._clock_known:
+            if len(self._held) == HELD_RECORDS_MAX:
+                self.held_dropped += 1
+            self._held.append((topic, t_s, payload, publish_t_s))
+            return
+        self._emit(topic, self.t_s if t_s is None else t_s, payload, publish_t_s)
+
+    def _emit(self, topic: str, t_s: float, payload: Any, publish_t_s: float | None) -> None:
+        assert self.anchor_ns is not None
+        t = timebase.log_time_ns(self.anchor_ns, t_s)
+        pub = None if publish_t_s is None else timebase.log_time_ns(self.anchor_ns, publish_t_s)
+        obj = payload(t) if callable(payload) else payload
+        if isinstance(obj, bytes):
+            self.mcap.write_raw(topic, t, obj, publish_time_ns=pub)
+        else:
+            self.mcap.write(topic, t, obj, publish_time_ns=pub)
+
+    def _clock_now_known(self, t_s: float) -> None:
+        """The first position report: fix the anchor if the launcher gave none, and write
+        what waited, stamped with this first vehicle time (or its own, if it had one)."""
+        if self.anchor_ns is None:
+            self.anchor_ns = time.time_ns() - round(t_s * 1e9)
+            self._run_metadata()
+        self._clock_known = True
+        while self._held:
+            topic, held_t, payload, pub = self._held.popleft()
+            self._emit(topic, t_s if held_t is None else max(held_t, 0.0), payload, pub)
+
+    def _finish_held(self) -> None:
+        """At the end with no position ever: the held records at vehicle time 0 of an anchor
+        taken from the wall clock now (there is no vehicle clock to tie them to)."""
+        if self._clock_known:
+            return
+        if self.anchor_ns is None:
+            self.anchor_ns = time.time_ns()
+            self._run_metadata()
+        self._clock_now_known(0.0)
 
     def _event(self, level: str, message: str, **fields: Any) -> None:
         text = json.dumps({"event": message, **fields}, default=str)
-        self.mcap.write(f"{self.prefix}/events", _ns(self.t_s),
-                        log_entry(_ns(self.t_s), level, text, f"uav{self.uav_id}"))
+        self._write(f"{self.prefix}/events", None,
+                    lambda t: log_entry(t, level, text, f"uav{self.uav_id}"))
         getattr(log, "warning" if level in ("warning", "error") else "info")(
             "uav%d %s", self.uav_id, text)
 
     def _frame(self, data: bytes, outgoing: bool) -> None:
-        self.mcap.write_raw(f"{self.prefix}/mavlink", _ns(self.t_s), data)
+        # Stamped with the link's latest vehicle time: a frame read in the same burst as a
+        # later position report is not given that report's time.
+        self._write(f"{self.prefix}/mavlink", self.link_time_s(), data)
+
+    def link_time_s(self) -> float | None:
+        return self.link.vehicle_time_s
 
     # --- hellos -------------------------------------------------------------------------
 
@@ -175,16 +224,12 @@ class CompanionRuntime:
         est = self.clock.estimate_s(time.monotonic())
         return self.t_s if est is None else max(self.t_s, est)
 
-    def _refuse(self, reason: str, data: bytes, addr: tuple, now_s: float | None,
-                sender: int | None = None) -> None:
-        """A datagram refused as suspicious: counted, and logged on /uavK/events (the first
-        of each reason, then one per hello_guard.event_period_s with the count between)."""
-        self.malformed += 1
-        unlogged = self.security.note(reason, self.t_s if now_s is None else now_s)
-        if unlogged is not None:
-            self._event("warning", "hello dropped", reason=reason, sender=sender,
-                        source=f"{addr[0]}:{addr[1]}", bytes=len(data),
-                        unlogged_before=unlogged, security=True)
+    def _datagram(self, data: bytes, addr: tuple) -> None:
+        t_s = self.t_s if self._clock_known else None
+        now = self._now_s()
+        source = f"{addr[0]}:{addr[1]}"
+        self._input(core.datagram_record(data, t_s, source, now), t_s)
+        self._apply(self.core.datagram(data, t_s, source, now))
 
     def _receive_hellos(self) -> None:
         """Hand what waits in the hello socket to the receive path; report what the kernel
@@ -208,117 +253,28 @@ class CompanionRuntime:
         drops = self.transport.stats.kernel_drops if self.transport is not None else None
         return drops or 0
 
-    def _datagram(self, data: bytes, addr: tuple) -> None:
-        """One received datagram, in the order of docs/hello.md ("Receive path"): everything
-        up to the authentication is constant work on the header."""
-        head = wire.peek(data, swarm_id=self.cfg.swarm_id)
-        if head is None:  # not a hello of this swarm, or absurd time or position
-            err = wire.frame_error(data, swarm_id=self.cfg.swarm_id)
-            self._refuse(err.reason if err is not None else "bad_value", data, addr,
-                         self._now_s())
-            return
-        if head.uav_id == self.uav_id:
-            if data in self._sent:  # the multicast loop-back of our own hello
-                # Each comes back once: a second copy is someone replaying it.
-                self._sent.remove(data)
-                self.own_loopbacks += 1
-                return
-            self._refuse("impersonation", data, addr, self._now_s(), head.uav_id)
-            return
-        now = self._now_s()
-        if now is None:  # no clock to judge its time by; it would be idle anyway
-            self.unclocked += 1
-            return
-        reason = self.gate.screen(head, now)
-        if reason == LATE:  # this receiver fell behind, or the sender's link did
-            self.late += 1
-            return
-        if reason is not None:
-            self._refuse(reason, data, addr, now, head.uav_id)
-            return
-        own = self._last_tel.pos_enu_m if self._last_tel is not None else None
-        # Over loopback every companion hears every hello; most would never have reached
-        # it over the radio, and are logged without being decoded or authenticated.
-        fate = self.companion.screen(head.pos_enu_m, own)
-        if fate == "range":
-            self.mcap.write(f"{self.prefix}/hello_rx", _ns(self.t_s), {
-                "uav_id": head.uav_id, "seq": head.seq, "t_s": head.t_s,
-                "pos_enu_m": list(head.pos_enu_m), "bytes": len(data), "fate": fate,
-                "rx_pos_enu_m": list(own) if own is not None else None},
-                publish_time_ns=_ns(head.t_s))
-            return
-        hello = self.inbox.accept(data)
-        if hello is None:
-            err = self.inbox.last_error
-            self._refuse(err.reason if err is not None else "own", data, addr, now,
-                         head.uav_id)
-            return
-        reason = self.gate.admit(hello, now)
-        if reason is not None:
-            self._refuse(reason, data, addr, now, hello.uav_id)
-            return
-        # The keyed loss draw only matters when hellos can be lost.
-        lossy = self.cfg.radio.loss_probability > 0 and hello.uav_id < self.cfg.n_uavs
-        draw = (loss_draw(self.run_key, hello.uav_id, self.uav_id, self.cfg.n_uavs, hello.seq)
-                if lossy else 1.0)
-        fate = self.companion.hear(hello, own, draw, self.t_s)
-        if fate == "queued":
-            self._rx += 1
-        self.mcap.write(f"{self.prefix}/hello_rx", _ns(self.t_s), self._hello_json(
-            hello, data, fate=fate, rx_pos_enu_m=list(own) if own is not None else None),
-            publish_time_ns=_ns(hello.t_s))
+    def _input(self, rec: dict[str, Any], t_s: float | None) -> None:
+        self._write(f"{self.prefix}/{core.INPUT_TOPIC}", t_s, rec)
 
-    @staticmethod
-    def _hello_json(h: wire.Hello, raw: bytes, **extra: Any) -> dict[str, Any]:
-        """A hello as logged: its decoded fields, and the datagram itself (base64), which
-        also carries the pheromone values (cap_companion.hello.decode reads them back)."""
-        return {"uav_id": h.uav_id, "seq": h.seq, "t_s": h.t_s, "pos_enu_m": list(h.pos_enu_m),
-                "heading_deg": h.heading_deg, "speed_m_s": h.speed_m_s,
-                "next_wp_enu_m": list(h.next_wp_enu_m), "patch_center": list(h.patch_center),
-                "patch_shape": list(h.patch.shape),
-                "raw": base64.b64encode(raw).decode("ascii"), **extra}
+    # --- outputs ------------------------------------------------------------------------
 
-    def encode_hello(self, h: wire.Hello) -> bytes:
-        """The datagram this companion sends for `h`: version 2, with this run's epoch and
-        this process's session, tagged or signed as the swarm authenticates."""
-        h = dataclasses.replace(h, epoch=self.epoch, session=self.session)
-        return wire.encode(h, swarm_id=self.cfg.swarm_id, key=self.key, keys=self.keys)
-
-    # --- outputs of a step --------------------------------------------------------------
-
-    def _apply(self, out: StepOutput) -> None:
+    def _apply(self, out: core.Out) -> None:
+        for rec in out.records:
+            self._write(f"{self.prefix}/{rec.leaf}", rec.t_s, rec.payload, rec.publish_t_s)
+            if rec.leaf == "events":
+                entry = rec.payload(0)  # type: ignore[operator]
+                getattr(log, "warning" if entry["level"] >= 3 else "info")(
+                    "uav%d %s", self.uav_id, entry["message"])
         for cmd in out.commands:
-            if cmd.kind == "none":
-                self._event("error", "vehicle refused", why=cmd.reason)
-                continue
-            self.mcap.write(f"{self.prefix}/command", _ns(self.t_s), {
-                "t_s": self.t_s, "kind": cmd.kind, "mode": cmd.mode,
-                "target_enu_m": list(cmd.target_enu_m), "alt_m": cmd.alt_m,
-                "speed_m_s": cmd.speed_m_s, "reason": cmd.reason})
             self._issued_at[id(cmd)] = (cmd, self.t_s)
             while len(self._issued_at) > 256:  # outcomes a dropped link never reported
                 del self._issued_at[next(iter(self._issued_at))]
             task = asyncio.get_running_loop().create_task(self._execute(cmd))
             self._tasks.add(task)
             task.add_done_callback(self._tasks.discard)
-        for h in out.hellos:
-            data = self.encode_hello(h)
-            self._sent.append(data)
-            if self.transport is not None:
+        if self.transport is not None:
+            for data in out.datagrams:
                 self.transport.send(data)
-            self._tx += 1
-            self.mcap.write(f"{self.prefix}/hello_tx", _ns(h.t_s), self._hello_json(h, data))
-        for topic, rec in out.records:
-            if topic == "pheromone":
-                grid = grid_entry(_ns(rec["t_s"]), rec["map"], self.cfg.swarm.grid.cell_size_m,
-                                  "enu", field="pheromone")
-                self.mcap.write(f"{self.prefix}/pheromone", _ns(rec["t_s"]), grid)
-            elif topic == "events":
-                self._event("info", rec.pop("event"), **rec)
-            else:
-                if topic == "cells":
-                    self._new_cells.append(rec["cell"])
-                self.mcap.write(f"{self.prefix}/{topic}", _ns(rec["t_s"]), rec)
 
     async def _execute(self, cmd: Command) -> None:
         await self.link.execute(cmd)
@@ -333,7 +289,7 @@ class CompanionRuntime:
         issued = self._issued_at.pop(id(cmd), None)
         acked_after = (None if now_s is None or issued is None or issued[0] is not cmd
                        else round(max(0.0, now_s - issued[1]), 3))
-        self.mcap.write(f"{self.prefix}/command_outcome", _ns(self.t_s), {
+        self._write(f"{self.prefix}/command_outcome", self.t_s, {
             "t_s": self.t_s, "kind": cmd.kind, "mode": cmd.mode, "reason": cmd.reason,
             "mav_command": outcome.mav_command, "result": outcome.result,
             "text": outcome.text, "attempts": outcome.attempts,
@@ -344,14 +300,18 @@ class CompanionRuntime:
             self._event("warning", "command refused or unanswered", kind=cmd.kind,
                         mode=cmd.mode, result=outcome.text, attempts=outcome.attempts)
 
-    def _state(self, tel: Telemetry, phase: str) -> None:
+    def _gps(self, tel: Telemetry) -> None:
+        """Every position report on /uavK/gps, stepped on or not."""
         lat, lon = self.origin.to_lat_lon_deg(np.array(tel.pos_enu_m))
+        alt = self.origin.alt_amsl_m + tel.alt_m
+        name = f"uav{self.uav_id}"
+        self._write(f"{self.prefix}/gps", tel.t_s, lambda t: location_fix(
+            t, float(lat), float(lon), alt, name))
+
+    def _state(self, tel: Telemetry, phase: str) -> None:
         st = self.link.status
-        t = _ns(tel.t_s)
-        self.mcap.write(f"{self.prefix}/gps", t, location_fix(
-            t, float(lat), float(lon), self.origin.alt_amsl_m + tel.alt_m, f"uav{self.uav_id}"))
         wp = self.companion.waypoint_enu_m()
-        self.mcap.write(f"{self.prefix}/state", t, {
+        self._write(f"{self.prefix}/state", tel.t_s, {
             "t_s": tel.t_s, "pos_enu_m": list(tel.pos_enu_m), "alt_m": tel.alt_m,
             "vel_enu_m_s": list(tel.vel_enu_m_s), "phase": phase, "mode": st.mode,
             "armed": st.armed, "waypoint_enu_m": list(wp) if wp else None,
@@ -366,15 +326,16 @@ class CompanionRuntime:
         self._last_status_wall = now
         tel = self._last_tel
         c = self.companion.counts
+        co = self.core
         phase = self.companion.phase
         if phase == "WAIT_VEHICLE" and self._last_tel is None and not self.link.status.connected:
             phase = "STARTING"
         line = {"uav": self.uav_id, "t_s": round(self.t_s, 2), "phase": phase,
-                "pos": list(tel.pos_enu_m) if tel else None, "new_cells": self._new_cells,
-                "hello_tx": self._tx, "hello_rx": self._rx, "decisions": c["decisions"],
-                "malformed": self.malformed, "connected": self.link.status.connected,
-                "security": dict(self.security.counts), "kernel_drops": self._kernel_drops()}
-        self._new_cells = []
+                "pos": list(tel.pos_enu_m) if tel else None, "new_cells": co.new_cells,
+                "hello_tx": co.tx, "hello_rx": co.rx, "decisions": c["decisions"],
+                "malformed": co.malformed, "connected": self.link.status.connected,
+                "security": dict(co.security.counts), "kernel_drops": self._kernel_drops()}
+        co.new_cells = []
         sys.stdout.write(json.dumps(line) + "\n")
         sys.stdout.flush()
 
@@ -422,26 +383,32 @@ class CompanionRuntime:
                 if lost_reported:
                     self._event("info", "vehicle answering again", t_s=tel.t_s)
                     lost_reported = False
-                self._on_telemetry(tel)
+                # A companion that fell behind (a starved CPU) acts on the newest position;
+                # the ones it skipped are still logged, as skipped.
+                backlog = [tel, *self.link.take_telemetry()]
+                for old in backlog[:-1]:
+                    self._on_telemetry(old, stale=True)
+                self._on_telemetry(backlog[-1])
         finally:
             stopper.cancel()
 
-    def _on_telemetry(self, tel: Telemetry) -> None:
-        # Hellos that arrived since the last telemetry, judged (range, log time) as of it,
-        # as they would have been had each woken the loop on arrival.
+    def _on_telemetry(self, tel: Telemetry, stale: bool = False) -> None:
         self.clock.observe(tel.t_s, time.monotonic())
-        self._heartbeat_due(tel.t_s)
-        # Step at the companion's position rate, whatever the autopilot streams (a ground
-        # station may have asked for 10 Hz): the batch simulator's physics step, and a CPU
-        # cost that does not grow with the autopilot's rate.
-        step_s = 1.0 / self.cfg.position_rate_hz
-        if self._last_tel is not None and 0 <= tel.t_s - self._last_tel.t_s < 0.9 * step_s:
-            return
-        self._receive_hellos()
+        if not self._clock_known:
+            self._clock_now_known(tel.t_s)
         self.t_s = tel.t_s
+        self._gps(tel)
+        self._heartbeat_due(tel.t_s)
+        if stale or not self.core.due(tel):  # it steps at its own position rate
+            self._input(core.telemetry_record(tel, None, stale), tel.t_s)
+            self._apply(self.core.telemetry(tel, None, stale))
+            return
+        # Hellos that arrived since the last step, handed over before it.
+        self._receive_hellos()
         self._last_tel = tel
-        out = self.companion.step(tel, self._guard_loss(self.link.current_status()))
-        self._apply(out)
+        status = self._guard_loss(self.link.current_status())
+        self._input(core.telemetry_record(tel, status), tel.t_s)
+        self._apply(self.core.telemetry(tel, status))
         self._state(tel, self.companion.phase)
         self._progress()
 
@@ -492,7 +459,8 @@ class CompanionRuntime:
         else:
             self._heartbeat_due(t_est)
             if self._last_tel is not None:
-                self._apply(self.companion.coast(t_est))
+                self._input(core.coast_record(t_est), t_est)
+                self._apply(self.core.coast(t_est))
         if not status.connected and not lost_reported and self._last_tel is not None:
             self._event("warning", "vehicle stopped answering; retrying",
                         last_t_s=self._last_tel.t_s)
@@ -508,27 +476,40 @@ class CompanionRuntime:
                 await self.transport.close()
         with contextlib.suppress(Exception):
             await self.link.close()
+        # Positions that arrived while the companion was stopping are logged too (no step:
+        # every frame of the vehicle is in the log, every position on /uavK/gps).
+        with contextlib.suppress(Exception):
+            for tel in self.link.take_telemetry():
+                if not self._clock_known:
+                    self._clock_now_known(tel.t_s)
+                self.t_s = tel.t_s
+                self._gps(tel)
         c = self.companion.counts
         with contextlib.suppress(Exception):
-            self._event("info", "companion stop", counts=c, malformed_hellos=self.malformed,
+            co = self.core
+            self._event("info", "companion stop", counts=c, malformed_hellos=co.malformed,
                         inbox=dict(self.inbox.counts), link=self.link.counts,
-                        security=dict(self.security.counts), own_loopbacks=self.own_loopbacks,
-                        unclocked_hellos=self.unclocked, late_hellos=self.late,
-                        kernel_drops=self._kernel_drops(),
+                        held_dropped=self.held_dropped, security=dict(co.security.counts),
+                        own_loopbacks=co.own_loopbacks, unclocked_hellos=co.unclocked,
+                        late_hellos=co.late, kernel_drops=self._kernel_drops(),
                         mcap_records_refused=self.mcap.records_refused)
         self._progress(force=True)
+        with contextlib.suppress(Exception):
+            self._finish_held()
+        self._file_done = True
         self.mcap.close()
 
 
 def run_companion(cfg: LiveConfig, uav_id: int, mavlink_url: str, log_dir: Path,
-                  run_id: str) -> int:
+                  run_id: str, time_anchor_ns: int | None = None) -> int:
     """Run until SIGINT/SIGTERM; the MCAP file is finished either way."""
     async def main() -> int:
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
-        runtime = CompanionRuntime(cfg, uav_id, mavlink_url, log_dir, run_id)
+        runtime = CompanionRuntime(cfg, uav_id, mavlink_url, log_dir, run_id,
+                                   time_anchor_ns=time_anchor_ns)
         return await runtime.run(stop)
 
     return asyncio.run(main())

@@ -33,7 +33,7 @@ from sim_vehicle import dynamics, guidance, params
 
 from . import replay
 from .config import ConfigError, to_plain
-from .core import connectivity, draws
+from .core import connectivity, draws, metrics
 from .core.params import start_positions_enu_m
 from .live_config import (
     LiveConfig,
@@ -172,7 +172,8 @@ class Progress:
         self.cfg = cfg
         self.lock = threading.Lock()
         self.latest: dict[int, dict[str, Any]] = {}
-        self.cells: set[tuple[int, int]] = set()
+        self.cover = metrics.CoverageCounter(1, cfg.swarm.grid.n_cells_y,
+                                             cfg.swarm.grid.n_cells_x)
         self.t0 = time.monotonic()
         self.last_tx = 0
         self.last_wall = self.t0
@@ -185,10 +186,17 @@ class Progress:
             return
         with self.lock:
             self.latest[uav] = d
-            g = self.cfg.swarm.grid
-            for x, y in d.get("new_cells") or []:
-                if 0 <= x < g.n_cells_x and 0 <= y < g.n_cells_y:
-                    self.cells.add((x, y))
+            cells = d.get("new_cells") or []
+            if cells:
+                self.cover.enter(np.zeros(len(cells), np.int64), np.array(cells),
+                                 float(d.get("t_s", 0.0)))
+
+    def frame(self) -> tuple[dict[int, dict[str, Any]], np.ndarray, float]:
+        """What the live view shows: each companion's latest line, the swarm's cell entry
+        counts and coverage (copies)."""
+        with self.lock:
+            return (dict(self.latest), self.cover.counts[0].copy(),
+                    float(self.cover.coverage[0]))
 
     def forget(self, uav: int) -> None:
         """A dead companion's last line must not stand for its UAV (it would hold the run's
@@ -226,7 +234,7 @@ class Progress:
     def snapshot(self) -> dict[str, Any]:
         with self.lock:
             latest = dict(self.latest)
-            covered = len(self.cells)
+            coverage = float(self.cover.coverage[0])
         now = time.monotonic()
         tx = sum(d.get("hello_tx", 0) for d in latest.values())
         rate = (tx - self.last_tx) / max(now - self.last_wall, 1e-6)
@@ -241,7 +249,7 @@ class Progress:
         for d in latest.values():
             phases[d.get("phase", "?")] = phases.get(d.get("phase", "?"), 0) + 1
         t = min((d["t_s"] for d in latest.values()), default=0.0)
-        return {"t_s": t, "coverage": covered / self.cfg.swarm.grid.n_cells, "ncc": ncc,
+        return {"t_s": t, "coverage": coverage, "ncc": ncc,
                 "anc": anc, "hellos_per_s": rate, "phases": phases, "reporting": len(latest),
                 "wall_s": now - self.t0}
 
@@ -258,7 +266,7 @@ def write_airframe_parm(cfg: LiveConfig, out_dir: Path) -> Path:
 
 
 def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
-        restarts: int = 0) -> dict[str, Any]:
+        restarts: int = 0, foxglove: tuple[str, int] | None = None) -> dict[str, Any]:
     """Fly the swarm; `restarts`: how many times a companion that dies is started again.
 
     Ends at the mission's end (every live companion in RTL or DONE), on SIGINT/SIGTERM, when
@@ -281,6 +289,10 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
     config_path.write_text(resolved_yaml(cfg))
     airframe_path = write_airframe_parm(cfg, out_dir)
     homes = home_positions(cfg)
+    # The run's time anchor: every process stamps log_time = anchor + simulated time, so the
+    # files of one run line up (cap_companion/timebase.py).
+    anchor_ns = time.time_ns()
+    anchor = str(anchor_ns)
     g = cfg.swarm.grid
     origin = cfg.geo
     sim_cmd = [*_tool("sim-vehicle"), "--count", str(cfg.n_uavs), "--instance",
@@ -289,7 +301,8 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
                "--log", str(out_dir), "--heading-deg", f"{cfg.swarm.start.heading_deg:g}",
                "--fence-origin", f"{origin.origin_lat_deg},{origin.origin_lon_deg}",
                "--fence-size-m", f"{g.width_m:g},{g.height_m:g}", "--fence-margin-m", "500",
-               "--defaults", str(airframe_path), "--quiet", *cfg.sim.extra_args]
+               "--defaults", str(airframe_path), "--time-anchor-unix-ns", anchor, "--quiet",
+               *cfg.sim.extra_args]
     for lat, lon, alt in homes:
         sim_cmd += ["--home", f"{lat:.8f},{lon:.8f},{alt:.1f}"]
     if cfg.mavlink_signing_key_file is not None:
@@ -298,7 +311,8 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
 
     def companion_cmd(k: int) -> list[str]:
         return [*_tool("cap-companion"), "--config", str(config_path), "--uav-id", str(k),
-                "--log-dir", str(out_dir.parent), "--run-id", out_dir.name, "--quiet"]
+                "--log-dir", str(out_dir.parent), "--run-id", out_dir.name,
+                "--time-anchor-unix-ns", anchor, "--quiet"]
 
     sim: subprocess.Popen | None = None
     stop = threading.Event()
@@ -316,6 +330,16 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
                             preexec_fn=_yield_to_sim(cfg.sim.companion_nice))
     ended, failed = "interrupted", None
     sigkilled: list[int] = []
+    view = publisher = None
+    if foxglove is not None:
+        from .adapters.foxglove_live import LiveView
+        from .live_view import SwarmPublisher
+
+        view = LiveView(*foxglove, name=f"cap-swarm {run_id}")
+        publisher = SwarmPublisher(view, cfg, anchor_ns)
+        print(f"cap-swarm: live view on ws://{foxglove[0]}:{view.port} (Foxglove: open "
+              "connection, Foxglove WebSocket)", flush=True)
+    last_view = 0.0
     try:
         # Companions first: N processes loading numpy at once would starve a running
         # simulator's clock. They retry the vehicle link until the simulator listens.
@@ -349,6 +373,9 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
             if not alive:
                 ended = "all companions exited"
                 break
+            if publisher is not None and time.monotonic() - last_view >= 1.0:
+                last_view = time.monotonic()
+                publisher.publish(*progress.frame())
             snap = progress.snapshot() if time.monotonic() - last_print >= 2.0 else None
             if snap is not None:
                 last_print = time.monotonic()
@@ -362,6 +389,8 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
     finally:
         companions.stopping = True
         sigkilled = stop_swarm(companions.all_procs(), sim)
+        if view is not None:
+            view.close()
         for s, h in old.items():
             signal.signal(s, h)
     if sigkilled:
@@ -447,6 +476,8 @@ def main(argv: list[str] | None = None) -> int:
     k.add_argument("--from-passphrase", action="store_true",
                    help="derive it from a passphrase read from stdin, as MAVProxy's `signing "
                         "setup` and Mission Planner do (SHA-256), instead of a random key")
+    r.add_argument("--foxglove", metavar="[HOST:]PORT",
+                   help="serve a live Foxglove WebSocket view (host default 127.0.0.1)")
     args = ap.parse_args(argv)
     if args.command == "keygen":
         return _keygen(args.file, args.from_passphrase)
@@ -455,7 +486,12 @@ def main(argv: list[str] | None = None) -> int:
         cfg = apply_overrides(load_live_config(args.config), args)
         if args.restart < 0:
             raise ConfigError(f"--restart {args.restart}: a number of restarts, >= 0")
-    except ConfigError as exc:
+        foxglove = None
+        if args.foxglove is not None:
+            from .adapters.foxglove_live import parse_host_port
+
+            foxglove = parse_host_port(args.foxglove)
+    except (ConfigError, ValueError) as exc:
         print(f"cap-swarm: config error: {exc}", file=sys.stderr)
         return 2
     run_id = args.out.name if args.out else default_run_id()
@@ -464,7 +500,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{cfg.speed_m_s:g} m/s, mission {cfg.mission.duration_s:g} s from t = "
           f"{cfg.mission.start_s:g} s, speedup {cfg.sim.speedup:g} -> {out}", flush=True)
     try:
-        res = run(cfg, out, run_id, quiet=args.quiet, restarts=args.restart)
+        res = run(cfg, out, run_id, quiet=args.quiet, restarts=args.restart,
+                  foxglove=foxglove)
     except RuntimeError as exc:
         print(f"cap-swarm: {exc}", file=sys.stderr)
         return 1

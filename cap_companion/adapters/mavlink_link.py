@@ -25,6 +25,7 @@ import dataclasses
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -54,6 +55,7 @@ NOT_STREAMS = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
     "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST", "MISSION_REQUEST_INT",
     "MISSION_ITEM_REACHED", "AUTOPILOT_VERSION", "MESSAGE_INTERVAL", "HOME_POSITION",
     "FILE_TRANSFER_PROTOCOL", "PARAM_EXT_VALUE")}
+TELEMETRY_BACKLOG = 1000  # position reports held for a runtime that is behind
 
 
 class _Sink:
@@ -105,6 +107,10 @@ class VehicleLink:
         self._sink.transport = self.transport
         self.last_heartbeat_wall = -math.inf
         self._telemetry_event = asyncio.Event()
+        # Every position report, in order, until the runtime takes it: one TCP read may carry
+        # several, and each is logged and fed to the companion (a runtime that falls this far
+        # behind loses the oldest, counted).
+        self._telemetry: deque[Telemetry] = deque(maxlen=TELEMETRY_BACKLOG)
         self._tasks: set[asyncio.Task] = set()
         # msg id -> [vehicle t_s the count started, messages since]: the stream check's count
         self._stream_seen: dict[int, list[float]] = {}
@@ -113,7 +119,8 @@ class VehicleLink:
         self._params_done = False
         self.counts = {"rx": 0, "tx": 0, "ignored_other_system": 0, "bad_frames": 0,
                        "acks_for_others": 0, "timesync_requests": 0, "timesync_answered": 0,
-                       "stream_requests": 0, "signing_refused": 0}
+                       "stream_requests": 0, "signing_refused": 0,
+                       "telemetry_overrun": 0}
 
     # --- the Vehicle interface -----------------------------------------------------------
 
@@ -130,11 +137,23 @@ class VehicleLink:
             task.add_done_callback(self._tasks.discard)
 
     async def next_telemetry(self) -> Telemetry:
-        """Wait for the next GLOBAL_POSITION_INT."""
-        self._telemetry_event.clear()
-        await self._telemetry_event.wait()
-        assert self.view.telemetry is not None
-        return self.view.telemetry
+        """The next GLOBAL_POSITION_INT not yet taken (waits for one)."""
+        while not self._telemetry:
+            self._telemetry_event.clear()
+            await self._telemetry_event.wait()
+        return self._telemetry.popleft()
+
+    def take_telemetry(self) -> list[Telemetry]:
+        """Every position report not yet taken, at once (what a stopping runtime still logs)."""
+        out = list(self._telemetry)
+        self._telemetry.clear()
+        return out
+
+    @property
+    def vehicle_time_s(self) -> float | None:
+        """The vehicle clock of the latest position report (None before the first)."""
+        tel = self.view.telemetry
+        return None if tel is None else tel.t_s
 
     def current_status(self) -> VehicleStatus:
         """Status, with `connected` dropping when heartbeats stop."""
@@ -207,6 +226,10 @@ class VehicleLink:
                 self._params_done = False
                 self._request_params()
         elif changed == "GLOBAL_POSITION_INT":
+            if len(self._telemetry) == TELEMETRY_BACKLOG:
+                self.counts["telemetry_overrun"] += 1
+            assert self.view.telemetry is not None
+            self._telemetry.append(self.view.telemetry)
             self._telemetry_event.set()
         elif kind == "COMMAND_ACK":
             self._on_ack(msg)
@@ -244,11 +267,11 @@ class VehicleLink:
 
     def _needed(self) -> dict[int, float]:
         """msg id -> the rate (Hz of vehicle time) the companion needs."""
-        needed = {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.position_rate_hz,
-                  mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0}
-        if self.view.flavour == modes.FLAVOUR_PX4:
-            needed[mavlink.MAVLINK_MSG_ID_GPS_RAW_INT] = 1.0  # its readiness needs the fix
-        return needed
+        # GPS_RAW_INT: PX4's readiness needs the fix; and the log is a flight recorder, whose
+        # tlog (cap-replay tlog) ground-station tools read the fix and ground speed from
+        # (pymavlink's mavflighttime counts time in the air from it alone).
+        return {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.position_rate_hz,
+                mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0}
 
     def _interval(self, msg_id: int, interval_us: float) -> None:
         cmd = Command("message_interval", reason=f"{msg_id}:{interval_us}")
