@@ -28,13 +28,14 @@ def hello(uav: int, t_s: float, seq: int, pos=(3100.0, 3000.0), patch=None) -> w
 
 
 def queued(rt) -> int:
-    return rt._rx
+    return rt.core.rx
 
 
 def at(rt, t_s: float) -> None:
     """The receiver's vehicle clock is now `t_s`."""
     rt.t_s = t_s
     rt._last_tel = dataclasses.replace(rt._last_tel, t_s=t_s)
+    rt.core.last_tel = rt._last_tel
 
 
 @pytest.fixture(params=["none", "hmac", "ed25519"])
@@ -55,33 +56,33 @@ def test_genuine_hellos_pass_and_a_replay_of_any_of_them_is_refused(rt):
     rt._datagram(peer_hello(rt, hello(1, 102.0, 1, pos=(3140.0, 3000.0))), ADDR)
     assert queued(rt) == 2
     rt._datagram(first, ADDR)  # a captured hello sent again, same run
-    assert queued(rt) == 2 and rt.security.counts["replayed"] == 1
+    assert queued(rt) == 2 and rt.core.security.counts["replayed"] == 1
 
 
 def test_a_hello_of_a_previous_run_is_refused(rt):
     old = dataclasses.replace(hello(1, 100.0, 50), epoch=epoch_of("an earlier run"),
                               session=5)
     keys = rt.peer_keys[1] if rt.peer_keys else None
-    rt._datagram(wire.encode(old, swarm_id=rt.cfg.swarm_id, key=rt.key, keys=keys), ADDR)
-    assert queued(rt) == 0 and rt.security.counts["wrong_epoch"] == 1
+    rt._datagram(wire.encode(old, swarm_id=rt.cfg.swarm_id, key=rt.core.key, keys=keys), ADDR)
+    assert queued(rt) == 0 and rt.core.security.counts["wrong_epoch"] == 1
     if rt.mode != "ed25519":  # version 1 (no epoch at all; it cannot be signed)
-        rt._datagram(wire.encode(hello(1, 100.0, 51), swarm_id=rt.cfg.swarm_id, key=rt.key),
+        rt._datagram(wire.encode(hello(1, 100.0, 51), swarm_id=rt.cfg.swarm_id, key=rt.core.key),
                      ADDR)
-        assert queued(rt) == 0 and rt.security.counts["no_epoch"] == 1
+        assert queued(rt) == 0 and rt.core.security.counts["no_epoch"] == 1
 
 
 def test_a_far_future_hello_is_refused_and_does_not_freeze_the_sender(rt):
     rt._datagram(peer_hello(rt, hello(1, 1e10, 0)), ADDR)
     rt._datagram(peer_hello(rt, hello(1, 100.0 + rt.cfg.hello_guard.max_future_s + 1, 1)),
                  ADDR)
-    assert rt.security.counts["future"] == 2 and queued(rt) == 0
+    assert rt.core.security.counts["future"] == 2 and queued(rt) == 0
     for k in range(5):  # the genuine ones that follow are all taken
         at(rt, 100.0 + 2 * k)
         rt._datagram(peer_hello(rt, hello(1, 100.0 + 2 * k, 2 + k,
                                           pos=(3100.0 + 40 * k, 3000.0))), ADDR)
     assert queued(rt) == 5
     rt._datagram(peer_hello(rt, hello(2, 108.0 - 21.0, 0)), ADDR)
-    assert rt.late == 1 and "stale" not in rt.security.counts  # late, not suspicious
+    assert rt.core.late == 1 and "stale" not in rt.core.security.counts  # late, not suspicious
 
 
 def test_an_old_session_cannot_come_back_but_a_restarted_sender_rejoins_at_once(rt):
@@ -90,18 +91,18 @@ def test_an_old_session_cannot_come_back_but_a_restarted_sender_rejoins_at_once(
     rt._datagram(peer_hello(rt, hello(1, 102.0, 0), session=2), ADDR)
     # The old session's next hello (captured, or late): older than the newest, refused.
     rt._datagram(peer_hello(rt, hello(1, 101.0, 41), session=1), ADDR)
-    assert queued(rt) == 2 and rt.security.counts["replayed"] == 1
+    assert queued(rt) == 2 and rt.core.security.counts["replayed"] == 1
 
 
 def test_someone_else_speaking_for_this_uav_is_impersonation_its_own_loopback_is_not(rt):
     own = hello(0, 100.0, 0, pos=(3000.0, 3000.0))
-    data = rt.encode_hello(own)
-    rt._sent.append(data)  # what _apply does when it sends
+    data = rt.core.encode_hello(own)
+    rt.core._sent.append(data)  # what _apply does when it sends
     rt._datagram(data, ADDR)
-    assert rt.own_loopbacks == 1 and rt.security.total == 0
+    assert rt.core.own_loopbacks == 1 and rt.core.security.total == 0
     rt._datagram(data, ADDR)  # the same bytes again: a replay, not a second loop-back
-    rt._datagram(rt.encode_hello(hello(0, 100.0, 1, pos=(3000.0, 3000.0))), ADDR)
-    assert rt.own_loopbacks == 1 and rt.security.counts["impersonation"] == 2
+    rt._datagram(rt.core.encode_hello(hello(0, 100.0, 1, pos=(3000.0, 3000.0))), ADDR)
+    assert rt.core.own_loopbacks == 1 and rt.core.security.counts["impersonation"] == 2
 
 
 def test_with_ed25519_no_node_can_sign_as_another(rt):
@@ -109,14 +110,14 @@ def test_with_ed25519_no_node_can_sign_as_another(rt):
         pytest.skip("per-UAV identities need per-UAV keys")
     # UAV 2's key, a hello claiming to be UAV 1's: the codec refuses to make it ...
     with pytest.raises(ValueError, match="only as itself"):
-        wire.encode(dataclasses.replace(hello(1, 100.0, 0), epoch=rt.epoch),
+        wire.encode(dataclasses.replace(hello(1, 100.0, 0), epoch=rt.core.epoch),
                     swarm_id=rt.cfg.swarm_id, keys=rt.peer_keys[2])
     # ... and one made by hand (UAV 2's signature, UAV 1's id) is refused by the receiver.
     genuine2 = peer_hello(rt, hello(2, 100.0, 0))
     at = wire.field_offset(genuine2, "uav_id")
     forged = genuine2[:at] + (1).to_bytes(2, "little") + genuine2[at + 2:]
     rt._datagram(forged, ADDR)
-    assert rt.security.counts["bad_signature"] == 1 and queued(rt) == 0
+    assert rt.core.security.counts["bad_signature"] == 1 and queued(rt) == 0
 
 
 def test_patches_that_would_saturate_the_map_are_refused(rt):
@@ -131,15 +132,16 @@ def test_patches_that_would_saturate_the_map_are_refused(rt):
             at(rt, 100.0 + 2 * seq)
             rt._datagram(peer_hello(rt, hello(1, rt.t_s, seq, pos=pos, patch=ones)), ADDR)
             seq += 1
-    assert queued(rt) == 0 and rt.security.counts.get("patch_saturated") == 144, rt.security.counts
+    counts = rt.core.security.counts
+    assert queued(rt) == 0 and counts.get("patch_saturated") == 144, counts
     # Off-centre patches and teleporting senders are refused too.
     t = rt.t_s
     rt._datagram(peer_hello(rt, hello(3, t, 0)), ADDR)
     off = dataclasses.replace(hello(3, t + 1, 1), patch_center=(5, 5))
     rt._datagram(peer_hello(rt, off), ADDR)
     rt._datagram(peer_hello(rt, hello(3, t + 2, 2, pos=(6000.0, 6000.0))), ADDR)
-    assert rt.security.counts["patch_off_center"] == 1
-    assert rt.security.counts["too_fast"] == 1 and queued(rt) == 1
+    assert rt.core.security.counts["patch_off_center"] == 1
+    assert rt.core.security.counts["too_fast"] == 1 and queued(rt) == 1
 
 
 def test_a_sender_is_held_to_its_hello_rate(rt):
@@ -147,7 +149,7 @@ def test_a_sender_is_held_to_its_hello_rate(rt):
         rt._datagram(peer_hello(rt, hello(1, 100.0 + seq * 0.1, seq)), ADDR)
     burst = rt.cfg.hello_guard.burst
     assert queued(rt) == int(burst)
-    assert rt.security.counts["rate_limited"] == 8 - int(burst)
+    assert rt.core.security.counts["rate_limited"] == 8 - int(burst)
 
 
 def test_refusals_are_logged_as_security_events_once_per_period(rt):
@@ -159,7 +161,7 @@ def test_refusals_are_logged_as_security_events_once_per_period(rt):
                   for _, _, m in make_reader(f).iter_messages(topics=["/uav0/events"])]
     dropped = [e for e in events if e["event"] == "hello dropped"]
     assert len(dropped) == 1 and dropped[0]["reason"] == "future" and dropped[0]["security"]
-    assert rt.security.counts["future"] == 50
+    assert rt.core.security.counts["future"] == 50
 
 
 def test_bad_guard_parameters_name_the_key():

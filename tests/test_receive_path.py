@@ -44,14 +44,16 @@ def runtime_in_search(tmp_path, *, signed: bool = False,
     tel = Telemetry(100.0, (3000.0, 3000.0), 100.0, (0.0, 20.0))
     rt.companion.phase = "SEARCH"
     rt.t_s, rt._last_tel = tel.t_s, tel
+    rt.core.last_tel = tel
+    rt._clock_now_known(tel.t_s)  # log records are written at once from here on
     return rt, tel
 
 
 def peer_hello(rt: CompanionRuntime, h: wire.Hello, session: int = 5) -> bytes:
     """The datagram UAV h.uav_id of `rt`'s swarm would send for `h`."""
-    h = dataclasses.replace(h, epoch=rt.epoch, session=session)
+    h = dataclasses.replace(h, epoch=rt.core.epoch, session=session)
     keys = rt.peer_keys[h.uav_id] if rt.peer_keys else None
-    return wire.encode(h, swarm_id=rt.cfg.swarm_id, key=rt.key, keys=keys)
+    return wire.encode(h, swarm_id=rt.cfg.swarm_id, key=rt.core.key, keys=keys)
 
 
 def seed_datagrams(rt: CompanionRuntime, t_s: float, seq: int = 7) -> list[bytes]:
@@ -110,7 +112,7 @@ def fuzz(rt: CompanionRuntime, tel: Telemetry, n: int, rng: random.Random) -> di
                 t_s += 0.5
                 now = Telemetry(t_s, tel.pos_enu_m, tel.alt_m, tel.vel_enu_m_s)
                 rt.t_s, rt._last_tel = t_s, now
-                rt._apply(rt.companion.step(now, status))
+                rt._apply(rt.core.telemetry(now, status))
                 seeds = seed_datagrams(rt, t_s, seq=8 + i // 500)
 
     asyncio.run(body())
@@ -132,9 +134,9 @@ def test_mutated_datagrams_through_the_whole_receive_path_raise_nothing(tmp_path
         count = sum(1 for _ in reader.iter_messages())
     assert count == summary.statistics.message_count == rt.mcap.messages_written
     assert count > 100  # refusals are logged (rate-limited per reason), genuine hellos too
-    assert rt.security.total + rt.companion.counts["hello_dropped_range"] > n // 2
+    assert rt.core.security.total + rt.companion.counts["hello_dropped_range"] > n // 2
     assert rt.companion.counts["hello_rx"] > 0  # genuine hellos still got through
-    print(n, "signed" if signed else "plain", rt.security.counts, rt.companion.counts)
+    print(n, "signed" if signed else "plain", rt.core.security.counts, rt.companion.counts)
 
 
 def test_a_far_future_time_on_the_range_path_costs_nothing(tmp_path):
@@ -207,7 +209,7 @@ def test_kernel_drops_are_logged_and_reported(tmp_path, capsys):
     asyncio.run(main())
     rt.mcap.close()
     drops = rt.transport.stats.kernel_drops
-    assert drops > 0 and rt.security.counts["bad_magic"] + drops == 3 * 2001
+    assert drops > 0 and rt.core.security.counts["bad_magic"] + drops == 3 * 2001
     status = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert status["kernel_drops"] == drops
     with open(rt.log_path, "rb") as f:
