@@ -14,11 +14,11 @@ from pathlib import Path
 from typing import Any
 
 from mavlink_vocab.ports import tcp_port
+from swarm_shared.geo import GeoOrigin
 
 from .adapters.udp_hello import HelloTransportConfig
 from .companion import MissionParams
 from .config import ConfigError, dump_yaml, load_dataclass, read_yaml
-from .core.grid import GeoOrigin
 from .core.mobility import CapModel, Model
 from .core.params import SwarmParams
 from .model_config import load_model

@@ -29,10 +29,11 @@ from typing import Any
 
 import numpy as np
 
+from swarm_shared.mcap_log import McapLog, grid_entry, location_fix, log_entry
+
 from . import hello as wire
 from .adapters.mavlink_commands import CommandOutcome
 from .adapters.mavlink_link import VehicleLink
-from .adapters.mcap_log import McapLog, grid_entry, location_fix, log_entry
 from .adapters.udp_hello import HelloTransport, HelloTransportConfig
 from .companion import Command, Companion, StepOutput, Telemetry, VehicleStatus, warm_up
 from .core import draws

@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from cap_companion.core.grid import GeoOrigin
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT
 from mavlink_vocab.ports import (
     BASE_PORT,
@@ -37,6 +36,7 @@ from mavlink_vocab.ports import (
     serial_tcp_port,
     tcp_port,
 )
+from swarm_shared.geo import GeoOrigin
 
 from .autopilot import Autopilot, Event, FenceBox, Severity
 from .clock import SimClock

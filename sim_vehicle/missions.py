@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from cap_companion.core.grid import GeoOrigin
+from swarm_shared.geo import GeoOrigin
 
 from .autopilot import CMD_DO_JUMP, MISSION_COMMANDS, NAV_COMMANDS, MissionItem
 

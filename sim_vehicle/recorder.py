@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cap_companion.adapters.mcap_log import McapLog, log_entry
+from swarm_shared.mcap_log import McapLog, log_entry
 
 from .autopilot import Autopilot, Event
 

@@ -97,16 +97,13 @@ FORBIDDEN_IN_CORE = {"socket", "asyncio", "time", "mcap", "pymavlink", "selector
 
 
 def test_the_core_imports_no_io():
-    for path in (ROOT / "cap_companion" / "core").glob("*.py"):
-        tree = ast.parse(path.read_text())
-        for node in ast.walk(tree):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.level == 0:
-                names = [node.module or ""]
-            for name in names:
-                assert name.split(".")[0] not in FORBIDDEN_IN_CORE, f"{path.name} imports {name}"
+    for path in (ROOT / "cap_companion" / "core").rglob("*.py"):
+        for name in _imported_modules(path, "cap_companion"):
+            top = name.split(".")[0]
+            assert top not in FORBIDDEN_IN_CORE, f"{path.name} imports {name}"
+            assert top != "sim_vehicle", f"{path.name} imports {name}"
+            if top == "cap_companion":  # relative imports too: only the core itself
+                assert name.startswith("cap_companion.core"), f"{path.name} imports {name}"
 
 
 def test_progress_line_shows_a_dash_while_no_uav_searches():
@@ -122,30 +119,70 @@ def test_progress_line_shows_a_dash_while_no_uav_searches():
     assert "NCC  5.0  ANC  2.5" in line
 
 
-def _imported_modules(path: pathlib.Path, package: str) -> list[str]:
-    """Absolute names of every module `path` (a file of `package`) imports, relative
-    imports resolved."""
+def _imported_modules(path: pathlib.Path, package: str,
+                      root: pathlib.Path = ROOT) -> list[str]:
+    """Absolute names of every module `path` (a file of `package` under `root`) imports,
+    anywhere in the file: relative imports resolved, and importlib.import_module("...") /
+    __import__("...") with a literal name."""
     names = []
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
             names += [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):
             if node.level:
-                parts = [package, *path.relative_to(ROOT / package).parts[:-1]]
+                parts = [package, *path.relative_to(root / package).parts[:-1]]
+                assert node.level <= len(parts), f"{path}: relative import beyond {package}"
                 base = parts[: len(parts) - node.level + 1]
-                names.append(".".join([*base, node.module] if node.module else base))
+                module = [*base, node.module] if node.module else base
+                names.append(".".join(module))
+                # `from .. import dynamics` imports the module <package>.dynamics
+                names += [".".join([*module, a.name]) for a in node.names]
             else:
                 names.append(node.module or "")
+        elif (isinstance(node, ast.Call) and node.args
+              and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)
+              and ast.unparse(node.func) in ("importlib.import_module", "import_module",
+                                             "__import__")):
+            names.append(node.args[0].value)
     return names
 
 
-def test_the_shared_mavlink_vocabulary_imports_neither_package():
-    for path in (ROOT / "mavlink_vocab").glob("*.py"):
-        for name in _imported_modules(path, "mavlink_vocab"):
-            assert name.split(".")[0] not in ("cap_companion", "sim_vehicle"), (path, name)
+def test_the_import_scan_resolves_relative_and_dynamic_imports(tmp_path):
+    """The direction tests below would pass vacuously if the scan missed an import form."""
+    pkg = tmp_path / "sim_vehicle" / "autopilot"
+    pkg.mkdir(parents=True)
+    src = pkg / "state.py"
+    src.write_text("from .. import dynamics\nfrom ..params import ParamTable\n"
+                   "from .outcomes import Event\n"
+                   "def f():\n    import importlib\n"
+                   "    return importlib.import_module('cap_companion.core.grid')\n")
+    names = _imported_modules(src, "sim_vehicle", tmp_path)
+    assert {"sim_vehicle.dynamics", "sim_vehicle.params", "sim_vehicle.autopilot.outcomes",
+            "cap_companion.core.grid"} <= set(names)
+
+
+def _imports_of_package(package: str) -> list[tuple[str, str]]:
+    return [(str(path.relative_to(ROOT)), name)
+            for path in sorted((ROOT / package).rglob("*.py"))
+            for name in _imported_modules(path, package)]
+
+
+def test_the_simulator_imports_nothing_of_the_companion():
+    """Imports run one way: cap_companion may use sim_vehicle (its airframe and guidance
+    models), never the reverse; what both need is in swarm_shared or mavlink_vocab."""
+    bad = [(p, n) for p, n in _imports_of_package("sim_vehicle")
+           if n.split(".")[0] == "cap_companion"]
+    assert not bad
+
+
+@pytest.mark.parametrize("package", ["mavlink_vocab", "swarm_shared"])
+def test_the_shared_packages_import_neither_package(package):
+    bad = [(p, n) for p, n in _imports_of_package(package)
+           if n.split(".")[0] in ("cap_companion", "sim_vehicle")]
+    assert not bad
 
 
 def test_the_companion_link_does_not_borrow_the_simulators_code():
-    for path in (ROOT / "cap_companion" / "adapters").glob("*.py"):
+    for path in (ROOT / "cap_companion" / "adapters").rglob("*.py"):
         for name in _imported_modules(path, "cap_companion"):
             assert not name.startswith("sim_vehicle"), (path.name, name)

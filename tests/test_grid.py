@@ -2,7 +2,6 @@ import numpy as np
 import pytest
 
 from cap_companion.core.grid import (
-    GeoOrigin,
     GridSpec,
     candidate_bins,
     candidate_cells,
@@ -11,6 +10,7 @@ from cap_companion.core.grid import (
     heading_bin,
     in_grid,
 )
+from swarm_shared.geo import GeoOrigin
 
 GRID = GridSpec()
 

@@ -22,9 +22,9 @@ from mcap.reader import make_reader
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cap_companion import hello as wire
-from cap_companion.core.grid import GeoOrigin
 from cap_companion.live_config import load_live_config
 from sim_vehicle.testing import Sim, wait_for
+from swarm_shared.geo import GeoOrigin
 from tests.link_proxy import TcpRelay, UdpRelay
 
 SPEEDUP = 10.0

@@ -11,7 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cap_companion.adapters.mavlink_link import VehicleLink
-from cap_companion.core.grid import GeoOrigin
+from swarm_shared.geo import GeoOrigin
 from tests.recordings import recorded_frames, trace_path
 
 

@@ -32,7 +32,7 @@ BIN = Path(sys.executable).parent
 def _exe(name: str) -> list[str]:
     return [str(BIN / name)] if (BIN / name).exists() else [sys.executable, "-m", {
         "sim-vehicle": "sim_vehicle.cli", "cap-companion": "cap_companion.cli",
-        "cap-swarm": "cap_companion.swarm", "mcap-salvage": "cap_companion.adapters.mcap_log",
+        "cap-swarm": "cap_companion.swarm", "mcap-salvage": "swarm_shared.mcap_log",
     }[name]]
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from cap_companion.adapters.mcap_log import (
+from swarm_shared.mcap_log import (
     McapLog,
     grid_entry,
     location_fix,
@@ -106,7 +106,7 @@ def test_chunks_are_flushed_at_the_flush_interval(tmp_path: Path) -> None:
 
 WRITER = """
 import sys, time
-from cap_companion.adapters.mcap_log import McapLog
+from swarm_shared.mcap_log import McapLog
 log = McapLog(sys.argv[1], flush_interval_s=0.2)
 log.attach("config.yaml", "a: 1\\n")
 log.metadata("run", {"id": "killed"})

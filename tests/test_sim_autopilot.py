@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from cap_companion.core.grid import GeoOrigin
 from mavlink_vocab.modes import (
     FLAVOUR_PX4,
     base_mode,
@@ -33,6 +32,7 @@ from sim_vehicle.dynamics import G_M_S2
 from sim_vehicle.params import ParamError, ParamTable
 from sim_vehicle.telemetry import STREAM_INDEX, StreamSchedule, TelemetryEncoder
 from sim_vehicle.wire import Framer
+from swarm_shared.geo import GeoOrigin
 
 GEO = GeoOrigin(-35.36, 149.16, 500.0)
 DT = 0.05

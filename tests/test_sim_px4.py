@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from cap_companion.core.grid import GeoOrigin
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, custom_mode
 from sim_vehicle.autopilot import NAV_PARKED, NAV_TAXI, Autopilot, FenceBox, Landed, Mode
 from sim_vehicle.params import ParamTable
 from sim_vehicle.protocol import Protocol
 from sim_vehicle.telemetry import StreamSchedule, TelemetryEncoder
 from sim_vehicle.wire import Framer
+from swarm_shared.geo import GeoOrigin
 
 HOME_AMSL = 489.4
 GEO = GeoOrigin(47.397742, 8.545594, HOME_AMSL)

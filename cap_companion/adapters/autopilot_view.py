@@ -31,9 +31,9 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_vocab import modes
+from swarm_shared.geo import GeoOrigin
 
 from ..companion import Telemetry, VehicleStatus
-from ..core.grid import GeoOrigin
 
 FLAVOUR_OF_AUTOPILOT = {mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: modes.FLAVOUR_ARDUPILOT,
                         mavlink.MAV_AUTOPILOT_PX4: modes.FLAVOUR_PX4}

@@ -31,9 +31,9 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_vocab import modes
+from swarm_shared.geo import GeoOrigin
 
 from ..companion import Command, Telemetry, VehicleStatus
-from ..core.grid import GeoOrigin
 from .autopilot_view import PARAMS, AutopilotView
 from .mavlink_commands import CommandChannel, CommandOutcome
 from .mavlink_transport import Transport

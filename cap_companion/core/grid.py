@@ -7,7 +7,6 @@ Heading bins follow the compass: bin 0 is north, bins increase clockwise in 45 d
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,41 +105,3 @@ def candidate_cells(
     hop = np.asarray(hop_cells, dtype=np.int64)[..., None, None]
     cells = np.asarray(cell_xy, dtype=np.int64)[..., None, :] + HEADING_STEPS[bins] * hop
     return cells, in_grid(cells, grid)
-
-
-# WGS-84 radii; a local tangent plane is accurate to centimetres over a 6 km area.
-_WGS84_A_M = 6378137.0
-_WGS84_E2 = 6.69437999014e-3
-
-
-@dataclass(frozen=True)
-class GeoOrigin:
-    """Latitude/longitude of the ENU origin (south-west corner of the search area)."""
-
-    lat_deg: float
-    lon_deg: float
-    alt_amsl_m: float = 0.0
-
-    def _radii_m(self) -> tuple[float, float]:
-        s = math.sin(math.radians(self.lat_deg))
-        w = math.sqrt(1.0 - _WGS84_E2 * s * s)
-        meridian = _WGS84_A_M * (1.0 - _WGS84_E2) / (w**3)
-        prime_vertical = _WGS84_A_M / w
-        return meridian, prime_vertical
-
-    def to_enu_m(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> np.ndarray:
-        """(..., 2) east/north metres of geodetic points."""
-        r_n, r_e = self._radii_m()
-        north = np.radians(np.asarray(lat_deg) - self.lat_deg) * r_n
-        east = np.radians(np.asarray(lon_deg) - self.lon_deg) * r_e * math.cos(
-            math.radians(self.lat_deg)
-        )
-        return np.stack([east, north], axis=-1)
-
-    def to_lat_lon_deg(self, pos_enu_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Latitude and longitude in degrees of (..., 2) ENU points."""
-        r_n, r_e = self._radii_m()
-        pos = np.asarray(pos_enu_m, dtype=np.float64)
-        lat = self.lat_deg + np.degrees(pos[..., 1] / r_n)
-        lon = self.lon_deg + np.degrees(pos[..., 0] / (r_e * math.cos(math.radians(self.lat_deg))))
-        return lat, lon

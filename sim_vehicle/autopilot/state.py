@@ -1,0 +1,218 @@
+"""The state every part of the autopilot shares: per-vehicle arrays, derived settings,
+events, and the navigation set-ups (park, track a line, loiter, RTL) the modes build on."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOURS, Mode
+from swarm_shared.geo import GeoOrigin
+
+from .. import dynamics
+from ..dynamics import G_M_S2, AirframeParams
+from ..guidance import GuidanceParams
+from ..params import ParamTable
+from .failsafe import FenceBox
+from .mission_items import MissionItem
+from .outcomes import Event, Landed, Severity
+
+# Navigation kinds: what the lateral controller does for a vehicle this step.
+NAV_PARKED = 0  # on the ground, not moving
+NAV_ROLL = 1  # takeoff ground roll, wings level
+NAV_LEVEL = 2  # wings level, heading held
+NAV_TRACK = 3  # follow the line origin -> target
+NAV_LOITER = 4  # hold a circle
+NAV_CLIMB = 5  # takeoff climb-out: level below TKOFF_LVL_ALT, then head for the loiter point
+NAV_SINK = 6  # PX4: a takeoff cut short by a mode change; wings level, sinking to the ground
+NAV_TAXI = 7  # PX4: a takeoff to an altitude it is already at; rolls on, never rotates
+
+
+
+class AutopilotState:
+    """Per-vehicle arrays of N simulated fixed-wing vehicles and the helpers every part of
+    the autopilot uses; `Autopilot` adds modes, takeoff, missions, failsafe and the step."""
+
+    def __init__(
+        self, params: ParamTable, geo: GeoOrigin, home_enu_m: np.ndarray,
+        home_alt_amsl_m: np.ndarray, heading_rad: np.ndarray | float = 0.0, *,
+        airframe: AirframeParams | None = None, guidance_params: GuidanceParams | None = None,
+        fence: FenceBox | None = None, flavour: str = FLAVOUR_ARDUPILOT, boot_s: float = 3.0,
+    ) -> None:
+        if flavour not in FLAVOURS:
+            raise ValueError(f"flavour must be one of {FLAVOURS}, not {flavour!r}")
+        home = np.array(home_enu_m, dtype=np.float64).reshape(-1, 2)
+        n = home.shape[0]
+        if params.n != n:
+            raise ValueError(f"params are for {params.n} vehicles, homes for {n}")
+        self.n = n
+        self.params = params
+        self.geo = geo
+        self.fence = fence
+        self.flavour = flavour
+        self.boot_s = float(boot_s)
+        self._base_airframe = airframe or AirframeParams()
+        self.guidance = guidance_params or GuidanceParams()
+        self._airframe_cache: tuple[int, AirframeParams] | None = None
+        self.t_s = 0.0
+        self.last_dt_s = 0.0
+
+        self.home_enu_m = home.copy()
+        self.home_alt_amsl_m = np.broadcast_to(
+            np.asarray(home_alt_amsl_m, dtype=np.float64), (n,)).copy()
+        self.state = dynamics.initial_state(home, heading_rad, 0.0, 0.0)
+        self.prev_state = self.state
+
+        self.mode = np.full(n, int(Mode.MANUAL), dtype=np.int64)
+        self.armed = np.zeros(n, dtype=bool)
+        self.landed = np.full(n, int(Landed.ON_GROUND), dtype=np.int64)
+        self.nav = np.full(n, NAV_PARKED, dtype=np.int64)
+        self.origin_enu_m = home.copy()
+        self.target_enu_m = home.copy()
+        self.center_enu_m = home.copy()
+        self.radius_override_m = np.full(n, np.nan)  # signed; NaN = WP_LOITER_RAD
+        self.loiter_dir = np.zeros(n)  # +1 cw, -1 ccw, 0 = sign of the radius
+        self.alt_target_m = np.zeros(n)
+        self.airspeed_override_m_s = np.full(n, np.nan)
+        self.accept_radius_m = np.full(n, np.nan)  # NaN = WP_RADIUS
+        # Loiter holds of AUTO items: duration (NaN = forever), start once on the circle.
+        self.hold_s = np.full(n, np.nan)
+        self.hold_start_s = np.full(n, np.nan)
+        self.hold_needs_alt = np.zeros(n, dtype=bool)
+        self.arrival_pending = np.zeros(n, dtype=bool)  # GUIDED / RTL: say when on the circle
+        # Takeoff.
+        self.takeoff_start_m = home.copy()
+        self.takeoff_alt_m = np.zeros(n)
+        self.takeoff_dist_m = np.zeros(n)
+        self.takeoff_alt_request_m = np.full(n, np.nan)  # NAV_TAKEOFF command, NaN = TKOFF_ALT
+        # Missions.
+        self.missions: list[list[MissionItem]] = [[] for _ in range(n)]
+        self.mission_seq = np.zeros(n, dtype=np.int64)
+        self.mission_complete = np.zeros(n, dtype=bool)
+        self.last_wp_enu_m = home.copy()
+        self._jumps: list[dict[int, int]] = [{} for _ in range(n)]
+        # Link-loss failsafe.
+        self.last_hb_t_s = np.full(n, -np.inf)
+        self.last_hb_wall_s = np.full(n, -np.inf)
+        self.fs_active = np.zeros(n, dtype=bool)
+        self.fs_pending = np.zeros(n, dtype=bool)
+        # Geofence.
+        self.fence_breached = np.zeros(n, dtype=bool)
+        self.fence_breach_count = np.zeros(n, dtype=np.int64)
+        self.fence_breach_t_s = np.zeros(n)
+        self._events: list[Event] = []
+
+    # --- derived settings ----------------------------------------------------------------
+
+    # --- derived settings ----------------------------------------------------------------
+
+    @property
+    def airframe(self) -> AirframeParams:
+        """The airframe in the current SIM_WIND_* wind, able to bank as far as the largest
+        ROLL_LIMIT_DEG (each vehicle's own limit is applied to its command); cached per
+        parameter version."""
+        version = self.params.version
+        if self._airframe_cache is None or self._airframe_cache[0] != version:
+            speed = self.params.value("SIM_WIND_SPD", 0)
+            from_rad = math.radians(self.params.value("SIM_WIND_DIR", 0))
+            # The wind blows *from* SIM_WIND_DIR, so it pushes toward the opposite bearing.
+            wind = (-speed * math.sin(from_rad), -speed * math.cos(from_rad))
+            bank = float(np.max(self.params.array("ROLL_LIMIT_DEG")))
+            airframe = replace(dynamics.with_wind(self._base_airframe, wind),
+                               bank_limit_deg=bank)
+            self._airframe_cache = (version, airframe)
+        return self._airframe_cache[1]
+
+    def _roll_limit_rad(self) -> np.ndarray:
+        return np.radians(self.params.array("ROLL_LIMIT_DEG"))
+
+    def loiter_radius_m(self) -> np.ndarray:
+        """(N,) radius each vehicle loiters at: requested, never below its minimum turn
+        radius V^2 / (g tan(bank limit)) at the current airspeed."""
+        requested = np.where(np.isnan(self.radius_override_m),
+                             self.params.array("WP_LOITER_RAD"), self.radius_override_m)
+        v = np.maximum(self.state.airspeed_m_s, self._base_airframe.airspeed_min_m_s)
+        min_turn = v * v / (G_M_S2 * np.tan(self._roll_limit_rad()))
+        return np.maximum(np.abs(requested), min_turn)
+
+    def _loiter_direction(self) -> np.ndarray:
+        requested = np.where(np.isnan(self.radius_override_m),
+                             self.params.array("WP_LOITER_RAD"), self.radius_override_m)
+        by_sign = np.where(requested < 0, -1.0, 1.0)
+        return np.where(self.loiter_dir != 0, self.loiter_dir, by_sign)
+
+    def airspeed_target_m_s(self) -> np.ndarray:
+        return np.where(np.isnan(self.airspeed_override_m_s),
+                        self.params.array("AIRSPEED_CRUISE"), self.airspeed_override_m_s)
+
+    def _on_ground(self, i: int) -> bool:
+        return self.landed[i] == Landed.ON_GROUND or self.nav[i] == NAV_ROLL
+
+    def current_target_enu_m(self, i: int) -> np.ndarray:
+        """Where vehicle i is going: the end of its line, its loiter centre, or here."""
+        if self.nav[i] == NAV_TRACK:
+            return self.target_enu_m[i].copy()
+        if self.nav[i] in (NAV_LOITER, NAV_CLIMB):
+            return self.center_enu_m[i].copy()
+        return self.state.pos_enu_m[i].copy()
+
+    def _event(self, i: int, kind: str, text: str, severity: Severity = Severity.INFO,
+               statustext: bool = True, **data: object) -> None:
+        self._events.append(Event(self.t_s, int(i), kind, text, severity, statustext, data))
+
+    def drain_events(self) -> list[Event]:
+        events, self._events = self._events, []
+        return events
+
+    # --- navigation set-ups ---------------------------------------------------------------
+
+    def _park(self, i: int) -> None:
+        self.nav[i] = NAV_PARKED
+        self.landed[i] = Landed.ON_GROUND
+        self.alt_target_m[i] = 0.0
+
+    def _track(self, i: int, target: np.ndarray, alt_m: float,
+               origin: np.ndarray | None = None, accept_m: float = math.nan) -> None:
+        self.nav[i] = NAV_TRACK
+        self.origin_enu_m[i] = self.state.pos_enu_m[i] if origin is None else origin
+        self.target_enu_m[i] = target
+        self.alt_target_m[i] = alt_m
+        self.accept_radius_m[i] = accept_m
+
+    def _loiter(self, i: int, center: np.ndarray, alt_m: float,
+                radius_m: float = math.nan, direction: float = 0.0,
+                hold_s: float = math.nan, hold_needs_alt: bool = False) -> None:
+        """Hold a circle. From outside it the loiter controller first flies at the centre
+        (L1 capture) and turns onto the circle near it, which is how ArduPlane flies to a
+        GUIDED point, home in RTL and AUTO loiter items (update_loiter all the way)."""
+        self.nav[i] = NAV_LOITER
+        self.center_enu_m[i] = center
+        self.alt_target_m[i] = alt_m
+        self.radius_override_m[i] = radius_m
+        self.loiter_dir[i] = direction
+        self.hold_s[i] = hold_s
+        self.hold_start_s[i] = math.nan
+        self.hold_needs_alt[i] = hold_needs_alt
+        self.arrival_pending[i] = False
+
+    def _planned_radius_m(self, i: int) -> float:
+        """Loiter radius at the speed the vehicle will fly (not the one it has now)."""
+        requested = self.radius_override_m[i]
+        if math.isnan(requested):
+            requested = self.params.value("WP_LOITER_RAD", i)
+        v = max(float(self.airspeed_target_m_s()[i]), float(self.state.airspeed_m_s[i]))
+        limit = math.radians(self.params.value("ROLL_LIMIT_DEG", i))
+        return max(abs(requested), v * v / (G_M_S2 * math.tan(limit)))
+
+    def _loiter_here(self, i: int) -> None:
+        self._loiter(i, self.state.pos_enu_m[i].copy(), float(self.state.alt_m[i]))
+
+    def _rtl(self, i: int) -> None:
+        rtl_alt = self.params.value("RTL_ALTITUDE", i)
+        alt = float(self.state.alt_m[i]) if rtl_alt < 0 else rtl_alt
+        radius = self.params.value("RTL_RADIUS", i)
+        self._loiter(i, self.home_enu_m[i].copy(), alt,
+                     radius_m=radius if radius != 0 else math.nan)
+        self.arrival_pending[i] = True
