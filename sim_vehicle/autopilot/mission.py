@@ -211,8 +211,6 @@ class MissionMixin(AutopilotState):
             self._event(i, "mission_complete", "Mission complete, changing mode to RTL")
             self._enter(i, Mode.RTL, "mission end")
 
-    # --- the step -------------------------------------------------------------------------
-
     def mission_state(self, i: int) -> int:
         """MISSION_STATE numbering: 1 none, 2 not started, 3 active, 5 complete."""
         if not self._has_mission(i):

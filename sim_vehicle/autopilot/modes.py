@@ -76,8 +76,6 @@ class ModesMixin(AutopilotState):
 
     # --- arming ---------------------------------------------------------------------------
 
-    # --- arming ---------------------------------------------------------------------------
-
     def prearm_ok(self) -> np.ndarray:
         """(N,) pre-arm checks pass (the SYS_STATUS PREARM_CHECK health bit); ARMING_CHECK
         0 skips them."""
@@ -96,8 +94,6 @@ class ModesMixin(AutopilotState):
         if not self.inside_fence(self.state.pos_enu_m[i], i):
             problems.append("vehicle outside the fence")
         return problems
-
-    # --- events ---------------------------------------------------------------------------
 
     def arm(self, i: int, force: bool = False) -> Outcome:
         if self.armed[i]:
@@ -137,8 +133,6 @@ class ModesMixin(AutopilotState):
             heading_rad=self.state.heading_rad[idx], airspeed_m_s=np.zeros(1),
             bank_rad=np.zeros(1), climb_m_s=np.zeros(1))
         self.state = self.state.with_updates(idx, ground)
-
-    # --- guided commands ------------------------------------------------------------------
 
     def mode_names(self) -> list[str]:
         return [mode_name(m) for m in self.mode]

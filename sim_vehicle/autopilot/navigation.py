@@ -173,4 +173,3 @@ class NavigationMixin(AutopilotState):
             climb_m_s=climb,
         )
 
-    # --- views for telemetry --------------------------------------------------------------

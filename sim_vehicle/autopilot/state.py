@@ -106,8 +106,6 @@ class AutopilotState:
 
     # --- derived settings ----------------------------------------------------------------
 
-    # --- derived settings ----------------------------------------------------------------
-
     @property
     def airframe(self) -> AirframeParams:
         """The airframe in the current SIM_WIND_* wind, able to bank as far as the largest
