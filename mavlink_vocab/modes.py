@@ -33,6 +33,11 @@ ARDUPLANE_OTHER_MODES = {2: "STABILIZE", 3: "TRAINING", 4: "ACRO", 5: "FBWA", 6:
                          18: "QHOVER", 19: "QLOITER", 20: "QLAND", 21: "QRTL", 22: "QAUTOTUNE",
                          23: "QACRO", 24: "THERMAL", 25: "LOITER_ALT_QLAND", 26: "AUTOLAND"}
 
+# ArduPlane while it boots: custom mode INITIALISING, base_mode custom + stabilise only (17
+# as recorded), system_status CALIBRATING.
+ARDUPLANE_INITIALISING = 16
+INITIALISING_BASE_MODE = 1 | 16
+
 PX4_MAIN_MANUAL = 1
 PX4_MAIN_ALTCTL = 2
 PX4_MAIN_POSCTL = 3
@@ -92,6 +97,10 @@ def base_mode(mode: int, armed: bool, flavour: str) -> int:
         flags |= FLAG_GUIDED_ENABLED | FLAG_STABILIZE_ENABLED
         if flavour == FLAVOUR_PX4:
             flags |= FLAG_AUTO_ENABLED
+    if flavour != FLAVOUR_PX4:
+        # ArduPlane (as recorded: MANUAL 81, TAKEOFF / GUIDED / RTL 89): every mode but MANUAL
+        # stabilises, and with its default STICK_MIXING every mode takes manual input.
+        flags |= FLAG_STABILIZE_ENABLED | FLAG_MANUAL_INPUT_ENABLED
     if armed:
         flags |= FLAG_SAFETY_ARMED
     return flags

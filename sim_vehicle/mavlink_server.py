@@ -519,11 +519,7 @@ class SimServer:
 
     def _publish_event(self, event: Event) -> None:
         i = event.vehicle
-        if event.statustext:
-            self.protocol.statustext(i, int(event.severity), event.text)
-        if event.kind == "mission_item_reached":
-            self.broadcast(i, self.framers[i].message(
-                mavlink.MAVLink_mission_item_reached_message(event.data["seq"])))
+        self.protocol.publish(event)
         level = {Severity.CRITICAL: "warning", Severity.WARNING: "warning"}.get(
             event.severity, "info")
         self.note(i, level, event.text)

@@ -16,18 +16,31 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_vocab.modes import FLAVOUR_PX4, base_mode, custom_mode
+from mavlink_vocab.modes import (
+    ARDUPLANE_INITIALISING,
+    FLAVOUR_PX4,
+    INITIALISING_BASE_MODE,
+    Mode,
+    base_mode,
+    custom_mode,
+)
 
-from .autopilot import NAV_PARKED, Autopilot, Landed
+from .autopilot import NAV_PARKED, Autopilot
 from .dynamics import G_M_S2, course_rad_of
 from .wire import Framer
 
 MAV_TYPE_FIXED_WING = 1
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
+MAV_STATE_BOOT = 1
+MAV_STATE_CALIBRATING = 2
 MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
 MAV_STATE_CRITICAL = 5
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_GLOBAL_INT = 5
+# POSITION_TARGET_GLOBAL_INT.type_mask as ArduPlane sends it (only lat, lon, alt are used).
+ARDUPLANE_TARGET_TYPE_MASK = 0xFDF8
 
 # MAV_SYS_STATUS_SENSOR bits of a GPS + airspeed fixed-wing with a healthy AHRS.
 _SENSORS = (0x01 | 0x02 | 0x04 | 0x08 | 0x10 | 0x20 | 0x400 | 0x800 | 0x1000 | 0x2000
@@ -51,15 +64,22 @@ class Stream:
     group: str | None  # MAV1_* parameter giving the rate, or None for a fixed rate
     fixed_hz: float = 0.0
     px4_hz: float | None = None  # PX4 flavour: this fixed default rate instead (0 = never)
+    configurable: bool = True  # SET_MESSAGE_INTERVAL may change its rate
+    requestable: bool = True  # REQUEST_MESSAGE may ask for one
 
 
 STREAMS: tuple[Stream, ...] = (
-    Stream("HEARTBEAT", mavlink.MAVLink_heartbeat_message, None, 1.0),
+    # 1 Hz whatever a client asks: link-loss detection on both sides counts on it.
+    Stream("HEARTBEAT", mavlink.MAVLink_heartbeat_message, None, 1.0, configurable=False),
     Stream("SYS_STATUS", mavlink.MAVLink_sys_status_message, "MAV1_EXT_STAT"),
     Stream("GPS_RAW_INT", mavlink.MAVLink_gps_raw_int_message, "MAV1_EXT_STAT"),
     Stream("MISSION_CURRENT", mavlink.MAVLink_mission_current_message, "MAV1_EXT_STAT"),
     # PX4 has no FENCE_STATUS stream (none in the recordings).
     Stream("FENCE_STATUS", mavlink.MAVLink_fence_status_message, "MAV1_EXT_STAT", px4_hz=0.0),
+    # ArduPlane: its navigation target, in the extended status group, in every mode but
+    # MANUAL; PX4: its position setpoint at 10 Hz while armed and off the ground.
+    Stream("POSITION_TARGET_GLOBAL_INT", mavlink.MAVLink_position_target_global_int_message,
+           "MAV1_EXT_STAT", px4_hz=10.0),
     Stream("GLOBAL_POSITION_INT", mavlink.MAVLink_global_position_int_message, "MAV1_POSITION"),
     Stream("ATTITUDE", mavlink.MAVLink_attitude_message, "MAV1_EXTRA1"),
     Stream("VFR_HUD", mavlink.MAVLink_vfr_hud_message, "MAV1_EXTRA2"),
@@ -71,6 +91,10 @@ STREAMS: tuple[Stream, ...] = (
     # default; PX4 has neither).
     Stream("AHRS2", mavlink.MAVLink_ahrs2_message, "MAV1_EXTRA3", px4_hz=0.0),
     Stream("WIND", mavlink.MAVLink_wind_message, "MAV1_EXTRA3", px4_hz=0.0),
+    # TIMESYNC requests (tc1 = 0) on every link: ArduPilot every 10 s, PX4 at 10 Hz (both
+    # as recorded); not a stream either of them lets a client configure.
+    Stream("TIMESYNC", mavlink.MAVLink_timesync_message, None, 0.1, px4_hz=10.0,
+           configurable=False, requestable=False),
 )
 STREAM_INDEX = {s.msg_class.id: k for k, s in enumerate(STREAMS)}
 # The MAV1_* stream groups, in the order of their first stream.
@@ -111,10 +135,25 @@ _WIRE_ORDER = {
                       "approach_y", "approach_z", "time_usec"],
     "AHRS2": ["roll", "pitch", "yaw", "altitude", "lat", "lng"],
     "WIND": ["direction", "speed", "speed_z"],
+    "POSITION_TARGET_GLOBAL_INT": ["time_boot_ms", "lat_int", "lon_int", "alt", "vx", "vy",
+                                   "vz", "afx", "afy", "afz", "yaw", "yaw_rate", "type_mask",
+                                   "coordinate_frame"],
+    "TIMESYNC": ["tc1", "ts1"],
 }
 for _s in STREAMS:
     if _s.msg_class.ordered_fieldnames[:len(_WIRE_ORDER[_s.name])] != _WIRE_ORDER[_s.name]:
         raise ImportError(f"pymavlink's {_s.name} layout changed; update sim_vehicle.telemetry")
+
+
+_ROW = {s.name: k for k, s in enumerate(STREAMS)}
+
+
+def _e7(deg: np.ndarray) -> list[int]:
+    return np.rint(np.asarray(deg) * 1e7).astype(np.int64).tolist()
+
+
+def _mm(m: np.ndarray) -> list[int]:
+    return np.rint(np.asarray(m) * 1000).astype(np.int64).tolist()
 
 
 class StreamSchedule:
@@ -266,7 +305,7 @@ class StreamSchedule:
                      interval_s: float | None) -> bool:
         """SET_MESSAGE_INTERVAL on one link: seconds, None = back to the default, inf = off."""
         k = STREAM_INDEX.get(msg_id)
-        if k is None:
+        if k is None or not STREAMS[k].configurable:
             return False
         slot = self.open(link, vehicle)
         self.override_s[k, slot] = np.nan if interval_s is None else interval_s
@@ -310,6 +349,7 @@ class TelemetryEncoder:
             MAV_AUTOPILOT_ARDUPILOTMEGA
         self._snap: dict[str, list] | None = None
         self._fence_on: list[bool] = []
+        self._skip: dict[int, list[bool]] = {}
         self._snap_t = math.nan
         self._packers = {
             "HEARTBEAT": self._heartbeat, "SYS_STATUS": self._sys_status,
@@ -320,6 +360,7 @@ class TelemetryEncoder:
             "EXTENDED_SYS_STATE": self._extended_sys_state,
             "HOME_POSITION": self._home_position,
             "AHRS2": self._ahrs2, "WIND": self._wind,
+            "POSITION_TARGET_GLOBAL_INT": self._position_target, "TIMESYNC": self._timesync,
         }
         self._stream_packers = [self._packers[s.name] for s in STREAMS]
 
@@ -350,11 +391,15 @@ class TelemetryEncoder:
             45.0 + 8.0 * st.climb_m_s + 5.0 * (ap.airspeed_target_m_s() - airspeed), 0, 100), 0)
         hlat, hlon = ap.geo.to_lat_lon_deg(ap.home_enu_m)
         cdeg = np.rint(np.degrees(course) * 100).astype(np.int64) % 36000
+        # Before its GPS fix ArduPlane reports position 0, 0 (no EKF origin yet).
+        fixed = 1.0 if ap.gps_fixed else 0.0
+        target_enu, target_alt = ap.position_targets()
+        tlat, tlon = ap.geo.to_lat_lon_deg(target_enu)
         self._snap = {
-            "lat": np.rint(lat * 1e7).astype(np.int64).tolist(),
-            "lon": np.rint(lon * 1e7).astype(np.int64).tolist(),
-            "alt_mm": np.rint(alt_amsl * 1000).astype(np.int64).tolist(),
-            "rel_mm": np.rint(st.alt_m * 1000).astype(np.int64).tolist(),
+            "lat": _e7(lat * fixed),
+            "lon": _e7(lon * fixed),
+            "alt_mm": _mm(alt_amsl * fixed),
+            "rel_mm": _mm(st.alt_m * fixed),
             "alt_m": alt_amsl.tolist(),
             "vn_cm": np.clip(np.rint(vel[:, 1] * 100), -32767, 32767).astype(np.int64).tolist(),
             "ve_cm": np.clip(np.rint(vel[:, 0] * 100), -32767, 32767).astype(np.int64).tolist(),
@@ -377,8 +422,13 @@ class TelemetryEncoder:
             "home_lon": np.rint(hlon * 1e7).astype(np.int64).tolist(),
             "home_alt_mm": np.rint(ap.home_alt_amsl_m * 1000).astype(np.int64).tolist(),
             "prearm": ap.prearm_ok().tolist(),
+            "target_lat": _e7(tlat),
+            "target_lon": _e7(tlon),
+            "target_alt_m": (ap.home_alt_amsl_m + target_alt).tolist(),
+            "status": self._system_status().tolist(),
         }
         self._fence_on = ap.fence_enabled().tolist()
+        self._skip = self._unavailable()
         self._snap_t = ap.t_s
         return self._snap
 
@@ -389,12 +439,11 @@ class TelemetryEncoder:
         mask = due & wanted[None, :]
         if not mask.any():
             return {}
-        fence_on = self.ap.fence_enabled()
         out: dict[int, list[bytes]] = {}
         self.snapshot()
-        fence_row = STREAM_INDEX[mavlink.MAVLINK_MSG_ID_FENCE_STATUS]
+        skip = self._skip
         for k, i in zip(*np.nonzero(mask), strict=True):
-            if k == fence_row and not fence_on[i]:
+            if k in skip and skip[k][i]:
                 continue
             out.setdefault(int(i), []).append(self._stream_packers[k](int(i)))
         return {i: b"".join(frames) for i, frames in out.items()}
@@ -409,14 +458,13 @@ class TelemetryEncoder:
             return {}
         ks, js = np.nonzero(due)
         vs = vehicle[js]
-        fence_on = self.ap.fence_enabled().tolist()
         self.snapshot()
-        fence_row = STREAM_INDEX[mavlink.MAVLINK_MSG_ID_FENCE_STATUS]
+        skip = self._skip
         packers = self._stream_packers
         packed: dict[tuple[int, int], bytes] = {}
         out: dict[int, list[bytes]] = {}
         for k, j, i in zip(ks.tolist(), js.tolist(), vs.tolist(), strict=True):
-            if k == fence_row and not fence_on[i]:
+            if k in skip and skip[k][i]:
                 continue
             if shared:
                 frame = packed.get((k, i))
@@ -436,6 +484,40 @@ class TelemetryEncoder:
         self.snapshot()
         return self._packers[name](i)
 
+    def available(self, name: str, i: int) -> bool:
+        """Whether vehicle i has anything to say in stream message `name` now (no
+        HOME_POSITION before the GPS fix, no FENCE_STATUS without a fence, ...)."""
+        self.snapshot()
+        skip = self._skip.get(_ROW[name])
+        return not (skip is not None and skip[i])
+
+    # --- status -----------------------------------------------------------------------------
+
+    def _system_status(self) -> np.ndarray:
+        """(N,) HEARTBEAT.system_status. ArduPlane (GCS_Plane::vehicle_system_status, as
+        recorded): CALIBRATING while INITIALISING, CRITICAL in a failsafe, ACTIVE while
+        flying, else STANDBY (armed on the ground too). PX4: BOOT while it boots, ACTIVE
+        whenever armed (CRITICAL in a failsafe), else STANDBY."""
+        ap = self.ap
+        if ap.initialising:
+            return np.full(ap.n, MAV_STATE_BOOT if self.flavour == FLAVOUR_PX4
+                           else MAV_STATE_CALIBRATING)
+        active = ap.armed if self.flavour == FLAVOUR_PX4 else ap.flying()
+        status = np.where(active, MAV_STATE_ACTIVE, MAV_STATE_STANDBY)
+        return np.where(ap.fs_active, MAV_STATE_CRITICAL, status)
+
+    def _unavailable(self) -> dict[int, list[bool]]:
+        """Stream rows -> per vehicle: nothing to send now."""
+        ap = self.ap
+        no_home = not ap.gps_fixed  # home is set at the GPS fix
+        if self.flavour == FLAVOUR_PX4:
+            no_target = ~ap.armed | (ap.nav == NAV_PARKED)
+        else:
+            no_target = ap.mode == int(Mode.MANUAL)
+        return {_ROW["FENCE_STATUS"]: [not on for on in self._fence_on],
+                _ROW["HOME_POSITION"]: [no_home] * ap.n,
+                _ROW["POSITION_TARGET_GLOBAL_INT"]: no_target.tolist()}
+
     @property
     def _time_boot_ms(self) -> int:
         return int(self.ap.t_s * 1000) & 0xFFFFFFFF
@@ -443,22 +525,20 @@ class TelemetryEncoder:
     def _heartbeat(self, i: int) -> bytes:
         ap = self.ap
         armed = bool(ap.armed[i])
-        if ap.fs_active[i]:
-            status = MAV_STATE_CRITICAL
-        elif armed and ap.landed[i] != Landed.ON_GROUND:
-            status = MAV_STATE_ACTIVE
-        else:
-            status = MAV_STATE_STANDBY
         mode = int(ap.mode[i])
+        status = self._snap["status"][i]
+        if ap.initialising and self.flavour != FLAVOUR_PX4:
+            custom, base = ARDUPLANE_INITIALISING, INITIALISING_BASE_MODE
+        else:
+            custom, base = custom_mode(mode, self.flavour), base_mode(mode, armed, self.flavour)
         return self.framers[i].pack(
-            mavlink.MAVLink_heartbeat_message, custom_mode(mode, self.flavour),
-            MAV_TYPE_FIXED_WING, self.autopilot_type, base_mode(mode, armed, self.flavour),
-            status, 3)
+            mavlink.MAVLink_heartbeat_message, custom, MAV_TYPE_FIXED_WING,
+            self.autopilot_type, base, status, 3)
 
     def _sys_status(self, i: int) -> bytes:
         s = self._snap
         health = _SENSORS | (SENSOR_PREARM_CHECK if s["prearm"][i] else 0)
-        if self.ap.t_s < self.ap.boot_s:
+        if not self.ap.gps_fixed:
             health &= ~SENSOR_GPS
         present = enabled = _SENSORS | SENSOR_PREARM_CHECK
         if self._fence_on[i]:
@@ -474,10 +554,13 @@ class TelemetryEncoder:
 
     def _gps_raw_int(self, i: int) -> bytes:
         s = self._snap
-        fix = 3 if self.ap.t_s >= self.ap.boot_s else 1
+        if not self.ap.gps_fixed:  # detected, no fix yet: no position, no satellites
+            return self.framers[i].pack(
+                mavlink.MAVLink_gps_raw_int_message, int(self.ap.t_s * 1e6), 0, 0, 0, 65535,
+                65535, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0)
         return self.framers[i].pack(
             mavlink.MAVLink_gps_raw_int_message, int(self.ap.t_s * 1e6), s["lat"][i],
-            s["lon"][i], s["alt_mm"][i], 121, 200, s["gs_cm"][i], s["cog_cdeg"][i], fix, 12,
+            s["lon"][i], s["alt_mm"][i], 121, 200, s["gs_cm"][i], s["cog_cdeg"][i], 3, 12,
             s["alt_mm"][i], 300, 500, 100, 10000, 0)
 
     def _mission_current(self, i: int) -> bytes:
@@ -515,9 +598,28 @@ class TelemetryEncoder:
             s["climb"][i], s["hdg_deg"][i], s["throttle"][i])
 
     def _system_time(self, i: int) -> bytes:
-        t_us = int(self.ap.t_s * 1e6)
+        # Unix time comes from the GPS: 0 until the fix, as ArduPlane and PX4 report it.
+        unix_us = self.epoch_unix_us + int(self.ap.t_s * 1e6) if self.ap.gps_fixed else 0
         return self.framers[i].pack(
-            mavlink.MAVLink_system_time_message, self.epoch_unix_us + t_us, self._time_boot_ms)
+            mavlink.MAVLink_system_time_message, unix_us, self._time_boot_ms)
+
+    def _position_target(self, i: int) -> bytes:
+        s = self._snap
+        if self.flavour == FLAVOUR_PX4:  # PX4: GLOBAL_INT, everything "used", NaN unset
+            nan = math.nan
+            return self.framers[i].pack(
+                mavlink.MAVLink_position_target_global_int_message, self._time_boot_ms,
+                s["target_lat"][i], s["target_lon"][i], s["target_alt_m"][i], nan, nan, nan,
+                nan, nan, nan, nan, nan, 0, MAV_FRAME_GLOBAL_INT)
+        return self.framers[i].pack(
+            mavlink.MAVLink_position_target_global_int_message, self._time_boot_ms,
+            s["target_lat"][i], s["target_lon"][i], s["target_alt_m"][i], 0.0, 0.0, 0.0, 0.0,
+            0.0, 0.0, 0.0, 0.0, ARDUPLANE_TARGET_TYPE_MASK, MAV_FRAME_GLOBAL)
+
+    def _timesync(self, i: int) -> bytes:
+        # A request (tc1 = 0) stamped with the simulated clock in ns.
+        return self.framers[i].pack(mavlink.MAVLink_timesync_message, 0,
+                                    int(self.ap.t_s * 1e9))
 
     def _ahrs2(self, i: int) -> bytes:
         s = self._snap

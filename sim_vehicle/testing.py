@@ -21,6 +21,7 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
+from mavlink_vocab.modes import ARDUPLANE_INITIALISING
 from mavlink_vocab.ports import serial_tcp_port, serial_tcp_ports, tcp_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -150,13 +151,25 @@ class Sim:
 
 def connect(port: int, source_system: int = 255, timeout_s: float = 15.0,
             **kwargs: object) -> mavutil.mavfile:
-    """A pymavlink TCP connection that has seen the vehicle's HEARTBEAT."""
+    """A pymavlink TCP connection that has seen the vehicle's HEARTBEAT, and one from after
+    its INITIALISING (ArduPlane refuses mode changes and arming until then)."""
     conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=source_system,
                                       source_component=190, autoreconnect=False, **kwargs)
     hb = conn.wait_heartbeat(timeout=timeout_s)
     if hb is None:
         raise AssertionError(f"no HEARTBEAT on port {port}")
+    if booting(hb):
+        recv(conn, "HEARTBEAT", timeout_s, lambda m: m.get_srcComponent() == 1
+             and not booting(m))
     return conn
+
+
+def booting(hb: object) -> bool:
+    """A HEARTBEAT of an autopilot still booting: ArduPlane's INITIALISING (custom mode 16),
+    PX4's MAV_STATE_BOOT."""
+    if hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4:
+        return hb.system_status == mavutil.mavlink.MAV_STATE_BOOT
+    return hb.custom_mode == ARDUPLANE_INITIALISING
 
 
 def recv(conn: mavutil.mavfile, mtype: str | list[str], timeout_s: float = 10.0,

@@ -332,6 +332,7 @@ def test_stream_schedule_is_per_link() -> None:
 def test_framer_output_parses_and_signs_like_pymavlink() -> None:
     key = bytes(range(32))
     ap = make(1)
+    fly(ap, 1.1)  # booted: out of INITIALISING, a GPS fix, home known
     framers = [Framer(7, 1, key)]
     enc = TelemetryEncoder(ap, framers, "ardupilot", 1.7e9)
     parser = mavlink.MAVLink(None, 255, 190)
@@ -358,7 +359,10 @@ def test_mode_numbers_for_both_flavours() -> None:
     assert custom_mode(Mode.GUIDED, "ardupilot") == 15
     assert custom_mode(Mode.AUTO, FLAVOUR_PX4) == (4 << 16) | (4 << 24)
     assert custom_mode(Mode.GUIDED, FLAVOUR_PX4) == (4 << 16) | (3 << 24)
-    assert base_mode(Mode.GUIDED, True, "ardupilot") == 1 | 8 | 16 | 128
+    # As the recorded ArduPlane: GUIDED armed 217, MANUAL disarmed 81; PX4 Hold 29.
+    assert base_mode(Mode.GUIDED, True, "ardupilot") == 1 | 8 | 16 | 64 | 128 == 217
+    assert base_mode(Mode.MANUAL, False, "ardupilot") == 81
+    assert base_mode(Mode.LOITER, False, FLAVOUR_PX4) == 29
     assert decode_ardupilot(5)[0] is None and "FBWA" in decode_ardupilot(5)[1]
     assert decode_px4(4, 2)[0] == Mode.TAKEOFF and decode_px4(6, 0)[0] is None
 

@@ -80,6 +80,8 @@ def test_param_protocol_answers_an_old_name_under_that_name() -> None:
 
 def test_arming_check_zero_arms_during_boot() -> None:
     rig = Rig(FLAVOUR_ARDUPILOT)
+    assert rig.ap.arm(0).result == Result.TEMPORARILY_REJECTED  # INITIALISING: never
+    rig.fly(0.3)
     assert rig.ap.arm(0).result == Result.FAILED  # GPS/AHRS still settling
     rig.ap.params.set(0, "ARMING_CHECK", 0)
     assert rig.ap.prearm_ok()[0] and rig.ap.arm(0).ok

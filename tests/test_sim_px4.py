@@ -75,6 +75,17 @@ class Rig:
         for _ in range(round(seconds / DT)):
             self.ap.step(DT)
 
+    def run(self, seconds: float) -> None:
+        """Fly as the server does, minus the sockets: step, publish the events, stream what
+        is due on the rig's link into the sink."""
+        for _ in range(round(seconds / DT)):
+            self.ap.step(DT)
+            for event in self.ap.drain_events():
+                self.protocol.publish(event)
+            due = self.schedule.due(self.ap.t_s)
+            for data in self.telemetry.encode_links(due, self.schedule.vehicle).values():
+                self.sink.send("link", data)
+
     def send(self, msg: mavlink.MAVLink_message) -> None:
         decoded = mavlink.MAVLink(None).decode(bytearray(msg.pack(self._gcs)))
         self.protocol.handle(0, "link", decoded, 0.0)
@@ -270,6 +281,7 @@ def test_set_message_interval_ardupilot_accepts_any_message() -> None:
 def _stream_counts(flavour: str, seconds: float = 20.0) -> dict[str, int]:
     fence = FenceBox(-1000.0, -1000.0, 1000.0, 1000.0)
     rig = Rig(flavour, fence=fence)
+    rig.fly(1.0)  # booted (a GPS fix: HOME_POSITION from here on)
     counts: dict[str, int] = {}
     t = 0.0
     while t < seconds - 1e-9:

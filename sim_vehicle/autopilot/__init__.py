@@ -23,7 +23,8 @@ Time comes in as arguments (simulated t via `step`, wall time for the failsafe f
 the same inputs give the same flight.
 
 One class, `Autopilot`, assembled from one module per concern, all sharing the per-vehicle
-arrays of `state.AutopilotState`: `modes` (mode changes, arming), `guided` (reposition and
+arrays of `state.AutopilotState`: `boot` (INITIALISING, GPS fix, pre-arm checks, the
+flying test), `modes` (mode changes, arming), `guided` (reposition and
 the other in-flight commands), `takeoff`, `mission` (AUTO), `failsafe` (link loss and the
 geofence), `navigation` (the step). `outcomes` and `mission_items` hold the vocabulary the
 MAVLink adapter shares with it.
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, Mode
 
+from .boot import BootMixin
 from .failsafe import FailsafeMixin, FenceBox
 from .guided import GuidedMixin
 from .mission import MissionMixin
@@ -68,7 +70,7 @@ from .takeoff import MIN_TAKEOFF_ALT_M, TakeoffMixin
 
 
 class Autopilot(NavigationMixin, TakeoffMixin, MissionMixin, GuidedMixin, ModesMixin,
-                FailsafeMixin, AutopilotState):
+                BootMixin, FailsafeMixin, AutopilotState):
     """Modes and navigation of N simulated fixed-wing vehicles."""
 
 

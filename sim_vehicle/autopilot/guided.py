@@ -106,6 +106,9 @@ class GuidedMixin(AutopilotState):
         if self.mode[i] not in (Mode.GUIDED, Mode.AUTO):
             return Outcome(Result.FAILED, "speed change only in GUIDED or AUTO")
         self.airspeed_override_m_s[i] = airspeed_m_s
+        # ArduPlane says so at every accepted change, even to the same speed (as recorded).
+        self._event(i, "speed", f"Set airspeed {int(airspeed_m_s)} m/s",
+                    airspeed_m_s=float(airspeed_m_s))
         return ACCEPTED
 
     def set_home(self, i: int, pos_enu_m: np.ndarray | None = None,

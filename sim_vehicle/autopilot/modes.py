@@ -12,6 +12,10 @@ from ..dynamics import VehicleState
 from .outcomes import ACCEPTED, Landed, Outcome, Result, Severity
 from .state import NAV_LEVEL, NAV_ROLL, NAV_SINK, AutopilotState
 
+# ArduPlane takes no mode change and no arming until its initialisation is done (it then
+# enters its initial mode itself); a client retries.
+INITIALISING_REFUSAL = Outcome(Result.TEMPORARILY_REJECTED, "still initialising")
+
 
 class ModesMixin(AutopilotState):
     """Entering a mode sets up its navigation; arming and disarming."""
@@ -65,6 +69,8 @@ class ModesMixin(AutopilotState):
             self._resume_mission(i)
 
     def set_mode(self, i: int, mode: Mode, reason: str = "GCS") -> Outcome:
+        if self.initialising:
+            return INITIALISING_REFUSAL
         if mode == Mode.AUTO and not self._has_mission(i):
             return Outcome(Result.FAILED, "AUTO: mission is empty")
         if mode != Mode.TAKEOFF:
@@ -76,28 +82,11 @@ class ModesMixin(AutopilotState):
 
     # --- arming ---------------------------------------------------------------------------
 
-    def prearm_ok(self) -> np.ndarray:
-        """(N,) pre-arm checks pass (the SYS_STATUS PREARM_CHECK health bit); ARMING_CHECK
-        0 skips them."""
-        ok = np.full(self.n, self.t_s >= self.boot_s)
-        if self.fence is not None:
-            ok &= ~self.fence_enabled() | self.fence.contains(
-                self.state.pos_enu_m, self.params.array("FENCE_MARGIN"))
-        return ok | (self.params.array("ARMING_CHECK") == 0)
-
-    def prearm_failures(self, i: int) -> list[str]:
-        problems: list[str] = []
-        if self.params.value("ARMING_CHECK", i) == 0:
-            return problems
-        if self.t_s < self.boot_s:
-            problems.append("waiting for GPS and AHRS to settle")
-        if not self.inside_fence(self.state.pos_enu_m[i], i):
-            problems.append("vehicle outside the fence")
-        return problems
-
     def arm(self, i: int, force: bool = False) -> Outcome:
         if self.armed[i]:
             return ACCEPTED
+        if self.initialising:
+            return INITIALISING_REFUSAL
         problems = self.prearm_failures(i)
         if problems and not force:
             return Outcome(Result.FAILED, "PreArm: " + problems[0])

@@ -84,8 +84,13 @@ class NavigationMixin(AutopilotState):
             on_circle = arriving & self._on_circle()
             for i in np.flatnonzero(on_circle):
                 self.arrival_pending[i] = False
+                # ArduPlane: "starting a loiter in GUIDED means we just reached the target
+                # point", said with MISSION_ITEM_REACHED 0 (after every reposition, as
+                # recorded); PX4 says nothing outside a mission.
+                guided = self.mode[i] == Mode.GUIDED and self.flavour != FLAVOUR_PX4
                 self._event(i, "reached", "Reached target, loitering", statustext=False,
-                            mode=mode_name(self.mode[i]))
+                            mode=mode_name(self.mode[i]),
+                            **({"mission_item_reached": 0} if guided else {}))
 
     def _on_circle(self) -> np.ndarray:
         r = self.loiter_radius_m()

@@ -156,6 +156,17 @@ class AutopilotState:
             return self.center_enu_m[i].copy()
         return self.state.pos_enu_m[i].copy()
 
+    def position_targets(self) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 2) ENU metres and (N,) altitude above home of where each vehicle navigates
+        to (what POSITION_TARGET_GLOBAL_INT reports): the end of its line, its loiter centre
+        (in a takeoff the climb-out point at the takeoff altitude), else where it is."""
+        nav = self.nav
+        to_centre = np.isin(nav, (NAV_LOITER, NAV_CLIMB, NAV_ROLL))
+        pos = np.where((nav == NAV_TRACK)[:, None], self.target_enu_m,
+                       np.where(to_centre[:, None], self.center_enu_m, self.state.pos_enu_m))
+        takeoff = np.isin(nav, (NAV_ROLL, NAV_CLIMB))
+        return pos, np.where(takeoff, self.takeoff_alt_m, self.alt_target_m)
+
     def _event(self, i: int, kind: str, text: str, severity: Severity = Severity.INFO,
                statustext: bool = True, **data: object) -> None:
         self._events.append(Event(self.t_s, int(i), kind, text, severity, statustext, data))

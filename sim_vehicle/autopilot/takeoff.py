@@ -42,8 +42,10 @@ class TakeoffMixin(AutopilotState):
             self.nav[i] = NAV_ROLL
             self.landed[i] = Landed.TAKEOFF
             self.alt_target_m[i] = 0.0
-            self._event(i, "takeoff", f"Takeoff to {alt_m:.0f}m heading "
-                        f"{math.degrees(heading) % 360:.0f} deg", alt_m=alt_m)
+            # ArduPlane's words (its TAKEOFF mode says how far; an AUTO takeoff has no limit)
+            limit = f" for {dist_m:.1f}m" if math.isfinite(dist_m) else ""
+            self._event(i, "takeoff", f"Takeoff to {alt_m:.0f}m{limit} heading "
+                        f"{math.degrees(heading) % 360:.1f} deg", alt_m=alt_m)
         else:
             self.nav[i] = NAV_CLIMB
             self.alt_target_m[i] = alt_m

@@ -166,6 +166,8 @@ class CommandsMixin(ProtocolBase):
         return Outcome(Result.DENIED, f"ARM_DISARM param1 must be 0 or 1, not {action:g}")
 
     def _cmd_get_home(self, i: int, link: object, cmd: Command) -> Outcome:
+        if not self.telemetry.available("HOME_POSITION", i):
+            return Outcome(Result.FAILED, "home is not set yet (no GPS fix)")  # as ArduPilot
         self._later(lambda: self.telemetry.pack("HOME_POSITION", i))
         return ACCEPTED
 
@@ -175,8 +177,11 @@ class CommandsMixin(ProtocolBase):
             return Outcome(Result.DENIED, "REQUEST_MESSAGE id is not finite")
         msg_id = int(msg_id)
         k = STREAM_INDEX.get(msg_id)
-        if k is not None:
-            self._later(lambda: self.telemetry.pack(STREAMS[k].name, i))
+        if k is not None and STREAMS[k].requestable:
+            # As ArduPilot: accepted, and sent only if there is something to say (no
+            # HOME_POSITION before the GPS fix).
+            if self.telemetry.available(STREAMS[k].name, i):
+                self._later(lambda: self.telemetry.pack(STREAMS[k].name, i))
         elif msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self._later(lambda: self.telemetry.autopilot_version(i))
         else:
@@ -196,11 +201,14 @@ class CommandsMixin(ProtocolBase):
         msg_id = int(msg_id)
         if self.flavour == FLAVOUR_PX4 and msg_id in PX4_FIXED_INTERVAL_MESSAGES:
             return Outcome(Result.FAILED, f"PX4 has no configurable stream for {msg_id}")
+        if self.flavour != FLAVOUR_PX4 and msg_id not in ARDUPILOT_SCHEDULABLE:
+            return Outcome(Result.DENIED, f"No ap_message for mavlink id ({msg_id})")
+        k = STREAM_INDEX.get(msg_id)
+        if k is not None and not STREAMS[k].configurable:
+            return Outcome(Result.DENIED, f"{STREAMS[k].name} has a fixed rate here")
         if not self.schedule.set_interval(link, i, msg_id, interval):
             if self.flavour == FLAVOUR_PX4:
                 return Outcome(Result.FAILED, f"message {msg_id} is not streamed")
-            if msg_id not in ARDUPILOT_SCHEDULABLE:
-                return Outcome(Result.DENIED, f"No ap_message for mavlink id ({msg_id})")
             # ArduPilot would send it at that rate; the simulator has nothing to send.
             self.sink.note(i, "info", f"SET_MESSAGE_INTERVAL for message {msg_id}: accepted, "
                            "but the simulator does not send it", key=f"interval-{i}-{msg_id}")

@@ -7,6 +7,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_vocab.modes import FLAVOUR_PX4, Mode
 
+from ..autopilot import Event
 from ..telemetry import DATA_STREAM_GROUPS
 from .base import (
     FRAME_GLOBAL,
@@ -26,7 +27,20 @@ _FTP_SESSION_OPS = frozenset({5, 7, 15})
 
 
 class MessagesMixin(ProtocolBase):
-    """Handlers of the messages that are neither commands, parameters nor missions."""
+    """Handlers of the messages that are neither commands, parameters nor missions, and
+    what the autopilot's events say on the wire."""
+
+    def publish(self, event: Event) -> None:
+        """An autopilot event to every link of its vehicle: STATUSTEXT if it is worth one,
+        MISSION_ITEM_REACHED for a mission item (or, on ArduPlane, a GUIDED target)."""
+        i = event.vehicle
+        if event.statustext:
+            self.statustext(i, int(event.severity), event.text)
+        seq = event.data["seq"] if event.kind == "mission_item_reached" else \
+            event.data.get("mission_item_reached")
+        if seq is not None:
+            self.sink.broadcast(i, self.framers[i].message(
+                mavlink.MAVLink_mission_item_reached_message(seq)))
 
     def _heartbeat(self, i: int, link: object, msg: mavlink.MAVLink_message,
                    wall_s: float) -> None:
