@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOURS, Mode
+from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, FLAVOURS, Mode
 from swarm_shared.geo import GeoOrigin
 
 from .. import dynamics
@@ -65,7 +65,10 @@ class AutopilotState:
         self.state = dynamics.initial_state(home, heading_rad, 0.0, 0.0)
         self.prev_state = self.state
 
-        self.mode = np.full(n, int(Mode.MANUAL), dtype=np.int64)
+        # ArduPlane boots into MANUAL (its INITIAL_MODE); the recorded PX4 plane stood
+        # disarmed in Hold (AUTO.LOITER: no RC, so no manual mode to be in).
+        start = Mode.LOITER if flavour == FLAVOUR_PX4 else Mode.MANUAL
+        self.mode = np.full(n, int(start), dtype=np.int64)
         self.armed = np.zeros(n, dtype=bool)
         self.landed = np.full(n, int(Landed.ON_GROUND), dtype=np.int64)
         self.nav = np.full(n, NAV_PARKED, dtype=np.int64)
