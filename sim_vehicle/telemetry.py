@@ -425,7 +425,6 @@ class TelemetryEncoder:
             "target_lat": _e7(tlat),
             "target_lon": _e7(tlon),
             "target_alt_m": (ap.home_alt_amsl_m + target_alt).tolist(),
-            "status": self._system_status().tolist(),
         }
         self._fence_on = ap.fence_enabled().tolist()
         self._skip = self._unavailable()
@@ -493,18 +492,19 @@ class TelemetryEncoder:
 
     # --- status -----------------------------------------------------------------------------
 
-    def _system_status(self) -> np.ndarray:
-        """(N,) HEARTBEAT.system_status. ArduPlane (GCS_Plane::vehicle_system_status, as
+    def _system_status(self, i: int) -> int:
+        """HEARTBEAT.system_status of vehicle i now. ArduPlane (GCS_Plane::vehicle_system_status, as
         recorded): CALIBRATING while INITIALISING, CRITICAL in a failsafe, ACTIVE while
         flying, else STANDBY (armed on the ground too). PX4: BOOT while it boots, ACTIVE
         whenever armed (CRITICAL in a failsafe), else STANDBY."""
         ap = self.ap
+        px4 = self.flavour == FLAVOUR_PX4
         if ap.initialising:
-            return np.full(ap.n, MAV_STATE_BOOT if self.flavour == FLAVOUR_PX4
-                           else MAV_STATE_CALIBRATING)
-        active = ap.armed if self.flavour == FLAVOUR_PX4 else ap.flying()
-        status = np.where(active, MAV_STATE_ACTIVE, MAV_STATE_STANDBY)
-        return np.where(ap.fs_active, MAV_STATE_CRITICAL, status)
+            return MAV_STATE_BOOT if px4 else MAV_STATE_CALIBRATING
+        if ap.fs_active[i]:
+            return MAV_STATE_CRITICAL
+        active = ap.armed[i] if px4 else ap.flying()[i]
+        return MAV_STATE_ACTIVE if active else MAV_STATE_STANDBY
 
     def _unavailable(self) -> dict[int, list[bool]]:
         """Stream rows -> per vehicle: nothing to send now."""
@@ -516,6 +516,9 @@ class TelemetryEncoder:
             no_target = ap.mode == int(Mode.MANUAL)
         return {_ROW["FENCE_STATUS"]: [not on for on in self._fence_on],
                 _ROW["HOME_POSITION"]: [no_home] * ap.n,
+                # ArduPlane streams its second AHRS once its EKF is up (recorded: 1 s after
+                # the fix); here from the fix.
+                _ROW["AHRS2"]: [no_home] * ap.n,
                 _ROW["POSITION_TARGET_GLOBAL_INT"]: no_target.tolist()}
 
     @property
@@ -526,7 +529,7 @@ class TelemetryEncoder:
         ap = self.ap
         armed = bool(ap.armed[i])
         mode = int(ap.mode[i])
-        status = self._snap["status"][i]
+        status = self._system_status(i)
         if ap.initialising and self.flavour != FLAVOUR_PX4:
             custom, base = ARDUPLANE_INITIALISING, INITIALISING_BASE_MODE
         else:

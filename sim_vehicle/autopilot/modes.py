@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from mavlink_vocab.modes import FLAVOUR_PX4, Mode, mode_name
+from mavlink_vocab.modes import FLAVOUR_PX4, Mode, custom_mode, mode_name
 
 from ..dynamics import VehicleState
 from .outcomes import ACCEPTED, Landed, Outcome, Result, Severity
@@ -76,6 +76,12 @@ class ModesMixin(AutopilotState):
         if mode != Mode.TAKEOFF:
             self.takeoff_alt_request_m[i] = math.nan
         if self.mode[i] == mode:
+            return ACCEPTED
+        if self.flavour == FLAVOUR_PX4 and custom_mode(mode, FLAVOUR_PX4) == custom_mode(
+                int(self.mode[i]), FLAVOUR_PX4):
+            # One PX4 mode (Hold is GUIDED, LOITER and CIRCLE here): asking for the mode it
+            # is in keeps its setpoint, as the recorded PX4 kept each reposition's target
+            # through the companion's repeated Hold commands.
             return ACCEPTED
         self._enter(i, mode, reason)
         return ACCEPTED

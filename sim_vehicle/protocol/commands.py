@@ -94,6 +94,7 @@ class CommandsMixin(ProtocolBase):
 
     def _run_command(self, i: int, link: object, cmd: Command) -> None:
         self._after_ack = []
+        before = self._mode_and_arming(i)
         handler = self._commands.get(cmd.command)
         if handler is None:
             outcome = Outcome(Result.UNSUPPORTED, f"{command_name(cmd.command)} not supported")
@@ -106,11 +107,21 @@ class CommandsMixin(ProtocolBase):
         for make_frame in self._after_ack:
             self.sink.send(link, make_frame())
         self._after_ack = []
+        self._heartbeat_if_changed(i, before)
         self.sink.record(i, "command", {
             "msg": cmd.msg_type, "command": cmd.command, "name": command_name(cmd.command),
             "params": [*cmd.params, cmd.lat_deg, cmd.lon_deg, cmd.alt_m], "frame": cmd.frame,
             "from": list(cmd.source), "result": int(outcome.result),
             "result_name": outcome.result.name, "reason": outcome.reason})
+
+    def _mode_and_arming(self, i: int) -> tuple[int, bool]:
+        return int(self.ap.mode[i]), bool(self.ap.armed[i])
+
+    def _heartbeat_if_changed(self, i: int, before: tuple[int, bool]) -> None:
+        """ArduPilot sends a HEARTBEAT on every link at once when a command changes the mode
+        or arms (recorded: right after the ACK, off the 1 Hz beat); PX4 waits for its beat."""
+        if self.flavour != FLAVOUR_PX4 and self._mode_and_arming(i) != before:
+            self.sink.broadcast(i, self.telemetry.pack("HEARTBEAT", i))
 
     def _ack(self, i: int, link: object, command: int, outcome: Outcome,
              source: tuple[int, int]) -> None:
@@ -140,6 +151,7 @@ class CommandsMixin(ProtocolBase):
 
     def _set_mode_msg(self, i: int, link: object, msg: mavlink.MAVLink_message,
                       wall_s: float) -> None:
+        before = self._mode_and_arming(i)
         if not msg.base_mode & FLAG_CUSTOM_MODE_ENABLED:
             outcome = Outcome(Result.UNSUPPORTED, "SET_MODE needs MAV_MODE_FLAG_CUSTOM_MODE")
         else:
@@ -151,6 +163,7 @@ class CommandsMixin(ProtocolBase):
         # ArduPilot acknowledges SET_MODE with COMMAND_ACK carrying the message id (11).
         source = (msg.get_srcSystem(), msg.get_srcComponent())
         self._ack(i, link, mavlink.MAVLINK_MSG_ID_SET_MODE, outcome, source)
+        self._heartbeat_if_changed(i, before)
         self.sink.record(i, "command", {"msg": "SET_MODE", "command": 11, "name": "SET_MODE",
                                         "params": [msg.base_mode, msg.custom_mode],
                                         "from": list(source), "result": int(outcome.result),

@@ -1,0 +1,468 @@
+"""A whole flight of sim-vehicle held to the recorded flights of a real ArduPlane 4.7 and a
+real PX4 (traces/): boot, pre-arm, TAKEOFF, GUIDED repositions, RTL.
+
+The sim is flown with the very commands the companion sent in each recording, replayed from
+the recording at the same vehicle-time spacing (waiting, where the companion waited, for
+pre-arm and for the end of the takeoff), over real TCP links of a real `sim-vehicle`: for
+ArduPlane the companion's SERIAL0 plus a passive observer on SERIAL1, as recorded. Both
+flights, recorded and simulated, go through one `summarise`, and the test compares the
+summaries: the sequence of HEARTBEAT (custom_mode, base_mode, system_status) states, the
+ACK results per command, which messages stream at what rate in each phase, and the status
+messages the recordings show (boot order, POSITION_TARGET_GLOBAL_INT echoes of each
+reposition, MISSION_ITEM_REACHED, TIMESYNC requests, speed-change STATUSTEXT). All times
+are vehicle times (time_boot_ms). Intended differences are named below and in
+docs/sim_vehicle.md."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, decode_px4_custom, mode_name
+from sim_vehicle.testing import Sim
+from tests.recordings import mavlink_header, recorded_frames, trace_path
+
+STREAM_MIN_HZ = 0.4  # below this a type is an event or a reply, not a stream
+RATE_TOLERANCE = 0.15
+GUIDED_REPLAY_S = 200.0  # of the recorded search, then the recorded RTL
+RTL_S = 60.0
+SPEEDUP = 8
+WALL_LIMIT_S = 240.0
+COMPANION = 191
+PX4_HOLD, PX4_TAKEOFF, PX4_RTL = 0x03040000, 0x02040000, 0x05040000  # AUTO.LOITER, ...
+
+# --- intended differences (docs/sim_vehicle.md, "Differences") ----------------------------
+# ArduPlane's default streams the simulator has nothing to fill with (sensors, servos, RC,
+# battery, EKF internals, terrain) or does not model (navigation controller output, local
+# position), on either link.
+ARDUPLANE_NOT_SIMULATED = {
+    "AHRS", "POWER_STATUS", "MEMINFO", "SERVO_OUTPUT_RAW", "RC_CHANNELS", "RAW_IMU",
+    "SCALED_IMU2", "SCALED_IMU3", "SCALED_PRESSURE", "SCALED_PRESSURE2", "SIMSTATE",
+    "TERRAIN_REPORT", "TERRAIN_REQUEST", "VIBRATION", "BATTERY_STATUS", "AOA_SSA", "AIRSPEED",
+    "EKF_STATUS_REPORT", "ESC_TELEMETRY_1_TO_4", "LOCAL_POSITION_NED", "NAV_CONTROLLER_OUTPUT",
+}
+# Streamed by the simulator only: MAVSDK waits for HOME_POSITION and EXTENDED_SYS_STATE
+# (on SERIAL1, which nobody quietened).
+ARDUPLANE_SIM_ONLY = {"HOME_POSITION", "EXTENDED_SYS_STATE"}
+# PX4 streams about 260 messages per second on its onboard link; the simulator streams its
+# ArduPilot-like set. These recorded PX4 streams are not simulated ...
+PX4_NOT_SIMULATED = {
+    "ALTITUDE", "ATTITUDE_QUATERNION", "ATTITUDE_TARGET", "BATTERY_STATUS", "DISTANCE_SENSOR",
+    "ESTIMATOR_STATUS", "HIGHRES_IMU", "LOCAL_POSITION_NED", "ODOMETRY",
+    "OPEN_DRONE_ID_LOCATION", "OPEN_DRONE_ID_SYSTEM", "ORBIT_EXECUTION_STATUS", "PING",
+    "POSITION_TARGET_LOCAL_NED", "SCALED_PRESSURE", "SERVO_OUTPUT_RAW", "VIBRATION",
+    "WIND_COV", "UNKNOWN_8", "UNKNOWN_380", "UNKNOWN_411", "UNKNOWN_436",
+}
+# ... and MISSION_CURRENT, whose interval PX4 refuses to change (FAILED, as recorded and as
+# simulated), streams at the simulator's MAV1_EXT_STAT default (2 Hz), PX4's at 1 Hz.
+PX4_RATE_DIFFERENT = {"MISSION_CURRENT": 2.0}
+# The recorded PX4 plane climbed to its takeoff altitude and ended the takeoff 10 s after
+# NAV_TAKEOFF; the simulated one rolls and climbs for longer, so its TAKEOFF heartbeats run
+# longer: the states and their order are compared, not their count.
+
+
+@dataclass
+class Seen:
+    """One message on one link, at the vehicle time of the last position seen on it."""
+
+    t_s: float
+    msg: object
+    outgoing: bool
+    link: str
+
+
+def _decoder() -> mavlink.MAVLink:
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    return parser
+
+
+def _from_recording(path, link: str) -> list[Seen]:
+    parser, out, t = _decoder(), [], math.nan
+    for frame in recorded_frames(path):
+        if mavlink_header(frame.data) is None:
+            continue
+        msg = parser.decode(bytearray(frame.data))
+        if msg is None or msg.get_type() == "BAD_DATA":
+            continue
+        if msg.get_type() == "GLOBAL_POSITION_INT" and msg.get_srcComponent() == 1:
+            t = msg.time_boot_ms / 1000.0
+        out.append(Seen(t, msg, frame.outgoing, link))
+    return out
+
+
+def _name(msg) -> str:
+    name = msg.get_type()
+    return f"UNKNOWN_{msg.get_msgId()}" if name.startswith("UNKNOWN") else name
+
+
+# --- one summary for a recorded and a simulated flight ------------------------------------
+
+@dataclass
+class Summary:
+    states: list[tuple[int, int, int]] = field(default_factory=list)
+    acks: dict[str, set[int]] = field(default_factory=lambda: defaultdict(set))
+    rates: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
+    echoes: tuple[int, int] = (0, 0)  # repositions echoed by POSITION_TARGET, of those checked
+    reached: tuple[int, int] = (0, 0)  # reposition intervals with MISSION_ITEM_REACHED, of all
+    timesync_period_s: float = math.nan
+    speed_texts: tuple[int, int] = (0, 0)  # accepted DO_CHANGE_SPEEDs said, of all
+    boot: dict[str, float] = field(default_factory=dict)
+
+
+def _phase(hb, flavour: str) -> str:
+    if not hb.base_mode & 128:
+        return "disarmed"
+    if flavour == FLAVOUR_PX4:
+        mode = decode_px4_custom(hb.custom_mode)[0]
+        name = mode.name if mode is not None else str(hb.custom_mode)
+    else:
+        name = mode_name(hb.custom_mode)
+    return {"TAKEOFF": "takeoff", "GUIDED": "guided", "LOITER": "guided",
+            "RTL": "rtl"}.get(name, name)
+
+
+def _command_name(command: int) -> str:
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name.removeprefix("MAV_CMD_") if entry else str(command)
+
+
+def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
+    s = Summary()
+    hb = None
+    counts: dict[str, dict[str, Counter]] = defaultdict(lambda: defaultdict(Counter))
+    span: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
+    last_t: dict[str, float] = {}
+    reposition = None  # (t, lat, lon, alt AMSL) of the last accepted one
+    repositions: list[tuple[float, int, int, float]] = []
+    targets: list[tuple[float, int, int, float]] = []
+    reached_t: list[float] = []
+    sent_speed: dict[str, tuple[float, float]] = {}
+    speed_acks: list[tuple[float, float]] = []
+    texts: list[tuple[float, str]] = []
+    timesync_t: list[float] = []
+    for item in seen:
+        msg, name = item.msg, _name(item.msg)
+        if item.outgoing:
+            if name == "COMMAND_INT" and msg.command == mavlink.MAV_CMD_DO_REPOSITION:
+                alt = msg.z + (home_amsl_m if msg.frame in (3, 6) else 0.0)
+                reposition = (item.t_s, msg.x, msg.y, alt)
+            elif name == "COMMAND_LONG" and msg.command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+                sent_speed[item.link] = (item.t_s, msg.param2)
+            continue
+        if msg.get_srcComponent() != 1:
+            continue  # a companion's heartbeat forwarded to SERIAL1
+        if name == "HEARTBEAT":
+            state = (msg.custom_mode, msg.base_mode, msg.system_status)
+            if item.link == "companion" and (not s.states or s.states[-1] != state):
+                s.states.append(state)
+            hb = msg
+        if item.link == "companion" and name == "COMMAND_ACK":
+            s.acks[_command_name(msg.command)].add(msg.result)
+        if hb is None or math.isnan(item.t_s):
+            continue
+        phase = _phase(hb, flavour)
+        counts[item.link][phase][name] += 1
+        if name == "GLOBAL_POSITION_INT":
+            prev = last_t.get(item.link)
+            if prev is not None and 0 < item.t_s - prev < 5:
+                span[item.link][phase] += item.t_s - prev
+            last_t[item.link] = item.t_s
+        if item.link != "companion":
+            continue
+        if name == "COMMAND_ACK":
+            if msg.command == mavlink.MAV_CMD_DO_REPOSITION and msg.result == 0 and reposition:
+                repositions.append(reposition)
+            if msg.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and msg.result == 0 \
+                    and item.link in sent_speed:
+                speed_acks.append((item.t_s, sent_speed[item.link][1]))
+        elif name == "POSITION_TARGET_GLOBAL_INT" and phase == "guided":
+            targets.append((item.t_s, msg.lat_int, msg.lon_int, msg.alt))
+        elif name == "MISSION_ITEM_REACHED":
+            reached_t.append(item.t_s)
+        elif name == "TIMESYNC" and msg.tc1 == 0:
+            timesync_t.append(item.t_s)
+        elif name == "STATUSTEXT":
+            texts.append((item.t_s, msg.text))
+    for link, phases in counts.items():
+        s.rates[link] = {p: {k: n / span[link][p] for k, n in c.items()}
+                         for p, c in phases.items() if span[link][p] >= 5.0}
+    # Each accepted reposition: the last target streamed before the next one echoes it.
+    echoed = checked = with_reached = intervals = 0
+    for k, (t0, lat, lon, alt) in enumerate(repositions):
+        t1 = repositions[k + 1][0] if k + 1 < len(repositions) else t0 + 10.0
+        inside = [tg for tg in targets if t0 + 1.0 < tg[0] < t1]
+        if inside:
+            checked += 1
+            _, tlat, tlon, talt = inside[-1]
+            echoed += abs(tlat - lat) <= 1 and abs(tlon - lon) <= 1 and abs(talt - alt) < 0.5
+        if t1 - t0 >= 5.0 and k + 1 < len(repositions):
+            intervals += 1
+            with_reached += any(t0 <= t < t1 for t in reached_t)
+    s.echoes, s.reached = (echoed, checked), (with_reached, intervals)
+    if len(timesync_t) > 2:  # mean period (vehicle times are as coarse as the positions)
+        s.timesync_period_s = (timesync_t[-1] - timesync_t[0]) / (len(timesync_t) - 1)
+    said = sum(any(t0 - 0.01 <= t <= t0 + 1.0 and text == f"Set airspeed {int(v)} m/s"
+                   for t, text in texts) for t0, v in speed_acks)
+    s.speed_texts = (said, len(speed_acks))
+    return s
+
+
+def _boot_order(seen: list[Seen]) -> dict[str, float]:
+    """Vehicle times of the GPS fix, the first HOME_POSITION and the first GPS time, on the
+    observer link (ArduPlane)."""
+    out: dict[str, float] = {}
+    for item in seen:
+        if item.outgoing or item.link != "observer" or math.isnan(item.t_s):
+            continue
+        name = _name(item.msg)
+        if name == "GPS_RAW_INT" and item.msg.fix_type >= 3:
+            out.setdefault("fix", item.t_s)
+        elif name == "HOME_POSITION":
+            out.setdefault("home", item.t_s)
+        elif name == "SYSTEM_TIME":
+            out.setdefault("first_time" if item.msg.time_unix_usec else "no_time", item.t_s)
+            if item.msg.time_unix_usec == 0:
+                out["last_no_time"] = item.t_s
+    return out
+
+
+# --- flying the sim with the recorded commands ---------------------------------------------
+
+class Link:
+    def __init__(self, name: str, port: int, source: tuple[int, int]) -> None:
+        self.name = name
+        self.conn = mavutil.mavlink_connection(
+            f"tcp:127.0.0.1:{port}", source_system=source[0], source_component=source[1],
+            autoreconnect=False)
+        self.seen: list[Seen] = []
+        self.t_s = math.nan
+        self.last: dict[str, object] = {}
+
+    def pump(self) -> None:
+        while (msg := self.conn.recv_match(blocking=False)) is not None:
+            if msg.get_type() == "BAD_DATA":
+                continue
+            if msg.get_type() == "GLOBAL_POSITION_INT":
+                self.t_s = msg.time_boot_ms / 1000.0
+            self.last[msg.get_type()] = msg
+            self.seen.append(Seen(self.t_s, msg, False, self.name))
+
+    def send(self, msg) -> None:
+        self.conn.mav.send(msg)
+        self.seen.append(Seen(self.t_s, msg, True, self.name))
+
+
+class Flight:
+    """A sim flown by the recorded companion's commands."""
+
+    def __init__(self, sim: Sim, links: list[Link], flavour: str) -> None:
+        self.sim, self.links, self.flavour = sim, links, flavour
+        self.companion = links[0]
+        self.wall_deadline = time.monotonic() + WALL_LIMIT_S
+        self.next_beat_s = 0.0
+
+    @property
+    def t_s(self) -> float:
+        t = self.companion.t_s
+        return 0.0 if math.isnan(t) else t
+
+    def pump(self) -> None:
+        for link in self.links:
+            link.pump()
+        if self.t_s >= self.next_beat_s:  # the companion's own 1 Hz heartbeat
+            self.next_beat_s = self.t_s + 1.0
+            self.companion.send(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3))
+        time.sleep(0.005)
+
+    def until(self, done, what: str) -> None:
+        while not done():
+            assert time.monotonic() < self.wall_deadline, f"no {what} in {WALL_LIMIT_S} s"
+            assert self.sim.alive(), self.sim.log_text()[-2000:]
+            self.pump()
+
+    def wait_s(self, seconds: float) -> None:
+        end = self.t_s + seconds
+        self.until(lambda: self.t_s >= end, f"{seconds} vehicle seconds")
+
+    def replay(self, commands: list[tuple[float, object]], limit_s: float = math.inf) -> None:
+        """Send commands at their recorded spacing in vehicle time."""
+        if not commands:
+            return
+        t0_rec, t0 = commands[0][0], self.t_s
+        for t_rec, msg in commands:
+            if t_rec - t0_rec > limit_s:
+                break
+            self.until(lambda t_rec=t_rec: self.t_s - t0 >= t_rec - t0_rec, "replay time")
+            msg.target_system = self.sim.sysid()
+            self.companion.send(msg)
+
+
+def _recorded_commands(seen: list[Seen]) -> list[tuple[float, object]]:
+    wanted = {"COMMAND_LONG", "COMMAND_INT", "SET_MODE"}
+    return [(0.0 if math.isnan(i.t_s) else i.t_s, i.msg) for i in seen
+            if i.outgoing and i.msg.get_type() in wanted]
+
+
+def _split(commands: list[tuple[float, object]], flavour: str):
+    """Setup (before the takeoff), takeoff (mode/arm/NAV_TAKEOFF), search (after the takeoff,
+    until RTL), and the RTL command."""
+    def is_mode(msg, *modes) -> bool:
+        if msg.get_type() != "COMMAND_LONG" or msg.command != mavlink.MAV_CMD_DO_SET_MODE:
+            return False
+        return (msg.param2, msg.param3) in modes if flavour == FLAVOUR_PX4 else \
+            msg.param2 in modes
+
+    takeoff_cmds = {mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF}
+    first_takeoff = next(k for k, (_, m) in enumerate(commands)
+                         if getattr(m, "command", None) in takeoff_cmds or is_mode(m, 13))
+    if flavour == FLAVOUR_PX4:
+        search_start = next(k for k, (_, m) in enumerate(commands)
+                            if k > first_takeoff and is_mode(m, (4, 3)))
+        rtl = next(k for k, (_, m) in enumerate(commands) if is_mode(m, (4, 5)))
+    else:
+        search_start = next(k for k, (_, m) in enumerate(commands) if is_mode(m, 15))
+        rtl = next(k for k, (_, m) in enumerate(commands) if is_mode(m, 11))
+    return (commands[:first_takeoff], commands[first_takeoff:search_start],
+            commands[search_start:rtl], commands[rtl:rtl + 1])
+
+
+def _fly_sim(flavour: str, recorded: list[Seen], sim_args: tuple[str, ...],
+             observer: bool) -> list[Seen]:
+    setup, takeoff, search, rtl = _split(_recorded_commands(recorded), flavour)
+    # ArduPlane: boot as recorded (pre-arm at 23.7 s); the recorded PX4 was booted already.
+    boot_s = 23.7 if flavour == FLAVOUR_ARDUPILOT else 2.0
+    with Sim(speedup=1, boot_s=boot_s, args=("--flavour", flavour, *sim_args)) as sim:
+        links = [Link("companion", sim.port(), (sim.sysid(), COMPANION))]
+        if observer:
+            links.append(Link("observer", sim.port(serial=1), (255, 190)))
+        flight = Flight(sim, links, flavour)
+        flight.until(lambda: "HEARTBEAT" in flight.companion.last, "first HEARTBEAT")
+        for _, msg in setup:
+            msg.target_system = sim.sysid()
+            flight.companion.send(msg)
+        # The simulator's own speedup (not in the recording): faster once connected.
+        flight.companion.send(mavlink.MAVLink_param_set_message(
+            sim.sysid(), 1, b"SIM_SPEEDUP", SPEEDUP, mavlink.MAV_PARAM_TYPE_REAL32))
+        # Ready as the companion judges it: ArduPlane's pre-arm bit; PX4 booted (STANDBY).
+        flight.until(lambda: flight.t_s > boot_s and flight.companion.last.get("SYS_STATUS")
+                     is not None and (flavour == FLAVOUR_PX4 or flight.companion.last[
+                         "SYS_STATUS"].onboard_control_sensors_health & 0x10000000), "pre-arm")
+        flight.replay(takeoff)
+        if flavour == FLAVOUR_PX4:  # PX4 ends its takeoff itself: Hold
+            flight.until(lambda: flight.companion.last["HEARTBEAT"].custom_mode == PX4_TAKEOFF,
+                         "AUTO.TAKEOFF")
+            flight.until(lambda: flight.companion.last["HEARTBEAT"].custom_mode == PX4_HOLD,
+                         "Hold after the takeoff")
+        else:
+            flight.until(lambda: flight.companion.last["GLOBAL_POSITION_INT"].relative_alt
+                         > 45_000, "the takeoff altitude")
+        flight.replay(search, GUIDED_REPLAY_S)
+        flight.replay(rtl)
+        flight.wait_s(RTL_S)
+    return [item for link in links for item in link.seen]
+
+
+# Replies and events, compared by their own checks, not as streams (ArduPlane's ~1 Hz of boot
+# STATUSTEXTs about its EKF and GPS detection is a named difference: not simulated).
+EVENTS = {"STATUSTEXT", "COMMAND_ACK", "PARAM_VALUE", "TIMESYNC", "MISSION_ITEM_REACHED"}
+
+
+def _streams(rates: dict[str, float]) -> set[str]:
+    return {k for k, hz in rates.items() if hz >= STREAM_MIN_HZ and k not in EVENTS}
+
+
+def _compare_rates(recorded: dict[str, float], simulated: dict[str, float],
+                   not_simulated: set[str], sim_only: set[str],
+                   different: dict[str, float] | None = None) -> None:
+    rec, sim = _streams(recorded), _streams(simulated)
+    assert rec - not_simulated - sim == set(), ("recorded, not simulated", rec - sim)
+    assert sim - rec - sim_only == set(), ("simulated, not recorded", sim - rec)
+    for name in rec & sim:
+        want = recorded[name] * (different or {}).get(name, 1.0)
+        assert abs(simulated[name] - want) <= RATE_TOLERANCE * want, (name, simulated[name],
+                                                                      recorded[name])
+
+
+# --- the tests --------------------------------------------------------------------------
+
+ARDUPLANE_HOME = (-35.363262, 149.165237, 584.09)
+ARDUPLANE_SITL_RATES = ("MAV1_EXT_STAT=1", "MAV1_POSITION=2", "MAV1_EXTRA1=1", "MAV1_EXTRA2=1",
+                        "MAV1_EXTRA3=1")
+
+
+@pytest.mark.slow
+def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> None:
+    recorded = (_from_recording(trace_path("arduplane-4.7-sitl", "companion-serial0.mcap"),
+                                "companion")
+                + _from_recording(trace_path("arduplane-4.7-sitl", "observer-serial1.tlog"),
+                                  "observer"))
+    lat, lon, alt = ARDUPLANE_HOME
+    params = [a for p in ARDUPLANE_SITL_RATES for a in ("--param", p)]
+    simulated = _fly_sim(FLAVOUR_ARDUPILOT, [i for i in recorded if i.link == "companion"],
+                         ("--home", f"{lat},{lon},{alt}", "--heading-deg", "353", *params),
+                         observer=True)
+    rec, sim = (summarise(x, FLAVOUR_ARDUPILOT, alt) for x in (recorded, simulated))
+
+    # HEARTBEAT states, in order: INITIALISING (16, CALIBRATING), MANUAL standby, TAKEOFF
+    # disarmed, armed on the ground (STANDBY), flying (ACTIVE), GUIDED, RTL.
+    assert rec.states == [(16, 17, 2), (0, 81, 3), (13, 89, 3), (13, 217, 3), (13, 217, 4),
+                          (15, 217, 4), (11, 217, 4)]
+    assert sim.states == rec.states
+    # ACK results per command: all accepted, in both.
+    assert dict(sim.acks) == dict(rec.acks)
+    # Streams and rates per phase, per link.
+    for link in ("companion", "observer"):
+        for phase in ("disarmed", "guided", "rtl"):
+            _compare_rates(rec.rates[link][phase], sim.rates[link][phase],
+                           ARDUPLANE_NOT_SIMULATED, ARDUPLANE_SIM_ONLY if link == "observer"
+                           else set())
+    # Each reposition echoed by POSITION_TARGET_GLOBAL_INT; GUIDED targets reached.
+    for summary in (rec, sim):
+        echoed, checked = summary.echoes
+        assert checked >= 10 and echoed == checked, summary.echoes
+        reached, intervals = summary.reached
+        assert intervals >= 10 and reached >= 0.7 * intervals, summary.reached
+        assert summary.timesync_period_s == pytest.approx(10.0, rel=0.1)
+        said, speeds = summary.speed_texts
+        assert speeds >= 2 and said == speeds, summary.speed_texts
+    # Boot: GPS fix, then home and GPS time, never before.
+    for seen in (recorded, simulated):
+        boot = _boot_order(seen)
+        assert boot["home"] >= boot["fix"] and boot["first_time"] >= boot["fix"], boot
+        assert boot["last_no_time"] < boot["fix"], boot
+
+
+PX4_HOME = (47.3977399, 8.5455927, 489.379)
+
+
+@pytest.mark.slow
+def test_a_flight_of_the_px4_flavour_matches_the_recorded_px4() -> None:
+    recorded = _from_recording(
+        trace_path("px4-sih-airplane", "companion-global-int-frames.mcap"), "companion")
+    lat, lon, alt = PX4_HOME
+    simulated = _fly_sim(FLAVOUR_PX4, recorded, ("--home", f"{lat},{lon},{alt}"),
+                         observer=False)
+    rec, sim = (summarise(x, FLAVOUR_PX4, alt) for x in (recorded, simulated))
+    hold, takeoff, rtl = PX4_HOLD, PX4_TAKEOFF, PX4_RTL
+    # The recording starts with PX4 booted: Hold, STANDBY; armed: ACTIVE at once.
+    assert rec.states == [(hold, 29, 3), (hold, 157, 4), (takeoff, 157, 4), (hold, 157, 4),
+                          (rtl, 157, 4)]
+    assert sim.states[sim.states.index((hold, 29, 3)):] == rec.states
+    assert dict(sim.acks) == dict(rec.acks)  # MISSION_CURRENT / FENCE_STATUS intervals FAILED
+    for phase in ("guided", "rtl"):
+        _compare_rates(rec.rates["companion"][phase], sim.rates["companion"][phase],
+                       PX4_NOT_SIMULATED, set(), PX4_RATE_DIFFERENT)
+    for summary in (rec, sim):
+        assert summary.timesync_period_s == pytest.approx(0.1, rel=0.1)
+        assert summary.reached[0] == 0  # no MISSION_ITEM_REACHED outside a mission
+        assert summary.speed_texts[0] == 0 and summary.speed_texts[1] >= 2  # nothing said
+        echoed, checked = summary.echoes
+        assert checked >= 10 and echoed >= 0.9 * checked, summary.echoes
