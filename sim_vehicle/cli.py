@@ -20,6 +20,7 @@ import yaml
 
 from mavlink_vocab.modes import FLAVOURS
 
+from .autopilot.guided import MAX_ALT_AMSL_M, MIN_ALT_AMSL_M
 from .mavlink_server import UDP_IN, UDP_OUT, Fence, SimConfig, SimServer, UdpEndpoint
 from .params import ParamError, ParamTable
 from .recorder import SimRecorder
@@ -28,6 +29,7 @@ from .wire import load_signing_key
 # ArduPilot SITL's default location (CMAC, Canberra), so maps land where real SITL would.
 DEFAULT_HOME = (-35.3632621, 149.1652374, 584.0)
 MAX_SYSID = 254
+MAX_SPACING_M = 10_000.0  # vehicles sharing one --home stand on a line this far apart at most
 
 
 def _floats(text: str, count: int, what: str) -> tuple[float, ...]:
@@ -48,6 +50,9 @@ def _home(text: str) -> tuple[float, float, float]:
     lat, lon, alt = _floats(text, 3, "--home LAT,LON,ALT")
     if not (-90 <= lat <= 90 and -180 <= lon <= 180):
         raise argparse.ArgumentTypeError(f"--home {text!r}: latitude/longitude out of range")
+    if not MIN_ALT_AMSL_M <= alt <= MAX_ALT_AMSL_M:
+        raise argparse.ArgumentTypeError(f"--home {text!r}: altitude {alt:g} m outside "
+                                         f"[{MIN_ALT_AMSL_M:g}, {MAX_ALT_AMSL_M:g}] m AMSL")
     return lat, lon, alt
 
 
@@ -130,6 +135,16 @@ def read_parm_file(path: str | Path) -> dict[str, float]:
     return values
 
 
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number")
+    return v
+
+
 def _positive(text: str) -> float:
     try:
         v = float(text)
@@ -153,9 +168,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--home", type=_home, action="append", metavar="LAT,LON,ALT",
                    help="home (altitude AMSL, m); once = all vehicles on a line there, or "
                         "exactly --count times = one per vehicle (default: CMAC)")
-    p.add_argument("--spacing-m", type=float, default=30.0,
+    p.add_argument("--spacing-m", type=_finite, default=30.0,
                    help="distance between vehicles sharing one --home (default 30)")
-    p.add_argument("--heading-deg", type=float, default=0.0,
+    p.add_argument("--heading-deg", type=_finite, default=0.0,
                    help="initial heading, the takeoff direction (default 0 = north)")
     p.add_argument("--flavour", choices=FLAVOURS, default="ardupilot",
                    help="speak like ArduPlane (default) or PX4")
@@ -176,11 +191,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="south-west corner of the search rectangle (also the ENU origin)")
     p.add_argument("--fence-size-m", type=_size, metavar="W,H",
                    help="search rectangle width (east) and height (north) in metres")
-    p.add_argument("--fence-margin-m", type=float, default=100.0,
+    p.add_argument("--fence-margin-m", type=_finite, default=100.0,
                    help="fence = search rectangle grown by this (default 100)")
     p.add_argument("--rate-hz", type=_positive, default=20.0,
                    help="physics/autopilot rate in simulated Hz (default 20)")
-    p.add_argument("--truth-hz", type=float, default=2.0,
+    p.add_argument("--truth-hz", type=_finite, default=2.0,
                    help="ground-truth samples per simulated second in sim.mcap (default 2)")
     p.add_argument("--duration-s", type=_positive, default=math.inf,
                    help="stop after this many simulated seconds")
@@ -189,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "every vehicle at start, before --param (repeatable)")
     p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="initial parameter value for every vehicle (repeatable)")
-    p.add_argument("--boot-s", type=float, default=3.0,
+    p.add_argument("--boot-s", type=_finite, default=3.0,
                    help="simulated seconds before pre-arm checks pass (default 3)")
     p.add_argument("--bind", default="127.0.0.1", help="TCP listen address")
     p.add_argument("--quiet", action="store_true", help="only warnings and errors")
@@ -216,8 +231,12 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
                      f"({args.count}) times")
     if (args.fence_origin is None) != (args.fence_size_m is None):
         parser.error("--fence-origin and --fence-size-m go together")
-    if not args.fence_margin_m >= 0:
-        parser.error("--fence-margin-m must be >= 0")
+    margin = ParamTable(1).spec("FENCE_MARGIN")
+    if not margin.min_value <= args.fence_margin_m <= margin.max_value:
+        parser.error(f"--fence-margin-m {args.fence_margin_m:g} out of range "
+                     f"[{margin.min_value:g}, {margin.max_value:g}] (FENCE_MARGIN)")
+    if not 0 <= args.spacing_m <= MAX_SPACING_M:
+        parser.error(f"--spacing-m {args.spacing_m:g} out of range [0, {MAX_SPACING_M:g}]")
     if not args.truth_hz >= 0:
         parser.error("--truth-hz must be >= 0")
     if not args.boot_s >= 0:
@@ -312,7 +331,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=level,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)
-    recorder = _recorder(cfg, args) if cfg.log_dir else None
+    try:
+        recorder = _recorder(cfg, args) if cfg.log_dir else None
+    except OSError as exc:
+        parser.exit(2, f"{parser.prog}: error: --log {cfg.log_dir}: cannot write there "
+                       f"({exc.strerror or exc})\n")
     server = SimServer(cfg, recorder)
     try:
         server.open()

@@ -221,7 +221,7 @@ class SimServer:
         self.listeners: list[socket.socket] = []
         self._notes: dict[str, tuple[float, int]] = {}
         self.stats = {"garbage_bytes": 0, "wrong_target": 0, "signing_rejected": 0,
-                      "handler_errors": 0, "commands": 0}
+                      "handler_errors": 0, "commands": 0, "pack_errors": 0}
         self._stop = False
         self._last_flush = 0.0
         self.clock: SimClock | None = None
@@ -510,6 +510,9 @@ class SimServer:
             for slot, data in self.telemetry.encode_links(due, schedule.vehicle,
                                                           schedule.shared).items():
                 links[slot].queue(data)
+        for i, name, error in self.telemetry.drain_faults():
+            self.stats["pack_errors"] += 1
+            self.note(i, "error", f"{name} not sent: {error}", key=f"pack-{i}-{name}")
         if self.recorder is not None:
             self.recorder.truth(ap)
         speedup = self.params.value("SIM_SPEEDUP", 0)

@@ -11,6 +11,7 @@ cost is a struct pack and a CRC.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -148,12 +149,24 @@ for _s in STREAMS:
 _ROW = {s.name: k for k, s in enumerate(STREAMS)}
 
 
-def _e7(deg: np.ndarray) -> list[int]:
-    return np.rint(np.asarray(deg) * 1e7).astype(np.int64).tolist()
+_I32 = (-(2**31), 2**31 - 1)
+# What packing a message can raise on a value that does not fit (a safety net: the snapshot
+# keeps every field in range).
+PACK_ERRORS = (struct.error, OverflowError, ValueError, TypeError)
+_F32_MAX = 3.4e38
 
 
-def _mm(m: np.ndarray) -> list[int]:
-    return np.rint(np.asarray(m) * 1000).astype(np.int64).tolist()
+def _ints(values: np.ndarray, lo: int, hi: int) -> list[int]:
+    """Rounded to integers in [lo, hi] (NaN as 0): every integer field fits its wire type."""
+    with np.errstate(invalid="ignore"):
+        a = np.nan_to_num(np.rint(np.asarray(values, dtype=np.float64)), nan=0.0,
+                          posinf=hi, neginf=lo)
+    return np.clip(a, lo, hi).astype(np.int64).tolist()
+
+
+def _reals(values: np.ndarray) -> list[float]:
+    """Within float32's range (NaN stays NaN: float32 carries it)."""
+    return np.clip(np.asarray(values, dtype=np.float64), -_F32_MAX, _F32_MAX).tolist()
 
 
 class StreamSchedule:
@@ -350,6 +363,7 @@ class TelemetryEncoder:
         self._snap: dict[str, list] | None = None
         self._fence_on: list[bool] = []
         self._skip: dict[int, list[bool]] = {}
+        self.faults: list[tuple[int, str, str]] = []
         self._snap_t = math.nan
         self._packers = {
             "HEARTBEAT": self._heartbeat, "SYS_STATUS": self._sys_status,
@@ -371,6 +385,11 @@ class TelemetryEncoder:
         ap = self.ap
         if self._snap is not None and self._snap_t == ap.t_s:
             return self._snap
+        with np.errstate(all="ignore"):  # a non-finite value becomes a clipped field
+            return self._take_snapshot()
+
+    def _take_snapshot(self) -> dict[str, list]:
+        ap = self.ap
         st, prev, af = ap.state, ap.prev_state, ap.airframe
         lat, lon = ap.geo.to_lat_lon_deg(st.pos_enu_m)
         alt_amsl = ap.home_alt_amsl_m + st.alt_m
@@ -390,41 +409,41 @@ class TelemetryEncoder:
         throttle = np.where(ap.armed & ~parked, np.clip(
             45.0 + 8.0 * st.climb_m_s + 5.0 * (ap.airspeed_target_m_s() - airspeed), 0, 100), 0)
         hlat, hlon = ap.geo.to_lat_lon_deg(ap.home_enu_m)
-        cdeg = np.rint(np.degrees(course) * 100).astype(np.int64) % 36000
         # Before its GPS fix ArduPlane reports position 0, 0 (no EKF origin yet).
         fixed = 1.0 if ap.gps_fixed else 0.0
         target_enu, target_alt = ap.position_targets()
         tlat, tlon = ap.geo.to_lat_lon_deg(target_enu)
+        # Every field within its wire type, whatever the state holds (an absurd home
+        # altitude must cost a wrong number, never the process).
         self._snap = {
-            "lat": _e7(lat * fixed),
-            "lon": _e7(lon * fixed),
-            "alt_mm": _mm(alt_amsl * fixed),
-            "rel_mm": _mm(st.alt_m * fixed),
-            "alt_m": alt_amsl.tolist(),
-            "vn_cm": np.clip(np.rint(vel[:, 1] * 100), -32767, 32767).astype(np.int64).tolist(),
-            "ve_cm": np.clip(np.rint(vel[:, 0] * 100), -32767, 32767).astype(np.int64).tolist(),
-            "vd_cm": np.clip(np.rint(-st.climb_m_s * 100), -32767, 32767).astype(
-                np.int64).tolist(),
-            "gs_cm": np.clip(np.rint(ground_speed * 100), 0, 65534).astype(np.int64).tolist(),
-            "gs": ground_speed.tolist(),
-            "cog_cdeg": cdeg.tolist(),
-            "hdg_cdeg": (np.rint(np.degrees(heading) * 100).astype(np.int64) % 36000).tolist(),
-            "hdg_deg": (np.rint(np.degrees(heading)).astype(np.int64) % 360).tolist(),
-            "roll": st.bank_rad.tolist(),
-            "pitch": pitch.tolist(),
-            "yaw": np.arctan2(np.sin(heading), np.cos(heading)).tolist(),
-            "roll_rate": np.asarray(roll_rate).tolist(),
-            "yaw_rate": yaw_rate.tolist(),
-            "airspeed": airspeed.tolist(),
-            "climb": st.climb_m_s.tolist(),
-            "throttle": np.rint(throttle).astype(np.int64).tolist(),
-            "home_lat": np.rint(hlat * 1e7).astype(np.int64).tolist(),
-            "home_lon": np.rint(hlon * 1e7).astype(np.int64).tolist(),
-            "home_alt_mm": np.rint(ap.home_alt_amsl_m * 1000).astype(np.int64).tolist(),
+            "lat": _ints(lat * fixed * 1e7, *_I32),
+            "lon": _ints(lon * fixed * 1e7, *_I32),
+            "alt_mm": _ints(alt_amsl * fixed * 1000, *_I32),
+            "rel_mm": _ints(st.alt_m * fixed * 1000, *_I32),
+            "alt_m": _reals(alt_amsl),
+            "vn_cm": _ints(vel[:, 1] * 100, -32767, 32767),
+            "ve_cm": _ints(vel[:, 0] * 100, -32767, 32767),
+            "vd_cm": _ints(-st.climb_m_s * 100, -32767, 32767),
+            "gs_cm": _ints(ground_speed * 100, 0, 65534),
+            "gs": _reals(ground_speed),
+            "cog_cdeg": [v % 36000 for v in _ints(np.degrees(course) * 100, *_I32)],
+            "hdg_cdeg": [v % 36000 for v in _ints(np.degrees(heading) * 100, *_I32)],
+            "hdg_deg": [v % 360 for v in _ints(np.degrees(heading), *_I32)],
+            "roll": _reals(st.bank_rad),
+            "pitch": _reals(pitch),
+            "yaw": _reals(np.arctan2(np.sin(heading), np.cos(heading))),
+            "roll_rate": _reals(roll_rate),
+            "yaw_rate": _reals(yaw_rate),
+            "airspeed": _reals(airspeed),
+            "climb": _reals(st.climb_m_s),
+            "throttle": _ints(throttle, 0, 100),
+            "home_lat": _ints(hlat * 1e7, *_I32),
+            "home_lon": _ints(hlon * 1e7, *_I32),
+            "home_alt_mm": _ints(ap.home_alt_amsl_m * 1000, *_I32),
             "prearm": ap.prearm_ok().tolist(),
-            "target_lat": _e7(tlat),
-            "target_lon": _e7(tlon),
-            "target_alt_m": (ap.home_alt_amsl_m + target_alt).tolist(),
+            "target_lat": _ints(tlat * 1e7, *_I32),
+            "target_lon": _ints(tlon * 1e7, *_I32),
+            "target_alt_m": _reals(ap.home_alt_amsl_m + target_alt),
         }
         self._fence_on = ap.fence_enabled().tolist()
         self._skip = self._unavailable()
@@ -444,7 +463,12 @@ class TelemetryEncoder:
         for k, i in zip(*np.nonzero(mask), strict=True):
             if k in skip and skip[k][i]:
                 continue
-            out.setdefault(int(i), []).append(self._stream_packers[k](int(i)))
+            try:
+                frame = self._stream_packers[k](int(i))
+            except PACK_ERRORS as exc:
+                self._fault(int(i), int(k), exc)
+                continue
+            out.setdefault(int(i), []).append(frame)
         return {i: b"".join(frames) for i, frames in out.items()}
 
     def encode_links(self, due: np.ndarray, vehicle: np.ndarray,
@@ -465,12 +489,16 @@ class TelemetryEncoder:
         for k, j, i in zip(ks.tolist(), js.tolist(), vs.tolist(), strict=True):
             if k in skip and skip[k][i]:
                 continue
-            if shared:
-                frame = packed.get((k, i))
-                if frame is None:
-                    frame = packed[(k, i)] = packers[k](i)
-            else:
-                frame = packers[k](i)
+            try:
+                if shared:
+                    frame = packed.get((k, i))
+                    if frame is None:
+                        frame = packed[(k, i)] = packers[k](i)
+                else:
+                    frame = packers[k](i)
+            except PACK_ERRORS as exc:  # this vehicle's message is lost, nobody else's
+                self._fault(i, k, exc)
+                continue
             frames = out.get(j)
             if frames is None:
                 out[j] = [frame]
@@ -479,9 +507,23 @@ class TelemetryEncoder:
         return {j: b"".join(frames) for j, frames in out.items()}
 
     def pack(self, name: str, i: int) -> bytes:
-        """One stream message of vehicle i now (REQUEST_MESSAGE, new links)."""
+        """One stream message of vehicle i now (REQUEST_MESSAGE, new links); b"" if it
+        cannot be packed (the fault is kept in `faults`)."""
         self.snapshot()
-        return self._packers[name](i)
+        try:
+            return self._packers[name](i)
+        except PACK_ERRORS as exc:
+            self._fault(i, _ROW[name], exc)
+            return b""
+
+    def _fault(self, i: int, k: int, exc: Exception) -> None:
+        self.faults.append((i, STREAMS[k].name, f"{type(exc).__name__}: {exc}"))
+
+    def drain_faults(self) -> list[tuple[int, str, str]]:
+        """(vehicle, message, error) of the messages that could not be packed since the last
+        call: for the owner to log."""
+        faults, self.faults = self.faults, []
+        return faults
 
     def available(self, name: str, i: int) -> bool:
         """Whether vehicle i has anything to say in stream message `name` now (no
@@ -577,7 +619,8 @@ class TelemetryEncoder:
         ap = self.ap
         breach_ms = int(ap.fence_breach_t_s[i] * 1000) & 0xFFFFFFFF
         return self.framers[i].pack(
-            mavlink.MAVLink_fence_status_message, breach_ms, int(ap.fence_breach_count[i]),
+            mavlink.MAVLink_fence_status_message, breach_ms,
+            min(int(ap.fence_breach_count[i]), 65535),
             int(ap.fence_breached[i]), 3 if ap.fence_breached[i] else 0,
             1 if ap.fence_breached[i] else 0)
 

@@ -12,6 +12,13 @@ from mavlink_vocab.modes import FLAVOUR_PX4, Mode
 from .outcomes import ACCEPTED, Landed, Outcome, Result
 from .state import NAV_SINK, AutopilotState
 
+# The envelope commands must stay in (DENIED beyond): a plausible airfield for home, a
+# plane's ceiling for targets, the simulated world's size for positions.
+MIN_ALT_AMSL_M, MAX_ALT_AMSL_M = -500.0, 10_000.0
+MAX_ALT_REL_M = 10_000.0
+MAX_RANGE_M = 1_000_000.0
+MAX_LOITER_RADIUS_M = 32_767.0  # ArduPlane's WP_LOITER_RAD limit
+
 
 class GuidedMixin(AutopilotState):
     """GUIDED targets and the other in-flight commands."""
@@ -22,6 +29,11 @@ class GuidedMixin(AutopilotState):
             return Outcome(Result.DENIED, "target position is not finite")
         if not math.isnan(alt_rel_m) and alt_rel_m < 0:
             return Outcome(Result.DENIED, f"target altitude {alt_rel_m:.0f} m is below home")
+        if not math.isnan(alt_rel_m) and alt_rel_m > MAX_ALT_REL_M:
+            return Outcome(Result.DENIED, f"target altitude {alt_rel_m:g} m above home is "
+                           f"beyond {MAX_ALT_REL_M:g} m")
+        if np.max(np.abs(pos)) > MAX_RANGE_M:
+            return Outcome(Result.DENIED, f"target is over {MAX_RANGE_M / 1000:g} km away")
         if not self.inside_fence(pos, i):
             return Outcome(Result.DENIED, "target is outside the fence")
         return None
@@ -40,6 +52,9 @@ class GuidedMixin(AutopilotState):
         elif not (change_mode or self.mode[i] == Mode.GUIDED):
             return Outcome(Result.FAILED,
                            "reposition outside GUIDED needs the CHANGE_MODE flag (param2=1)")
+        if not math.isnan(radius_m) and radius_m > MAX_LOITER_RADIUS_M:
+            return Outcome(Result.DENIED, f"loiter radius {radius_m:g} m beyond "
+                           f"{MAX_LOITER_RADIUS_M:g} m")
         radius = radius_m if (not math.isnan(radius_m) and radius_m > 0) else math.nan
         self._goto(i, np.asarray(pos_enu_m, dtype=np.float64), alt_rel_m, radius, ccw)
         return ACCEPTED
@@ -74,8 +89,9 @@ class GuidedMixin(AutopilotState):
     def change_altitude(self, i: int, alt_rel_m: float) -> Outcome:
         """New target altitude above home for the current navigation (GUIDED and the like);
         what SET_POSITION_TARGET_GLOBAL_INT and DO_CHANGE_ALTITUDE do on ArduPlane."""
-        if not math.isfinite(alt_rel_m) or alt_rel_m < 0:
-            return Outcome(Result.DENIED, f"altitude {alt_rel_m:g} m above home is invalid")
+        if not (math.isfinite(alt_rel_m) and 0 <= alt_rel_m <= MAX_ALT_REL_M):
+            return Outcome(Result.DENIED, f"altitude {alt_rel_m:g} m above home is invalid "
+                           f"(0 to {MAX_ALT_REL_M:g} m)")
         if self._on_ground(i) or self.nav[i] == NAV_SINK:
             return Outcome(Result.FAILED, "altitude change needs a flying vehicle")
         self.alt_target_m[i] = alt_rel_m
@@ -122,6 +138,12 @@ class GuidedMixin(AutopilotState):
             if pos.shape != (2,) or not np.all(np.isfinite(pos)):
                 return Outcome(Result.DENIED, "home position is not finite")
             alt_amsl = float(alt_amsl_m if alt_amsl_m is not None else self.home_alt_amsl_m[i])
+            if np.max(np.abs(pos)) > MAX_RANGE_M:
+                return Outcome(Result.DENIED, f"home is over {MAX_RANGE_M / 1000:g} km away")
+        if not MIN_ALT_AMSL_M <= alt_amsl <= MAX_ALT_AMSL_M:
+            # An absurd home would put every altitude the vehicle reports out of range.
+            return Outcome(Result.DENIED, f"home altitude {alt_amsl:g} m AMSL outside "
+                           f"[{MIN_ALT_AMSL_M:g}, {MAX_ALT_AMSL_M:g}] m")
         # Altitudes stay "above home": shift them with the home altitude.
         shift = alt_amsl - self.home_alt_amsl_m[i]
         if shift:
