@@ -20,7 +20,7 @@ from sim_vehicle.params import ParamTable
 from sim_vehicle.telemetry import STREAMS, StreamSchedule, TelemetryEncoder
 from sim_vehicle.testing import Sim, command, connect, drain, recv
 from sim_vehicle.wire import Framer
-from tests.test_sim_px4 import GEO, HOME_AMSL, Rig
+from tests.test_sim_px4 import GEO, HOME_AMSL, SYSID, Rig
 
 ALL = tuple(s.name for s in STREAMS)
 
@@ -190,3 +190,62 @@ def test_a_port_in_use_is_one_clear_line(tmp_path) -> None:
     last = proc.stderr.strip().splitlines()[-1]
     assert f"cannot listen on 127.0.0.1:{sim.port()} (SERIAL0)" in last
     assert "Address already in use" in last
+
+
+NASTY = (math.nan, math.inf, -math.inf, 1e30, -1e30, 2.0**31, -1.0, 0.0, 1.0, 3.0)
+
+
+def test_every_command_with_nasty_parameters_gets_an_ack_and_no_exception() -> None:
+    rng = np.random.default_rng(7)
+    rig = Rig(FLAVOUR_ARDUPILOT)
+    rig.run(1.5)
+    for command_id in sorted(rig.protocol._commands):
+        for _ in range(40):
+            params = [float(rng.choice(NASTY)) for _ in range(7)]
+            rig.command_long(command_id, *params)  # raises if no COMMAND_ACK came back
+            x, y = (int(rng.integers(-(2**31), 2**31)) for _ in range(2))
+            rig.send(mavlink.MAVLink_command_int_message(
+                SYSID, 1, int(rng.integers(0, 20)), command_id, 0, 0, *params[:4], x, y,
+                params[6]))
+            assert rig.sink.take("COMMAND_ACK")
+        rig.run(0.2)
+    assert rig.sink.take("HEARTBEAT")
+
+
+def _random_message(cls: type, rng: np.random.Generator):
+    """A message of `cls` with random field values of the right wire types: ints anywhere in
+    their range, floats from NASTY, strings and arrays of random bytes."""
+    ints = {"uint8_t": (0, 2**8), "int8_t": (-(2**7), 2**7), "uint16_t": (0, 2**16),
+            "int16_t": (-(2**15), 2**15), "uint32_t": (0, 2**32), "int32_t": (-(2**31), 2**31),
+            "uint64_t": (0, 2**63), "int64_t": (-(2**63), 2**63)}
+    def one(kind: str) -> object:
+        if kind in ("float", "double"):
+            return float(rng.choice(NASTY))
+        lo, hi = ints[kind]
+        return int(rng.integers(lo, min(hi, 2**63), dtype=np.int64))
+
+    values = []
+    for name, kind in zip(cls.fieldnames, cls.fieldtypes, strict=True):
+        length = cls.array_lengths[cls.ordered_fieldnames.index(name)]
+        if kind == "char":
+            values.append(bytes(rng.integers(0, 256, max(length, 1)).tolist()))
+        else:
+            values.append([one(kind) for _ in range(length)] if length else one(kind))
+    return cls(*values)
+
+
+def test_every_handled_message_with_random_fields_raises_nothing() -> None:
+    rng = np.random.default_rng(11)
+    rig = Rig(FLAVOUR_ARDUPILOT)
+    rig.run(1.5)
+    classes = {cls.msgname: cls for cls in mavlink.mavlink_map.values()}
+    for name in sorted(rig.protocol._messages):
+        for _ in range(200):
+            msg = _random_message(classes[name], rng)
+            if hasattr(msg, "target_system"):
+                msg.target_system = SYSID
+            rig.send(msg)
+        rig.run(0.1)
+    rig.sink.sent.clear()
+    rig.run(1.0)
+    assert rig.sink.take("HEARTBEAT")

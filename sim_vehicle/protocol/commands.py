@@ -229,6 +229,8 @@ class CommandsMixin(ProtocolBase):
 
     def _cmd_get_interval(self, i: int, link: object, cmd: Command) -> Outcome:
         msg_id = int(cmd.params[0]) if math.isfinite(cmd.params[0]) else -1
+        if not 0 <= msg_id < 2**24:  # MAVLink 2 message ids are 24 bits
+            return Outcome(Result.DENIED, f"message id {cmd.params[0]:g} does not exist")
         interval = self.schedule.interval_of(link, i, msg_id, self.ap.t_s)
         # 0 = not available, -1 = disabled
         us = 0 if interval is None else -1 if math.isinf(interval) else round(interval * 1e6)
