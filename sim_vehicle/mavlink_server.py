@@ -349,7 +349,9 @@ class SimServer:
         link = Link(vehicle, sock, f"{addr[0]}:{addr[1]}", self.sysids[vehicle],
                     self.cfg.signing_key)
         self.links[vehicle].append(link)
-        self.schedule.open(link, vehicle)  # its own stream rates, from the defaults
+        # Its own stream rates, from those the last client on this port set (as ArduPilot
+        # keeps them per serial port), else from the defaults.
+        self.schedule.open(link, vehicle, channel=(vehicle, serial))
         self.selector.register(sock, selectors.EVENT_READ, ("link", link))
         self.note(vehicle, "info", f"client {link.peer} connected on SERIAL{serial}")
         # Greet at once so a client's wait_heartbeat does not wait for the next second.

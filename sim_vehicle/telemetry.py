@@ -195,6 +195,10 @@ class StreamSchedule:
         self._seen_version = -1
         self._dirty = True
         self.shared = False  # some vehicle has several open links
+        # Rates a link set, kept per channel (a vehicle's serial port) when it closes, for
+        # the next link on that channel: ArduPilot keeps them per serial port.
+        self.channel_of: dict[object, object] = {}
+        self._kept: dict[object, tuple[np.ndarray, np.ndarray]] = {}
 
     # --- slots ------------------------------------------------------------------------------
 
@@ -217,8 +221,9 @@ class StreamSchedule:
         self.next_due_s = wider(self.next_due_s, np.inf)
         self._fresh = wider(self._fresh, False)
 
-    def open(self, link: object, vehicle: int) -> int:
-        """A schedule for a new link of `vehicle`, starting from the defaults."""
+    def open(self, link: object, vehicle: int, channel: object = None) -> int:
+        """A schedule for a new link of `vehicle`: from what the last link on `channel` set
+        (a reconnect to the same port), else from the defaults."""
         slot = self.slot_of.get(link)
         if slot is not None:
             return slot
@@ -234,6 +239,11 @@ class StreamSchedule:
         self.vehicle[slot] = vehicle
         self.group_hz[:, slot] = np.nan
         self.override_s[:, slot] = np.nan
+        if channel is not None:
+            self.channel_of[link] = channel
+            kept = self._kept.get(channel)
+            if kept is not None:
+                self.group_hz[:, slot], self.override_s[:, slot] = kept
         self.interval_s[:, slot] = np.inf
         self.next_due_s[:, slot] = np.inf
         self._fresh[slot] = True
@@ -250,6 +260,9 @@ class StreamSchedule:
         slot = self.slot_of.pop(link, None)
         if slot is None:
             return
+        channel = self.channel_of.pop(link, None)
+        if channel is not None:
+            self._kept[channel] = (self.group_hz[:, slot].copy(), self.override_s[:, slot].copy())
         self.links[slot] = None
         self.interval_s[:, slot] = np.inf
         self.next_due_s[:, slot] = np.inf

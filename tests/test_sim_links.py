@@ -136,3 +136,30 @@ def test_px4_udp_layout_onboard_link() -> None:
         conn = connect(sim.port())
         assert conn.target_system == sim.sysid()
         sock.close()
+
+
+def test_stream_rates_stay_with_the_port_across_reconnects() -> None:
+    """ArduPilot keeps stream rates per serial port: a companion that reconnects to SERIAL0
+    finds the rates it set there; a client on SERIAL1 starts from the defaults."""
+    with Sim(speedup=10, args=HOME_ARGS) as sim:
+        first = connect(sim.port(0, serial=0), source_system=sim.sysid())
+        assert command(first, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                       mav.MAVLINK_MSG_ID_ATTITUDE, 100_000) == mav.MAV_RESULT_ACCEPTED
+        assert command(first, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                       mav.MAVLINK_MSG_ID_VFR_HUD, -1) == mav.MAV_RESULT_ACCEPTED
+        first.close()
+        sim.wait_log("client 127.0.0.1")  # connected ...
+        deadline = time.monotonic() + 10
+        while not any(w in sim.log_text() for w in ("disconnected", "dropped")):  # ... gone
+            assert time.monotonic() < deadline, sim.log_text()[-2000:]
+            time.sleep(0.05)
+        again = connect(sim.port(0, serial=0), source_system=sim.sysid())
+        assert 9.0 < _rate_hz(sim_span(again, 10.0, "ATTITUDE")) < 11.0
+        seen = {m.get_type() for m in sim_span(again, 5.0, "GLOBAL_POSITION_INT")}
+        again.mav.command_long_send(sim.sysid(), 1, mav.MAV_CMD_GET_MESSAGE_INTERVAL, 0,
+                                    mav.MAVLINK_MSG_ID_VFR_HUD, 0, 0, 0, 0, 0, 0)
+        assert recv(again, "MESSAGE_INTERVAL", cond=lambda m: m.message_id == 74
+                    ).interval_us == -1  # still off
+        assert "VFR_HUD" not in seen
+        other = connect(sim.port(0, serial=1))
+        assert 3.5 < _rate_hz(sim_span(other, 10.0, "ATTITUDE")) < 4.5
