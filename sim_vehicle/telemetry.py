@@ -376,6 +376,7 @@ class TelemetryEncoder:
         self._snap: dict[str, list] | None = None
         self._fence_on: list[bool] = []
         self._skip: dict[int, list[bool]] = {}
+        self._flying: list[bool] = []
         self.faults: list[tuple[int, str, str]] = []
         self._snap_t = math.nan
         self._packers = {
@@ -459,6 +460,7 @@ class TelemetryEncoder:
             "target_alt_m": _reals(ap.home_alt_amsl_m + target_alt),
         }
         self._fence_on = ap.fence_enabled().tolist()
+        self._flying = ap.flying().tolist()
         self._skip = self._unavailable()
         self._snap_t = ap.t_s
         return self._snap
@@ -553,12 +555,14 @@ class TelemetryEncoder:
         flying, else STANDBY (armed on the ground too). PX4: BOOT while it boots, ACTIVE
         whenever armed (CRITICAL in a failsafe), else STANDBY."""
         ap = self.ap
+        self.snapshot()
         px4 = self.flavour == FLAVOUR_PX4
         if ap.initialising:
             return MAV_STATE_BOOT if px4 else MAV_STATE_CALIBRATING
         if ap.fs_active[i]:
             return MAV_STATE_CRITICAL
-        active = ap.armed[i] if px4 else ap.flying()[i]
+        # flying() is per snapshot (it changes with the step); arming can change in between.
+        active = ap.armed[i] if px4 else (self._flying[i] and ap.armed[i])
         return MAV_STATE_ACTIVE if active else MAV_STATE_STANDBY
 
     def _unavailable(self) -> dict[int, list[bool]]:
