@@ -156,17 +156,24 @@ PACK_ERRORS = (struct.error, OverflowError, ValueError, TypeError)
 _F32_MAX = 3.4e38
 
 
-def _ints(values: np.ndarray, lo: int, hi: int) -> list[int]:
-    """Rounded to integers in [lo, hi] (NaN as 0): every integer field fits its wire type."""
-    with np.errstate(invalid="ignore"):
-        a = np.nan_to_num(np.rint(np.asarray(values, dtype=np.float64)), nan=0.0,
-                          posinf=hi, neginf=lo)
-    return np.clip(a, lo, hi).astype(np.int64).tolist()
+def _clipped_ints(fields: list[tuple[np.ndarray, tuple[int, int]]], n: int) -> list[list[int]]:
+    """Each field rounded to an integer in its [lo, hi] (NaN as 0), so every integer fits
+    its wire type; one batched pass over all fields."""
+    values = np.empty((len(fields), n))
+    for k, (v, _) in enumerate(fields):
+        values[k] = v
+    lo = np.array([[r[0]] for _, r in fields], dtype=np.float64)
+    hi = np.array([[r[1]] for _, r in fields], dtype=np.float64)
+    a = np.minimum(np.maximum(np.rint(values), lo), hi)  # NaN stays NaN ...
+    return np.where(a == a, a, 0.0).astype(np.int64).tolist()  # ... and becomes 0
 
 
-def _reals(values: np.ndarray) -> list[float]:
-    """Within float32's range (NaN stays NaN: float32 carries it)."""
-    return np.clip(np.asarray(values, dtype=np.float64), -_F32_MAX, _F32_MAX).tolist()
+def _clipped_reals(fields: list[np.ndarray], n: int) -> list[list[float]]:
+    """Each field within float32's range (NaN stays NaN: float32 carries it)."""
+    values = np.empty((len(fields), n))
+    for k, v in enumerate(fields):
+        values[k] = v
+    return np.minimum(np.maximum(values, -_F32_MAX), _F32_MAX).tolist()
 
 
 class StreamSchedule:
@@ -428,37 +435,32 @@ class TelemetryEncoder:
         target_enu, target_alt = ap.position_targets()
         tlat, tlon = ap.geo.to_lat_lon_deg(target_enu)
         # Every field within its wire type, whatever the state holds (an absurd home
-        # altitude must cost a wrong number, never the process).
-        self._snap = {
-            "lat": _ints(lat * fixed * 1e7, *_I32),
-            "lon": _ints(lon * fixed * 1e7, *_I32),
-            "alt_mm": _ints(alt_amsl * fixed * 1000, *_I32),
-            "rel_mm": _ints(st.alt_m * fixed * 1000, *_I32),
-            "alt_m": _reals(alt_amsl),
-            "vn_cm": _ints(vel[:, 1] * 100, -32767, 32767),
-            "ve_cm": _ints(vel[:, 0] * 100, -32767, 32767),
-            "vd_cm": _ints(-st.climb_m_s * 100, -32767, 32767),
-            "gs_cm": _ints(ground_speed * 100, 0, 65534),
-            "gs": _reals(ground_speed),
-            "cog_cdeg": [v % 36000 for v in _ints(np.degrees(course) * 100, *_I32)],
-            "hdg_cdeg": [v % 36000 for v in _ints(np.degrees(heading) * 100, *_I32)],
-            "hdg_deg": [v % 360 for v in _ints(np.degrees(heading), *_I32)],
-            "roll": _reals(st.bank_rad),
-            "pitch": _reals(pitch),
-            "yaw": _reals(np.arctan2(np.sin(heading), np.cos(heading))),
-            "roll_rate": _reals(roll_rate),
-            "yaw_rate": _reals(yaw_rate),
-            "airspeed": _reals(airspeed),
-            "climb": _reals(st.climb_m_s),
-            "throttle": _ints(throttle, 0, 100),
-            "home_lat": _ints(hlat * 1e7, *_I32),
-            "home_lon": _ints(hlon * 1e7, *_I32),
-            "home_alt_mm": _ints(ap.home_alt_amsl_m * 1000, *_I32),
-            "prearm": ap.prearm_ok().tolist(),
-            "target_lat": _ints(tlat * 1e7, *_I32),
-            "target_lon": _ints(tlon * 1e7, *_I32),
-            "target_alt_m": _reals(ap.home_alt_amsl_m + target_alt),
+        # altitude must cost a wrong number, never the process): all integer fields are
+        # clipped in one (fields, N) array, all float fields in another.
+        i32, i16, u16 = _I32, (-32767, 32767), (0, 65534)
+        ints = {
+            "lat": (lat * fixed * 1e7, i32), "lon": (lon * fixed * 1e7, i32),
+            "alt_mm": (alt_amsl * fixed * 1000, i32), "rel_mm": (st.alt_m * fixed * 1000, i32),
+            "vn_cm": (vel[:, 1] * 100, i16), "ve_cm": (vel[:, 0] * 100, i16),
+            "vd_cm": (-st.climb_m_s * 100, i16), "gs_cm": (ground_speed * 100, u16),
+            "cog_cdeg": (np.mod(np.degrees(course) * 100, 36000), (0, 35999)),
+            "hdg_cdeg": (np.mod(np.degrees(heading) * 100, 36000), (0, 35999)),
+            "hdg_deg": (np.mod(np.degrees(heading), 360), (0, 359)),
+            "throttle": (throttle, (0, 100)),
+            "home_lat": (hlat * 1e7, i32), "home_lon": (hlon * 1e7, i32),
+            "home_alt_mm": (ap.home_alt_amsl_m * 1000, i32),
+            "target_lat": (tlat * 1e7, i32), "target_lon": (tlon * 1e7, i32),
         }
+        reals = {
+            "alt_m": alt_amsl, "gs": ground_speed, "roll": st.bank_rad, "pitch": pitch,
+            "yaw": np.arctan2(np.sin(heading), np.cos(heading)), "roll_rate": roll_rate,
+            "yaw_rate": yaw_rate, "airspeed": airspeed, "climb": st.climb_m_s,
+            "target_alt_m": ap.home_alt_amsl_m + target_alt,
+        }
+        snap = dict(zip(ints, _clipped_ints(list(ints.values()), ap.n), strict=True))
+        snap.update(zip(reals, _clipped_reals(list(reals.values()), ap.n), strict=True))
+        snap["prearm"] = ap.prearm_ok().tolist()
+        self._snap = snap
         self._fence_on = ap.fence_enabled().tolist()
         self._flying = ap.flying().tolist()
         self._skip = self._unavailable()

@@ -164,10 +164,10 @@ class AutopilotState:
         to (what POSITION_TARGET_GLOBAL_INT reports): the end of its line, its loiter centre
         (in a takeoff the climb-out point at the takeoff altitude), else where it is."""
         nav = self.nav
-        to_centre = np.isin(nav, (NAV_LOITER, NAV_CLIMB, NAV_ROLL))
+        takeoff = (nav == NAV_ROLL) | (nav == NAV_CLIMB)
+        to_centre = takeoff | (nav == NAV_LOITER)
         pos = np.where((nav == NAV_TRACK)[:, None], self.target_enu_m,
                        np.where(to_centre[:, None], self.center_enu_m, self.state.pos_enu_m))
-        takeoff = np.isin(nav, (NAV_ROLL, NAV_CLIMB))
         return pos, np.where(takeoff, self.takeoff_alt_m, self.alt_target_m)
 
     def _event(self, i: int, kind: str, text: str, severity: Severity = Severity.INFO,
