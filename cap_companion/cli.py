@@ -9,7 +9,8 @@ import signal
 import sys
 from pathlib import Path
 
-from . import timebase
+from swarm_shared import timebase
+
 from .adapters.mavlink_url import parse_mavlink_url
 from .config import ConfigError
 from .live_config import default_run_id, load_live_config

@@ -30,8 +30,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from swarm_shared.mcap_log import grid_entry, log_entry
+
 from . import hello as wire
-from .adapters.mcap_log import grid_entry, log_entry
 from .companion import Command, Companion, StepOutput, Telemetry, VehicleStatus
 from .core import draws
 from .hello_gate import LATE, HelloGate, SecurityLog

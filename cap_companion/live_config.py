@@ -15,12 +15,12 @@ from typing import Any
 
 from mavlink_vocab.ports import tcp_port
 from mavlink_vocab.signing import SigningKeyError, load_key
+from swarm_shared.geo import GeoOrigin
 
 from . import hello as wire
 from .adapters.udp_hello import HelloTransportConfig
 from .companion import MissionParams
 from .config import ConfigError, dump_yaml, load_dataclass, read_yaml
-from .core.grid import GeoOrigin
 from .core.mobility import CapModel, Model
 from .core.params import SwarmParams
 from .hello_gate import HelloGuardParams

@@ -15,9 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from . import timebase
+from swarm_shared import timebase
+from swarm_shared.mcap_log import grid_entry, location_fix
+
 from .adapters.foxglove_live import LiveView
-from .adapters.mcap_log import grid_entry, location_fix
 from .core import connectivity
 from .merge import GEOJSON_SCHEMA, METRICS_SCHEMA, feature_lines, feature_points
 

@@ -24,8 +24,10 @@ from typing import Any
 import numpy as np
 from mcap.reader import make_reader
 
-from . import replay, timebase
-from .adapters.mcap_log import McapLog, grid_entry
+from swarm_shared import timebase
+from swarm_shared.mcap_log import McapLog, grid_entry
+
+from . import replay
 from .core import connectivity, metrics
 from .live_config import resolved_yaml
 

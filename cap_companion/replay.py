@@ -36,8 +36,10 @@ import yaml
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
-from . import decision_log, timebase
-from .adapters.mcap_log import encode_json
+from swarm_shared import timebase
+from swarm_shared.mcap_log import encode_json
+
+from . import decision_log
 from .core import connectivity, draws, metrics
 from .core.mobility import decide
 from .live_config import LiveConfig, load_live_config

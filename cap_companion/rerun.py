@@ -27,9 +27,11 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 
+from swarm_shared import timebase
+from swarm_shared.mcap_log import encode_json
+
 from . import companion_core as core
-from . import replay, timebase
-from .adapters.mcap_log import encode_json
+from . import replay
 from .hello_gate import epoch_of
 from .live_config import load_live_config
 

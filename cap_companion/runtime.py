@@ -8,7 +8,7 @@ failsafe measures.
 
 Log: logs/<run-id>/uav<K>.mcap with the topics of DESIGN.md (/uavK/gps, state, decision,
 hello_tx, hello_rx, pheromone, mavlink, events). log_time is UTC: the run's time anchor plus
-vehicle time (cap_companion/timebase.py, docs/logs.md). The anchor is given by the launcher
+vehicle time (swarm_shared/timebase.py, docs/logs.md). The anchor is given by the launcher
 (so that every file of a run lines up) or, for a companion started on its own, fixed at the
 first position report (wall clock minus vehicle time: the vehicle clock's UTC). Nothing is
 stamped before the vehicle clock is known: earlier records wait and get the first
@@ -35,11 +35,12 @@ from typing import Any
 
 import numpy as np
 
+from swarm_shared import timebase
+from swarm_shared.mcap_log import McapLog, location_fix, log_entry
+
 from . import companion_core as core
-from . import timebase
 from .adapters.mavlink_commands import CommandOutcome
 from .adapters.mavlink_link import VehicleLink
-from .adapters.mcap_log import McapLog, location_fix, log_entry
 from .adapters.udp_hello import HelloTransport, HelloTransportConfig
 from .companion import Command, Telemetry, VehicleStatus, warm_up
 from .hello_gate import epoch_of

@@ -21,7 +21,7 @@ from typing import Any
 
 from mcap.reader import make_reader
 
-from .adapters.mcap_log import salvage
+from swarm_shared.mcap_log import salvage
 
 STOP_GRACE_S = 10.0  # wall seconds a process gets after SIGTERM before SIGKILL
 READER_DRAIN_S = 2.0  # a dead companion's last status lines are read before it is forgotten

@@ -290,7 +290,7 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
     airframe_path = write_airframe_parm(cfg, out_dir)
     homes = home_positions(cfg)
     # The run's time anchor: every process stamps log_time = anchor + simulated time, so the
-    # files of one run line up (cap_companion/timebase.py).
+    # files of one run line up (swarm_shared/timebase.py).
     anchor_ns = time.time_ns()
     anchor = str(anchor_ns)
     g = cfg.swarm.grid

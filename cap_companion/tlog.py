@@ -5,7 +5,7 @@ pymavlink's tools (mavlogdump, mavflighttime, mavtogpx, MAVExplorer) read.
 A tlog is a sequence of (8-byte big-endian UTC microseconds, one MAVLink frame). The frames
 are `/uavK/mavlink` as the companion logged them, both directions, in the order it saw
 them (from a restarted companion's files too, in turn); each is stamped with its log_time
-on the UTC time base (cap_companion/timebase.py; older files by their recorded start).
+on the UTC time base (swarm_shared/timebase.py; older files by their recorded start).
 """
 
 from __future__ import annotations

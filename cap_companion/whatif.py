@@ -19,8 +19,9 @@ from typing import Any
 
 import numpy as np
 
+from swarm_shared.mcap_log import encode_json
+
 from . import decision_log, replay
-from .adapters.mcap_log import encode_json
 from .core import draws
 from .core.mobility import Model, decide
 from .live_config import LiveConfig

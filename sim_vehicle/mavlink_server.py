@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from cap_companion.core.grid import GeoOrigin
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT
 from mavlink_vocab.ports import (
     BASE_PORT,
@@ -38,6 +37,7 @@ from mavlink_vocab.ports import (
     tcp_port,
 )
 from mavlink_vocab.signing import SigningState
+from swarm_shared.geo import GeoOrigin
 
 from .autopilot import Autopilot, Event, FenceBox, Severity
 from .clock import SimClock
@@ -230,7 +230,7 @@ class SimServer:
         self.listeners: list[socket.socket] = []
         self._notes: dict[str, tuple[float, int]] = {}
         self.stats = {"garbage_bytes": 0, "wrong_target": 0, "signing_rejected": 0,
-                      "handler_errors": 0, "commands": 0}
+                      "handler_errors": 0, "commands": 0, "pack_errors": 0}
         self._stop = False
         self._last_flush = 0.0
         self.clock: SimClock | None = None
@@ -358,7 +358,9 @@ class SimServer:
         link = Link(vehicle, sock, f"{addr[0]}:{addr[1]}", self.sysids[vehicle],
                     self.signing)
         self.links[vehicle].append(link)
-        self.schedule.open(link, vehicle)  # its own stream rates, from the defaults
+        # Its own stream rates, from those the last client on this port set (as ArduPilot
+        # keeps them per serial port), else from the defaults.
+        self.schedule.open(link, vehicle, channel=(vehicle, serial))
         self.selector.register(sock, selectors.EVENT_READ, ("link", link))
         self.note(vehicle, "info", f"client {link.peer} connected on SERIAL{serial}")
         # Greet at once so a client's wait_heartbeat does not wait for the next second.
@@ -520,6 +522,9 @@ class SimServer:
             for slot, data in self.telemetry.encode_links(due, schedule.vehicle,
                                                           schedule.shared).items():
                 links[slot].queue(data)
+        for i, name, error in self.telemetry.drain_faults():
+            self.stats["pack_errors"] += 1
+            self.note(i, "error", f"{name} not sent: {error}", key=f"pack-{i}-{name}")
         if self.recorder is not None:
             self.recorder.truth(ap)
         speedup = self.params.value("SIM_SPEEDUP", 0)
@@ -529,11 +534,7 @@ class SimServer:
 
     def _publish_event(self, event: Event) -> None:
         i = event.vehicle
-        if event.statustext:
-            self.protocol.statustext(i, int(event.severity), event.text)
-        if event.kind == "mission_item_reached":
-            self.broadcast(i, self.framers[i].message(
-                mavlink.MAVLink_mission_item_reached_message(event.data["seq"])))
+        self.protocol.publish(event)
         level = {Severity.CRITICAL: "warning", Severity.WARNING: "warning"}.get(
             event.severity, "info")
         self.note(i, level, event.text)

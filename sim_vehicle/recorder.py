@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cap_companion import timebase
-from cap_companion.adapters.mcap_log import McapLog, log_entry
+from swarm_shared import timebase
+from swarm_shared.mcap_log import McapLog, log_entry
 
 from .autopilot import Autopilot, Event
 
@@ -44,7 +44,7 @@ class SimRecorder:
                  run_facts: dict[str, object], truth_hz: float = 2.0,
                  time_anchor_ns: int | None = None) -> None:
         self.log = McapLog(path)
-        # log_time = the run's anchor + simulated time (cap_companion.timebase); on its own
+        # log_time = the run's anchor + simulated time (swarm_shared.timebase); on its own
         # the simulator's start is the run's start.
         self.anchor_ns = time.time_ns() if time_anchor_ns is None else int(time_anchor_ns)
         run_facts = {**run_facts, timebase.ANCHOR_KEY: self.anchor_ns,

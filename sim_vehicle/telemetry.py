@@ -11,23 +11,37 @@ cost is a struct pack and a CRC.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_vocab.modes import FLAVOUR_PX4, base_mode, custom_mode
+from mavlink_vocab.modes import (
+    ARDUPLANE_INITIALISING,
+    FLAVOUR_PX4,
+    INITIALISING_BASE_MODE,
+    Mode,
+    base_mode,
+    custom_mode,
+)
 
-from .autopilot import NAV_PARKED, Autopilot, Landed
+from .autopilot import NAV_PARKED, Autopilot
 from .dynamics import G_M_S2, course_rad_of
 from .wire import Framer
 
 MAV_TYPE_FIXED_WING = 1
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
+MAV_STATE_BOOT = 1
+MAV_STATE_CALIBRATING = 2
 MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
 MAV_STATE_CRITICAL = 5
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_GLOBAL_INT = 5
+# POSITION_TARGET_GLOBAL_INT.type_mask as ArduPlane sends it (only lat, lon, alt are used).
+ARDUPLANE_TARGET_TYPE_MASK = 0xFDF8
 
 # MAV_SYS_STATUS_SENSOR bits of a GPS + airspeed fixed-wing with a healthy AHRS.
 _SENSORS = (0x01 | 0x02 | 0x04 | 0x08 | 0x10 | 0x20 | 0x400 | 0x800 | 0x1000 | 0x2000
@@ -51,15 +65,22 @@ class Stream:
     group: str | None  # MAV1_* parameter giving the rate, or None for a fixed rate
     fixed_hz: float = 0.0
     px4_hz: float | None = None  # PX4 flavour: this fixed default rate instead (0 = never)
+    configurable: bool = True  # SET_MESSAGE_INTERVAL may change its rate
+    requestable: bool = True  # REQUEST_MESSAGE may ask for one
 
 
 STREAMS: tuple[Stream, ...] = (
-    Stream("HEARTBEAT", mavlink.MAVLink_heartbeat_message, None, 1.0),
+    # 1 Hz whatever a client asks: link-loss detection on both sides counts on it.
+    Stream("HEARTBEAT", mavlink.MAVLink_heartbeat_message, None, 1.0, configurable=False),
     Stream("SYS_STATUS", mavlink.MAVLink_sys_status_message, "MAV1_EXT_STAT"),
     Stream("GPS_RAW_INT", mavlink.MAVLink_gps_raw_int_message, "MAV1_EXT_STAT"),
     Stream("MISSION_CURRENT", mavlink.MAVLink_mission_current_message, "MAV1_EXT_STAT"),
     # PX4 has no FENCE_STATUS stream (none in the recordings).
     Stream("FENCE_STATUS", mavlink.MAVLink_fence_status_message, "MAV1_EXT_STAT", px4_hz=0.0),
+    # ArduPlane: its navigation target, in the extended status group, in every mode but
+    # MANUAL; PX4: its position setpoint at 10 Hz while armed and off the ground.
+    Stream("POSITION_TARGET_GLOBAL_INT", mavlink.MAVLink_position_target_global_int_message,
+           "MAV1_EXT_STAT", px4_hz=10.0),
     Stream("GLOBAL_POSITION_INT", mavlink.MAVLink_global_position_int_message, "MAV1_POSITION"),
     Stream("ATTITUDE", mavlink.MAVLink_attitude_message, "MAV1_EXTRA1"),
     Stream("VFR_HUD", mavlink.MAVLink_vfr_hud_message, "MAV1_EXTRA2"),
@@ -71,6 +92,10 @@ STREAMS: tuple[Stream, ...] = (
     # default; PX4 has neither).
     Stream("AHRS2", mavlink.MAVLink_ahrs2_message, "MAV1_EXTRA3", px4_hz=0.0),
     Stream("WIND", mavlink.MAVLink_wind_message, "MAV1_EXTRA3", px4_hz=0.0),
+    # TIMESYNC requests (tc1 = 0) on every link: ArduPilot every 10 s, PX4 at 10 Hz (both
+    # as recorded); not a stream either of them lets a client configure.
+    Stream("TIMESYNC", mavlink.MAVLink_timesync_message, None, 0.1, px4_hz=10.0,
+           configurable=False, requestable=False),
 )
 STREAM_INDEX = {s.msg_class.id: k for k, s in enumerate(STREAMS)}
 # The MAV1_* stream groups, in the order of their first stream.
@@ -111,10 +136,44 @@ _WIRE_ORDER = {
                       "approach_y", "approach_z", "time_usec"],
     "AHRS2": ["roll", "pitch", "yaw", "altitude", "lat", "lng"],
     "WIND": ["direction", "speed", "speed_z"],
+    "POSITION_TARGET_GLOBAL_INT": ["time_boot_ms", "lat_int", "lon_int", "alt", "vx", "vy",
+                                   "vz", "afx", "afy", "afz", "yaw", "yaw_rate", "type_mask",
+                                   "coordinate_frame"],
+    "TIMESYNC": ["tc1", "ts1"],
 }
 for _s in STREAMS:
     if _s.msg_class.ordered_fieldnames[:len(_WIRE_ORDER[_s.name])] != _WIRE_ORDER[_s.name]:
         raise ImportError(f"pymavlink's {_s.name} layout changed; update sim_vehicle.telemetry")
+
+
+_ROW = {s.name: k for k, s in enumerate(STREAMS)}
+
+
+_I32 = (-(2**31), 2**31 - 1)
+# What packing a message can raise on a value that does not fit (a safety net: the snapshot
+# keeps every field in range).
+PACK_ERRORS = (struct.error, OverflowError, ValueError, TypeError)
+_F32_MAX = 3.4e38
+
+
+def _clipped_ints(fields: list[tuple[np.ndarray, tuple[int, int]]], n: int) -> list[list[int]]:
+    """Each field rounded to an integer in its [lo, hi] (NaN as 0), so every integer fits
+    its wire type; one batched pass over all fields."""
+    values = np.empty((len(fields), n))
+    for k, (v, _) in enumerate(fields):
+        values[k] = v
+    lo = np.array([[r[0]] for _, r in fields], dtype=np.float64)
+    hi = np.array([[r[1]] for _, r in fields], dtype=np.float64)
+    a = np.minimum(np.maximum(np.rint(values), lo), hi)  # NaN stays NaN ...
+    return np.where(a == a, a, 0.0).astype(np.int64).tolist()  # ... and becomes 0
+
+
+def _clipped_reals(fields: list[np.ndarray], n: int) -> list[list[float]]:
+    """Each field within float32's range (NaN stays NaN: float32 carries it)."""
+    values = np.empty((len(fields), n))
+    for k, v in enumerate(fields):
+        values[k] = v
+    return np.minimum(np.maximum(values, -_F32_MAX), _F32_MAX).tolist()
 
 
 class StreamSchedule:
@@ -143,6 +202,10 @@ class StreamSchedule:
         self._seen_version = -1
         self._dirty = True
         self.shared = False  # some vehicle has several open links
+        # Rates a link set, kept per channel (a vehicle's serial port) when it closes, for
+        # the next link on that channel: ArduPilot keeps them per serial port.
+        self.channel_of: dict[object, object] = {}
+        self._kept: dict[object, tuple[np.ndarray, np.ndarray]] = {}
 
     # --- slots ------------------------------------------------------------------------------
 
@@ -165,8 +228,9 @@ class StreamSchedule:
         self.next_due_s = wider(self.next_due_s, np.inf)
         self._fresh = wider(self._fresh, False)
 
-    def open(self, link: object, vehicle: int) -> int:
-        """A schedule for a new link of `vehicle`, starting from the defaults."""
+    def open(self, link: object, vehicle: int, channel: object = None) -> int:
+        """A schedule for a new link of `vehicle`: from what the last link on `channel` set
+        (a reconnect to the same port), else from the defaults."""
         slot = self.slot_of.get(link)
         if slot is not None:
             return slot
@@ -182,6 +246,11 @@ class StreamSchedule:
         self.vehicle[slot] = vehicle
         self.group_hz[:, slot] = np.nan
         self.override_s[:, slot] = np.nan
+        if channel is not None:
+            self.channel_of[link] = channel
+            kept = self._kept.get(channel)
+            if kept is not None:
+                self.group_hz[:, slot], self.override_s[:, slot] = kept
         self.interval_s[:, slot] = np.inf
         self.next_due_s[:, slot] = np.inf
         self._fresh[slot] = True
@@ -198,6 +267,9 @@ class StreamSchedule:
         slot = self.slot_of.pop(link, None)
         if slot is None:
             return
+        channel = self.channel_of.pop(link, None)
+        if channel is not None:
+            self._kept[channel] = (self.group_hz[:, slot].copy(), self.override_s[:, slot].copy())
         self.links[slot] = None
         self.interval_s[:, slot] = np.inf
         self.next_due_s[:, slot] = np.inf
@@ -266,7 +338,7 @@ class StreamSchedule:
                      interval_s: float | None) -> bool:
         """SET_MESSAGE_INTERVAL on one link: seconds, None = back to the default, inf = off."""
         k = STREAM_INDEX.get(msg_id)
-        if k is None:
+        if k is None or not STREAMS[k].configurable:
             return False
         slot = self.open(link, vehicle)
         self.override_s[k, slot] = np.nan if interval_s is None else interval_s
@@ -310,6 +382,9 @@ class TelemetryEncoder:
             MAV_AUTOPILOT_ARDUPILOTMEGA
         self._snap: dict[str, list] | None = None
         self._fence_on: list[bool] = []
+        self._skip: dict[int, list[bool]] = {}
+        self._flying: list[bool] = []
+        self.faults: list[tuple[int, str, str]] = []
         self._snap_t = math.nan
         self._packers = {
             "HEARTBEAT": self._heartbeat, "SYS_STATUS": self._sys_status,
@@ -320,6 +395,7 @@ class TelemetryEncoder:
             "EXTENDED_SYS_STATE": self._extended_sys_state,
             "HOME_POSITION": self._home_position,
             "AHRS2": self._ahrs2, "WIND": self._wind,
+            "POSITION_TARGET_GLOBAL_INT": self._position_target, "TIMESYNC": self._timesync,
         }
         self._stream_packers = [self._packers[s.name] for s in STREAMS]
 
@@ -330,6 +406,11 @@ class TelemetryEncoder:
         ap = self.ap
         if self._snap is not None and self._snap_t == ap.t_s:
             return self._snap
+        with np.errstate(all="ignore"):  # a non-finite value becomes a clipped field
+            return self._take_snapshot()
+
+    def _take_snapshot(self) -> dict[str, list]:
+        ap = self.ap
         st, prev, af = ap.state, ap.prev_state, ap.airframe
         lat, lon = ap.geo.to_lat_lon_deg(st.pos_enu_m)
         alt_amsl = ap.home_alt_amsl_m + st.alt_m
@@ -349,36 +430,40 @@ class TelemetryEncoder:
         throttle = np.where(ap.armed & ~parked, np.clip(
             45.0 + 8.0 * st.climb_m_s + 5.0 * (ap.airspeed_target_m_s() - airspeed), 0, 100), 0)
         hlat, hlon = ap.geo.to_lat_lon_deg(ap.home_enu_m)
-        cdeg = np.rint(np.degrees(course) * 100).astype(np.int64) % 36000
-        self._snap = {
-            "lat": np.rint(lat * 1e7).astype(np.int64).tolist(),
-            "lon": np.rint(lon * 1e7).astype(np.int64).tolist(),
-            "alt_mm": np.rint(alt_amsl * 1000).astype(np.int64).tolist(),
-            "rel_mm": np.rint(st.alt_m * 1000).astype(np.int64).tolist(),
-            "alt_m": alt_amsl.tolist(),
-            "vn_cm": np.clip(np.rint(vel[:, 1] * 100), -32767, 32767).astype(np.int64).tolist(),
-            "ve_cm": np.clip(np.rint(vel[:, 0] * 100), -32767, 32767).astype(np.int64).tolist(),
-            "vd_cm": np.clip(np.rint(-st.climb_m_s * 100), -32767, 32767).astype(
-                np.int64).tolist(),
-            "gs_cm": np.clip(np.rint(ground_speed * 100), 0, 65534).astype(np.int64).tolist(),
-            "gs": ground_speed.tolist(),
-            "cog_cdeg": cdeg.tolist(),
-            "hdg_cdeg": (np.rint(np.degrees(heading) * 100).astype(np.int64) % 36000).tolist(),
-            "hdg_deg": (np.rint(np.degrees(heading)).astype(np.int64) % 360).tolist(),
-            "roll": st.bank_rad.tolist(),
-            "pitch": pitch.tolist(),
-            "yaw": np.arctan2(np.sin(heading), np.cos(heading)).tolist(),
-            "roll_rate": np.asarray(roll_rate).tolist(),
-            "yaw_rate": yaw_rate.tolist(),
-            "airspeed": airspeed.tolist(),
-            "climb": st.climb_m_s.tolist(),
-            "throttle": np.rint(throttle).astype(np.int64).tolist(),
-            "home_lat": np.rint(hlat * 1e7).astype(np.int64).tolist(),
-            "home_lon": np.rint(hlon * 1e7).astype(np.int64).tolist(),
-            "home_alt_mm": np.rint(ap.home_alt_amsl_m * 1000).astype(np.int64).tolist(),
-            "prearm": ap.prearm_ok().tolist(),
+        # Before its GPS fix ArduPlane reports position 0, 0 (no EKF origin yet).
+        fixed = 1.0 if ap.gps_fixed else 0.0
+        target_enu, target_alt = ap.position_targets()
+        tlat, tlon = ap.geo.to_lat_lon_deg(target_enu)
+        # Every field within its wire type, whatever the state holds (an absurd home
+        # altitude must cost a wrong number, never the process): all integer fields are
+        # clipped in one (fields, N) array, all float fields in another.
+        i32, i16, u16 = _I32, (-32767, 32767), (0, 65534)
+        ints = {
+            "lat": (lat * fixed * 1e7, i32), "lon": (lon * fixed * 1e7, i32),
+            "alt_mm": (alt_amsl * fixed * 1000, i32), "rel_mm": (st.alt_m * fixed * 1000, i32),
+            "vn_cm": (vel[:, 1] * 100, i16), "ve_cm": (vel[:, 0] * 100, i16),
+            "vd_cm": (-st.climb_m_s * 100, i16), "gs_cm": (ground_speed * 100, u16),
+            "cog_cdeg": (np.mod(np.degrees(course) * 100, 36000), (0, 35999)),
+            "hdg_cdeg": (np.mod(np.degrees(heading) * 100, 36000), (0, 35999)),
+            "hdg_deg": (np.mod(np.degrees(heading), 360), (0, 359)),
+            "throttle": (throttle, (0, 100)),
+            "home_lat": (hlat * 1e7, i32), "home_lon": (hlon * 1e7, i32),
+            "home_alt_mm": (ap.home_alt_amsl_m * 1000, i32),
+            "target_lat": (tlat * 1e7, i32), "target_lon": (tlon * 1e7, i32),
         }
+        reals = {
+            "alt_m": alt_amsl, "gs": ground_speed, "roll": st.bank_rad, "pitch": pitch,
+            "yaw": np.arctan2(np.sin(heading), np.cos(heading)), "roll_rate": roll_rate,
+            "yaw_rate": yaw_rate, "airspeed": airspeed, "climb": st.climb_m_s,
+            "target_alt_m": ap.home_alt_amsl_m + target_alt,
+        }
+        snap = dict(zip(ints, _clipped_ints(list(ints.values()), ap.n), strict=True))
+        snap.update(zip(reals, _clipped_reals(list(reals.values()), ap.n), strict=True))
+        snap["prearm"] = ap.prearm_ok().tolist()
+        self._snap = snap
         self._fence_on = ap.fence_enabled().tolist()
+        self._flying = ap.flying().tolist()
+        self._skip = self._unavailable()
         self._snap_t = ap.t_s
         return self._snap
 
@@ -389,14 +474,18 @@ class TelemetryEncoder:
         mask = due & wanted[None, :]
         if not mask.any():
             return {}
-        fence_on = self.ap.fence_enabled()
         out: dict[int, list[bytes]] = {}
         self.snapshot()
-        fence_row = STREAM_INDEX[mavlink.MAVLINK_MSG_ID_FENCE_STATUS]
+        skip = self._skip
         for k, i in zip(*np.nonzero(mask), strict=True):
-            if k == fence_row and not fence_on[i]:
+            if k in skip and skip[k][i]:
                 continue
-            out.setdefault(int(i), []).append(self._stream_packers[k](int(i)))
+            try:
+                frame = self._stream_packers[k](int(i))
+            except PACK_ERRORS as exc:
+                self._fault(int(i), int(k), exc)
+                continue
+            out.setdefault(int(i), []).append(frame)
         return {i: b"".join(frames) for i, frames in out.items()}
 
     def encode_links(self, due: np.ndarray, vehicle: np.ndarray,
@@ -409,21 +498,24 @@ class TelemetryEncoder:
             return {}
         ks, js = np.nonzero(due)
         vs = vehicle[js]
-        fence_on = self.ap.fence_enabled().tolist()
         self.snapshot()
-        fence_row = STREAM_INDEX[mavlink.MAVLINK_MSG_ID_FENCE_STATUS]
+        skip = self._skip
         packers = self._stream_packers
         packed: dict[tuple[int, int], bytes] = {}
         out: dict[int, list[bytes]] = {}
         for k, j, i in zip(ks.tolist(), js.tolist(), vs.tolist(), strict=True):
-            if k == fence_row and not fence_on[i]:
+            if k in skip and skip[k][i]:
                 continue
-            if shared:
-                frame = packed.get((k, i))
-                if frame is None:
-                    frame = packed[(k, i)] = packers[k](i)
-            else:
-                frame = packers[k](i)
+            try:
+                if shared:
+                    frame = packed.get((k, i))
+                    if frame is None:
+                        frame = packed[(k, i)] = packers[k](i)
+                else:
+                    frame = packers[k](i)
+            except PACK_ERRORS as exc:  # this vehicle's message is lost, nobody else's
+                self._fault(i, k, exc)
+                continue
             frames = out.get(j)
             if frames is None:
                 out[j] = [frame]
@@ -432,9 +524,63 @@ class TelemetryEncoder:
         return {j: b"".join(frames) for j, frames in out.items()}
 
     def pack(self, name: str, i: int) -> bytes:
-        """One stream message of vehicle i now (REQUEST_MESSAGE, new links)."""
+        """One stream message of vehicle i now (REQUEST_MESSAGE, new links); b"" if it
+        cannot be packed (the fault is kept in `faults`)."""
         self.snapshot()
-        return self._packers[name](i)
+        try:
+            return self._packers[name](i)
+        except PACK_ERRORS as exc:
+            self._fault(i, _ROW[name], exc)
+            return b""
+
+    def _fault(self, i: int, k: int, exc: Exception) -> None:
+        self.faults.append((i, STREAMS[k].name, f"{type(exc).__name__}: {exc}"))
+
+    def drain_faults(self) -> list[tuple[int, str, str]]:
+        """(vehicle, message, error) of the messages that could not be packed since the last
+        call: for the owner to log."""
+        faults, self.faults = self.faults, []
+        return faults
+
+    def available(self, name: str, i: int) -> bool:
+        """Whether vehicle i has anything to say in stream message `name` now (no
+        HOME_POSITION before the GPS fix, no FENCE_STATUS without a fence, ...)."""
+        self.snapshot()
+        skip = self._skip.get(_ROW[name])
+        return not (skip is not None and skip[i])
+
+    # --- status -----------------------------------------------------------------------------
+
+    def _system_status(self, i: int) -> int:
+        """HEARTBEAT.system_status of vehicle i now. ArduPlane (GCS_Plane::vehicle_system_status, as
+        recorded): CALIBRATING while INITIALISING, CRITICAL in a failsafe, ACTIVE while
+        flying, else STANDBY (armed on the ground too). PX4: BOOT while it boots, ACTIVE
+        whenever armed (CRITICAL in a failsafe), else STANDBY."""
+        ap = self.ap
+        self.snapshot()
+        px4 = self.flavour == FLAVOUR_PX4
+        if ap.initialising:
+            return MAV_STATE_BOOT if px4 else MAV_STATE_CALIBRATING
+        if ap.fs_active[i]:
+            return MAV_STATE_CRITICAL
+        # flying() is per snapshot (it changes with the step); arming can change in between.
+        active = ap.armed[i] if px4 else (self._flying[i] and ap.armed[i])
+        return MAV_STATE_ACTIVE if active else MAV_STATE_STANDBY
+
+    def _unavailable(self) -> dict[int, list[bool]]:
+        """Stream rows -> per vehicle: nothing to send now."""
+        ap = self.ap
+        no_home = not ap.gps_fixed  # home is set at the GPS fix
+        if self.flavour == FLAVOUR_PX4:
+            no_target = ~ap.armed | (ap.nav == NAV_PARKED)
+        else:
+            no_target = ap.mode == int(Mode.MANUAL)
+        return {_ROW["FENCE_STATUS"]: [not on for on in self._fence_on],
+                _ROW["HOME_POSITION"]: [no_home] * ap.n,
+                # ArduPlane streams its second AHRS once its EKF is up (recorded: 1 s after
+                # the fix); here from the fix.
+                _ROW["AHRS2"]: [no_home] * ap.n,
+                _ROW["POSITION_TARGET_GLOBAL_INT"]: no_target.tolist()}
 
     @property
     def _time_boot_ms(self) -> int:
@@ -443,22 +589,20 @@ class TelemetryEncoder:
     def _heartbeat(self, i: int) -> bytes:
         ap = self.ap
         armed = bool(ap.armed[i])
-        if ap.fs_active[i]:
-            status = MAV_STATE_CRITICAL
-        elif armed and ap.landed[i] != Landed.ON_GROUND:
-            status = MAV_STATE_ACTIVE
-        else:
-            status = MAV_STATE_STANDBY
         mode = int(ap.mode[i])
+        status = self._system_status(i)
+        if ap.initialising and self.flavour != FLAVOUR_PX4:
+            custom, base = ARDUPLANE_INITIALISING, INITIALISING_BASE_MODE
+        else:
+            custom, base = custom_mode(mode, self.flavour), base_mode(mode, armed, self.flavour)
         return self.framers[i].pack(
-            mavlink.MAVLink_heartbeat_message, custom_mode(mode, self.flavour),
-            MAV_TYPE_FIXED_WING, self.autopilot_type, base_mode(mode, armed, self.flavour),
-            status, 3)
+            mavlink.MAVLink_heartbeat_message, custom, MAV_TYPE_FIXED_WING,
+            self.autopilot_type, base, status, 3)
 
     def _sys_status(self, i: int) -> bytes:
         s = self._snap
         health = _SENSORS | (SENSOR_PREARM_CHECK if s["prearm"][i] else 0)
-        if self.ap.t_s < self.ap.boot_s:
+        if not self.ap.gps_fixed:
             health &= ~SENSOR_GPS
         present = enabled = _SENSORS | SENSOR_PREARM_CHECK
         if self._fence_on[i]:
@@ -474,10 +618,13 @@ class TelemetryEncoder:
 
     def _gps_raw_int(self, i: int) -> bytes:
         s = self._snap
-        fix = 3 if self.ap.t_s >= self.ap.boot_s else 1
+        if not self.ap.gps_fixed:  # detected, no fix yet: no position, no satellites
+            return self.framers[i].pack(
+                mavlink.MAVLink_gps_raw_int_message, int(self.ap.t_s * 1e6), 0, 0, 0, 65535,
+                65535, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0)
         return self.framers[i].pack(
             mavlink.MAVLink_gps_raw_int_message, int(self.ap.t_s * 1e6), s["lat"][i],
-            s["lon"][i], s["alt_mm"][i], 121, 200, s["gs_cm"][i], s["cog_cdeg"][i], fix, 12,
+            s["lon"][i], s["alt_mm"][i], 121, 200, s["gs_cm"][i], s["cog_cdeg"][i], 3, 12,
             s["alt_mm"][i], 300, 500, 100, 10000, 0)
 
     def _mission_current(self, i: int) -> bytes:
@@ -491,7 +638,8 @@ class TelemetryEncoder:
         ap = self.ap
         breach_ms = int(ap.fence_breach_t_s[i] * 1000) & 0xFFFFFFFF
         return self.framers[i].pack(
-            mavlink.MAVLink_fence_status_message, breach_ms, int(ap.fence_breach_count[i]),
+            mavlink.MAVLink_fence_status_message, breach_ms,
+            min(int(ap.fence_breach_count[i]), 65535),
             int(ap.fence_breached[i]), 3 if ap.fence_breached[i] else 0,
             1 if ap.fence_breached[i] else 0)
 
@@ -515,9 +663,28 @@ class TelemetryEncoder:
             s["climb"][i], s["hdg_deg"][i], s["throttle"][i])
 
     def _system_time(self, i: int) -> bytes:
-        t_us = int(self.ap.t_s * 1e6)
+        # Unix time comes from the GPS: 0 until the fix, as ArduPlane and PX4 report it.
+        unix_us = self.epoch_unix_us + int(self.ap.t_s * 1e6) if self.ap.gps_fixed else 0
         return self.framers[i].pack(
-            mavlink.MAVLink_system_time_message, self.epoch_unix_us + t_us, self._time_boot_ms)
+            mavlink.MAVLink_system_time_message, unix_us, self._time_boot_ms)
+
+    def _position_target(self, i: int) -> bytes:
+        s = self._snap
+        if self.flavour == FLAVOUR_PX4:  # PX4: GLOBAL_INT, everything "used", NaN unset
+            nan = math.nan
+            return self.framers[i].pack(
+                mavlink.MAVLink_position_target_global_int_message, self._time_boot_ms,
+                s["target_lat"][i], s["target_lon"][i], s["target_alt_m"][i], nan, nan, nan,
+                nan, nan, nan, nan, nan, 0, MAV_FRAME_GLOBAL_INT)
+        return self.framers[i].pack(
+            mavlink.MAVLink_position_target_global_int_message, self._time_boot_ms,
+            s["target_lat"][i], s["target_lon"][i], s["target_alt_m"][i], 0.0, 0.0, 0.0, 0.0,
+            0.0, 0.0, 0.0, 0.0, ARDUPLANE_TARGET_TYPE_MASK, MAV_FRAME_GLOBAL)
+
+    def _timesync(self, i: int) -> bytes:
+        # A request (tc1 = 0) stamped with the simulated clock in ns.
+        return self.framers[i].pack(mavlink.MAVLink_timesync_message, 0,
+                                    int(self.ap.t_s * 1e9))
 
     def _ahrs2(self, i: int) -> bytes:
         s = self._snap

@@ -11,9 +11,9 @@ import time
 
 from mcap.reader import make_reader
 
-from cap_companion import timebase
 from cap_companion.live_config import load_live_config
 from cap_companion.runtime import CompanionRuntime
+from swarm_shared import timebase
 from tests.fake_vehicle import FakeVehicle
 
 

@@ -156,7 +156,7 @@ def test_a_far_future_time_on_the_range_path_costs_nothing(tmp_path):
 
 
 def test_mcap_refuses_a_record_that_does_not_fit_and_keeps_the_file(tmp_path):
-    from cap_companion.adapters.mcap_log import McapLog
+    from swarm_shared.mcap_log import McapLog
 
     path = tmp_path / "x.mcap"
     with McapLog(path) as log:

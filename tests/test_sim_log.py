@@ -10,8 +10,8 @@ import yaml
 from mcap.reader import make_reader
 from pymavlink import mavutil
 
-from cap_companion import timebase
 from sim_vehicle.testing import Sim, command, connect, recv, set_mode, wait_armable
+from swarm_shared import timebase
 
 mav = mavutil.mavlink
 

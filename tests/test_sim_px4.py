@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from cap_companion.core.grid import GeoOrigin
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, custom_mode
 from sim_vehicle.autopilot import NAV_PARKED, NAV_TAXI, Autopilot, FenceBox, Landed, Mode
 from sim_vehicle.params import ParamTable
 from sim_vehicle.protocol import Protocol
 from sim_vehicle.telemetry import StreamSchedule, TelemetryEncoder
 from sim_vehicle.wire import Framer
+from swarm_shared.geo import GeoOrigin
 
 HOME_AMSL = 489.4
 GEO = GeoOrigin(47.397742, 8.545594, HOME_AMSL)
@@ -74,6 +74,17 @@ class Rig:
     def fly(self, seconds: float) -> None:
         for _ in range(round(seconds / DT)):
             self.ap.step(DT)
+
+    def run(self, seconds: float) -> None:
+        """Fly as the server does, minus the sockets: step, publish the events, stream what
+        is due on the rig's link into the sink."""
+        for _ in range(round(seconds / DT)):
+            self.ap.step(DT)
+            for event in self.ap.drain_events():
+                self.protocol.publish(event)
+            due = self.schedule.due(self.ap.t_s)
+            for data in self.telemetry.encode_links(due, self.schedule.vehicle).values():
+                self.sink.send("link", data)
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
         decoded = mavlink.MAVLink(None).decode(bytearray(msg.pack(self._gcs)))
@@ -270,6 +281,7 @@ def test_set_message_interval_ardupilot_accepts_any_message() -> None:
 def _stream_counts(flavour: str, seconds: float = 20.0) -> dict[str, int]:
     fence = FenceBox(-1000.0, -1000.0, 1000.0, 1000.0)
     rig = Rig(flavour, fence=fence)
+    rig.fly(1.0)  # booted (a GPS fix: HOME_POSITION from here on)
     counts: dict[str, int] = {}
     t = 0.0
     while t < seconds - 1e-9:
