@@ -168,6 +168,70 @@ def mavproxy_router(master_tcp_port: int, n_outputs: int, *, stream_rate_hz: int
             router.exit_code = stop_process(proc)
 
 
+@dataclass
+class MavproxyConsole:
+    """A running MAVProxy typed at as a user would: commands go to its stdin, and its
+    console output (one log file) is read back."""
+
+    proc: subprocess.Popen
+    log_path: Path
+    exit_code: int | None = None
+
+    def log_text(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def send(self, line: str) -> int:
+        """Type one command; returns the log length before it, for `wait_log(after=...)`."""
+        mark = len(self.log_text())
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+        return mark
+
+    def wait_log(self, text: str, timeout_s: float, after: int = 0) -> str:
+        """The console output from `after` on, once it holds `text`."""
+        try:
+            wait_until(lambda: text in self.log_text()[after:] or self.proc.poll() is not None,
+                       timeout_s, f"MAVProxy to print {text!r}")
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}; its console said:\n{self.log_text()[after:][-3000:]}"
+                                 ) from None
+        if self.proc.poll() is not None:
+            raise RuntimeError(f"MAVProxy exited ({self.proc.returncode}):\n{self.log_text()}")
+        return self.log_text()[after:]
+
+
+@contextlib.contextmanager
+def mavproxy_console(master_tcp_port: int, modules: str, *, start_timeout_s: float = 60.0,
+                     ) -> Iterator[MavproxyConsole]:
+    """MAVProxy headless on a sim-vehicle's TCP port with `modules` loaded and its console
+    on a pipe (not `--non-interactive`: it reads commands from stdin). As in
+    `mavproxy_router`, cwd and HOME are a temp dir and no tlog is written. Yields once the
+    parameters are fetched (the modules need them)."""
+    if importlib.util.find_spec("MAVProxy") is None:
+        raise RuntimeError("MAVProxy is not installed (it is in the dev extras: "
+                           "pip install -e '.[dev]')")
+    with tempfile.TemporaryDirectory(prefix="mavproxy-") as tmp:
+        cmd = [*mavproxy_command(), "--master", f"tcp:127.0.0.1:{master_tcp_port}",
+               "--no-state", "--state-basedir", tmp, "--streamrate", "-1",
+               f"--default-modules={modules}"]
+        log_path = Path(tmp) / "mavproxy.log"
+        env = _child_env()
+        env["HOME"] = tmp
+        with open(log_path, "w") as log:
+            proc = subprocess.Popen(cmd, cwd=tmp, env=env, stdin=subprocess.PIPE, stdout=log,
+                                    stderr=subprocess.STDOUT, text=True,
+                                    start_new_session=True)
+        console = MavproxyConsole(proc, log_path)
+        try:
+            console.wait_log("Received", start_timeout_s)  # "Received N parameters"
+            yield console
+        finally:
+            with contextlib.suppress(OSError):
+                proc.stdin.close()  # type: ignore[union-attr]
+            console.exit_code = stop_process(proc, 5.0)
+
+
 # --- a pty pair as a serial cable -------------------------------------------------------
 
 
