@@ -200,12 +200,9 @@ class SimServer:
         if cfg.fence is not None:
             defaults.update(FENCE_ENABLE=1, FENCE_MARGIN=cfg.fence.margin_m)
         defaults.update(cfg.params)
-        no_fence = None if fence_box is not None else (
-            lambda v: "no fence rectangle (start with --fence-origin and --fence-size-m)"
-            if v else None)
-        self.params = ParamTable(n, defaults,
-                                 constraints={"FENCE_ENABLE": no_fence} if no_fence else None,
-                                 sysids=self.sysids, flavour=cfg.flavour)
+        # FENCE_ENABLE may be set without a rectangle: a fence can be uploaded (until then
+        # there is nothing to check, as on ArduPilot with no fence loaded).
+        self.params = ParamTable(n, defaults, sysids=self.sysids, flavour=cfg.flavour)
         self.ap = Autopilot(self.params, geo, homes_enu, home_alts,
                             math.radians(cfg.heading_deg), fence=fence_box,
                             flavour=cfg.flavour, boot_s=cfg.boot_s)

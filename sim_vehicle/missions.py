@@ -103,7 +103,7 @@ def parse_item(seq: int, frame: int, command: int, current: int, autocontinue: i
 
 @dataclass
 class Upload:
-    """A mission upload in progress from one link."""
+    """A mission (or fence) upload in progress from one link."""
 
     link: object
     peer: tuple[int, int]  # (sysid, compid) of the uploader, for MISSION_REQUEST_INT targets
@@ -111,6 +111,7 @@ class Upload:
     last_wall_s: float
     items: list[MissionItem] = field(default_factory=list)
     retries: int = 0
+    mission_type: int = 0  # MAV_MISSION_TYPE: 0 mission, 1 fence
 
     @property
     def next_seq(self) -> int:

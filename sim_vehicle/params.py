@@ -122,7 +122,8 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("SIM_FS_WALL_S", 2.5, 0.0, 60.0, "s",
        "also require this many wall seconds without HEARTBEAT, so a GCS beating at 1 Hz "
        "of wall time does not trip the failsafe at high speedup"),
-    _i("FENCE_ENABLE", 0, 0, 1, "", "geofence on/off (needs a fence rectangle)",
+    _i("FENCE_ENABLE", 0, 0, 1, "",
+       "geofence on/off (the --fence-origin rectangle and uploaded zones)",
        MAV_PARAM_TYPE_INT8),
     _i("FENCE_ACTION", 1, 0, 1, "", "on breach: 0 report only, 1 RTL", MAV_PARAM_TYPE_INT8),
     _f("FENCE_MARGIN", 100.0, 0.0, 10000.0, "m", "fence = search rectangle grown by this"),

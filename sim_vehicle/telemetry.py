@@ -53,8 +53,11 @@ SENSOR_PREARM_CHECK = 0x10000000
 # AUTOPILOT_VERSION.capabilities: MISSION_FLOAT | PARAM_FLOAT | MISSION_INT | COMMAND_INT |
 # MAVLINK2, plus how integer parameters sit in PARAM_VALUE's float: ArduPilot casts them
 # (PARAM_ENCODE_C_CAST), PX4 copies their bytes (PARAM_ENCODE_BYTEWISE; PX4 sets PARAM_FLOAT
-# too). No FTP bit: FTP requests are refused at once.
-CAPABILITIES = {"ardupilot": 1 | 2 | 4 | 8 | 8192 | 131072, "px4": 1 | 2 | 4 | 8 | 8192 | 16}
+# too). MISSION_FENCE: fences over the mission protocol (no MISSION_RALLY: rally points are
+# not simulated). No FTP bit: FTP requests are refused at once.
+_MISSION_FENCE = 16384
+CAPABILITIES = {"ardupilot": 1 | 2 | 4 | 8 | 8192 | 131072 | _MISSION_FENCE,
+                "px4": 1 | 2 | 4 | 8 | 8192 | 16 | _MISSION_FENCE}
 _VERSIONS = {"ardupilot": (4, 7, 0), "px4": (1, 15, 0)}  # ArduPlane 4.7 as recorded
 
 
@@ -605,13 +608,15 @@ class TelemetryEncoder:
         if not self.ap.gps_fixed:
             health &= ~SENSOR_GPS
         present = enabled = _SENSORS | SENSOR_PREARM_CHECK
-        if self._fence_on[i]:
-            # As ArduPilot: the geofence is present and enabled while on, healthy unless
-            # breached (MAVProxy reports "fence breach" when it is present but unhealthy).
+        # As ArduPilot (GCS_MAVLINK::update_sensor_status_flags): the geofence is present
+        # while a fence is loaded or on, enabled while on, and healthy unless breached, also
+        # when there is none (MAVProxy says "fence breach" whenever the health bit is clear).
+        if self._fence_on[i] or self.ap.has_geofence(i):
             present |= SENSOR_GEOFENCE
+        if self._fence_on[i]:
             enabled |= SENSOR_GEOFENCE
-            if not self.ap.fence_breached[i]:
-                health |= SENSOR_GEOFENCE
+        if not (self._fence_on[i] and self.ap.fence_breached[i]):
+            health |= SENSOR_GEOFENCE
         return self.framers[i].pack(
             mavlink.MAVLink_sys_status_message, present, enabled, health, 100, 12600, 1000,
             0, 0, 0, 0, 0, 0, 100, 0, 0, 0)

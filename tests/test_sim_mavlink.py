@@ -494,7 +494,8 @@ def test_px4_flavour_speaks_px4_modes_and_needs_change_mode() -> None:
         assert command(conn, mav.MAV_CMD_DO_SET_MODE, 1, 4, 5) == 0  # AUTO.RTL
         assert command_int(conn, mav.MAV_CMD_DO_REPOSITION, mav.MAV_FRAME_GLOBAL_INT,
                            (-1, 0, 0, math.nan), *target, HOME[2] + 80) == mav.MAV_RESULT_DENIED
-        # Only frame GLOBAL_INT: a relative-altitude frame is result 9, as the real PX4 says.
+        # Only AMSL frames (GLOBAL_INT, GLOBAL): a relative-altitude one is result 9, as the
+        # real PX4 says.
         assert command_int(conn, mav.MAV_CMD_DO_REPOSITION, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                            (-1, 1, 0, math.nan), *target, 80) == 9
         heartbeat_mode(conn, (4 << 16) | (5 << 24))  # still AUTO.RTL: not flown

@@ -13,7 +13,7 @@ from sim_vehicle.testing import Sim, connect, offset, recv, wait_armable
 from tests.link_harness import mavproxy_console
 
 HOME = (-35.3632621, 149.1652374, 584.0)
-MODULES = "param,wp,fence,mode,arm"
+MODULES = "param,wp,fence,mode,arm,cmdlong"
 WALL_S = 30.0  # safety net per console answer
 
 
@@ -52,6 +52,21 @@ def _items(conn, sysid: int, mission_type: int) -> list:
         conn.mav.mission_request_int_send(sysid, 1, seq, mission_type)
         out.append(recv(conn, "MISSION_ITEM_INT", 10, lambda m, s=seq: m.seq == s))
     return out
+
+
+# PX4 custom modes as DO_SET_MODE (base mode, main mode, sub mode) arguments.
+PX4_MODES = {"AUTO": "1 4 4", "RTL": "1 4 5", "LOITER": "1 4 3"}
+
+
+def _mode(mp, name: str, px4: bool) -> None:
+    """A mode change typed at MAVProxy. On ArduPilot `rtl` and `mode NAME`. On PX4 MAVProxy
+    1.8.75 cannot: its `mode MISSION` hands pymavlink's PX4 mode tuple to set_mode, which
+    fails before sending ("required argument is not a float"; a real PX4 sees nothing either),
+    so a MAVProxy user sends DO_SET_MODE with `long`."""
+    if px4:
+        mp.send(f"long DO_SET_MODE {PX4_MODES[name]}")
+    else:
+        mp.send("rtl" if name == "RTL" else f"mode {name}")
 
 
 def _decoded(pv, px4: bool) -> float:
@@ -107,15 +122,15 @@ def test_mavproxy_param_wp_fence_mode_rtl(flavour: str, tmp_path: Path) -> None:
 
             # mode, arm, AUTO flies the mission; rtl
             wait_armable(obs)
-            mark = mp.send("mode AUTO")
-            mp.wait_log("ACCEPTED", WALL_S, mark)
+            _mode(mp, "AUTO", px4)
+            recv(obs, "HEARTBEAT", 20, lambda m: m.custom_mode == (0x04040000 if px4 else 10))
             mp.send("arm throttle")
             recv(obs, "HEARTBEAT", 20, lambda m: m.base_mode & 128)
             recv(obs, "MISSION_ITEM_REACHED", 60, lambda m: m.seq == (2 if not px4 else 1))
-            mp.send("rtl")
+            _mode(mp, "RTL", px4)
             rtl = 0x05040000 if px4 else 11  # AUTO.RTL / RTL
             recv(obs, "HEARTBEAT", 20, lambda m: m.custom_mode == rtl)
-            mp.send("mode LOITER")
+            _mode(mp, "LOITER", px4)
             loiter_mode = 0x03040000 if px4 else 12
             recv(obs, "HEARTBEAT", 20, lambda m: m.custom_mode == loiter_mode)
         finally:

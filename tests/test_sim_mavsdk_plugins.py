@@ -146,10 +146,11 @@ def test_mavsdk_mission_flies_every_waypoint_with_progress_and_finishes(flavour:
             assert max(closest) < 60, closest
             start = 1 if flavour == "ardupilot" else 0
             assert reached[:4] == list(range(start, start + 4))
+            total = len(WAYPOINTS_NE_M) + 1 + start
+            wait_for(lambda: progress and progress[-1] == (total, total), 10,
+                     "mission progress to report the end")  # callbacks arrive on their own
             with lock:
                 seen = list(progress)
-            total = len(WAYPOINTS_NE_M) + 1 + start
-            assert seen[-1] == (total, total)
             assert [c for c, _ in seen] == sorted(c for c, _ in seen)  # forward only
             assert any(c == start + 1 for c, _ in seen)  # the takeoff's successor reported
             # At the end: ArduPlane switches to RTL, PX4 holds; both stay armed.
@@ -263,19 +264,43 @@ def test_mavsdk_geofence_uploads_downloads_and_is_enforced(flavour: str) -> None
             outside = offset(HOME[0], HOME[1], 1500, 0)
             with pytest.raises(ActionError):
                 v.action.goto_location(outside[0], outside[1], HOME[2] + 80, 0.0)
-            # ... and flying into the exclusion circle breaches the fence: the fence action,
-            # RTL (ArduPlane's FENCE_ACTION 1) or Return (GF_ACTION 3).
+            # ... as is one inside the exclusion circle; flying through it to a point beyond
+            # breaches the fence: the fence action, RTL (ArduPlane's FENCE_ACTION 1) or
+            # Return (GF_ACTION 3).
             hole = offset(HOME[0], HOME[1], 600, 600)
-            v.action.goto_location(hole[0], hole[1], HOME[2] + 80, 0.0)
-            v.wait_sim_s(lambda: v.telemetry.flight_mode() == FlightMode.RETURN_TO_LAUNCH,
-                         120, "the fence action")
+            with pytest.raises(ActionError):
+                v.action.goto_location(hole[0], hole[1], HOME[2] + 80, 0.0)
+            beyond = offset(HOME[0], HOME[1], 900, 900)
+            v.action.goto_location(beyond[0], beyond[1], HOME[2] + 80, 0.0)
+            rtl = 0x05040000 if flavour == "px4" else 11  # AUTO.RTL / RTL
+            unhealthy = False
+            last = None
+            deadline_ms = None
+            while True:  # until the mode switch, on the vehicle's clock
+                msg = recv(v.observer, ["HEARTBEAT", "GLOBAL_POSITION_INT", "SYS_STATUS"],
+                           MISSION_WALL_S)
+                kind = msg.get_type()
+                if kind == "GLOBAL_POSITION_INT":
+                    last = msg
+                    deadline_ms = deadline_ms or msg.time_boot_ms + 200_000
+                    assert msg.time_boot_ms < deadline_ms, "no fence action in 200 sim s"
+                elif kind == "SYS_STATUS":
+                    unhealthy |= not msg.onboard_control_sensors_health & GEOFENCE_BIT
+                elif msg.get_srcComponent() == 1 and msg.custom_mode == rtl:
+                    break
+            # switched where the path enters the circle (radius 150 m)
+            assert distance_m(last.lat * 1e-7, last.lon * 1e-7, *hole) < 200
+            switched_ms = last.time_boot_ms
+            while last.time_boot_ms - switched_ms < 20_000:  # turning back out of the circle
+                msg = recv(v.observer, ["GLOBAL_POSITION_INT", "SYS_STATUS"], MISSION_WALL_S)
+                if msg.get_type() == "SYS_STATUS":
+                    unhealthy |= not msg.onboard_control_sensors_health & GEOFENCE_BIT
+                else:
+                    last = msg
             if flavour == "ardupilot":
-                breach = recv(v.observer, "FENCE_STATUS", 5.0, lambda m: m.breach_status == 1)
-                assert breach.breach_count >= 1
-                recv(v.observer, "SYS_STATUS", 5.0,
-                     lambda m: not m.onboard_control_sensors_health & GEOFENCE_BIT)
-            position = v.telemetry.position()
-            assert distance_m(position.latitude_deg, position.longitude_deg, *hole) < 250
+                assert unhealthy  # SYS_STATUS said so while breached
+                status = recv(v.observer, "FENCE_STATUS", 10.0)
+                assert status.breach_count >= 1
             fence.clear_geofence()
             assert fence.download_geofence().polygons == []
         finally:

@@ -1,4 +1,6 @@
-"""The GCS link-loss failsafe and the geofence."""
+"""The GCS link-loss failsafe and the geofence: the `--fence-origin` rectangle (grown by
+FENCE_MARGIN) and the zones uploaded with MISSION_TYPE_FENCE (`geofence.py`), both checked
+every step; a breach runs FENCE_ACTION (PX4: GF_ACTION)."""
 
 from __future__ import annotations
 
@@ -6,8 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mavlink_vocab.modes import Mode
+from mavlink_vocab.modes import FLAVOUR_PX4, Mode
 
+from .geofence import Geofence
 from .outcomes import Landed, Severity
 
 
@@ -34,15 +37,43 @@ class FailsafeMixin:
     `Autopilot` (its state is `AutopilotState`, which imports `FenceBox` from here)."""
 
     def fence_enabled(self) -> np.ndarray:
+        """(N,) whether each vehicle's fence is checked: the `--fence-origin` rectangle and
+        the uploaded zones while FENCE_ENABLE is on; on PX4 uploaded zones also whenever
+        GF_ACTION is not 0 ("none"), as PX4 checks any geofence it has."""
+        on = self.params.array("FENCE_ENABLE") > 0.5
         if self.fence is None:
-            return np.zeros(self.n, dtype=bool)
-        return self.params.array("FENCE_ENABLE") > 0.5
+            on = on & self._has_zones
+        if self.flavour == FLAVOUR_PX4:
+            on = on | (self._has_zones & (self.params.array("FENCE_ACTION") != -1))
+        return on
+
+    def has_geofence(self, i: int) -> bool:
+        """Vehicle i holds uploaded fence zones."""
+        return bool(self._has_zones[i])
+
+    def set_geofence(self, i: int, fence: Geofence) -> None:
+        """Replace vehicle i's uploaded fence (validated by the adapter; empty clears it)."""
+        self.geofences[i] = fence
+        self._has_zones[i] = not fence.empty
+        self._event(i, "fence", f"Fence with {len(fence.items)} items", statustext=False,
+                    count=len(fence.items))
+
+    def _outside_fence(self, pos_enu_m: np.ndarray, vehicles: np.ndarray) -> np.ndarray:
+        """(len(vehicles),) whether each vehicle at its (k, 2) position is outside its fence
+        (the rectangle grown by FENCE_MARGIN, and the uploaded zones), enabled or not."""
+        pos = np.asarray(pos_enu_m, dtype=np.float64).reshape(-1, 2)
+        out = np.zeros(len(vehicles), dtype=bool)
+        if self.fence is not None:
+            margin = self.params.array("FENCE_MARGIN")[vehicles]
+            out |= ~self.fence.contains(pos, margin)
+        for k in np.flatnonzero(self._has_zones[vehicles]):
+            out[k] |= bool(self.geofences[vehicles[k]].breached(pos[k])[0])
+        return out
 
     def inside_fence(self, pos_enu_m: np.ndarray, vehicle: int) -> bool:
-        if self.fence is None or not self.fence_enabled()[vehicle]:
+        if not self.fence_enabled()[vehicle]:
             return True
-        margin = self.params.value("FENCE_MARGIN", vehicle)
-        return bool(self.fence.contains(np.asarray(pos_enu_m), margin))
+        return not bool(self._outside_fence(pos_enu_m, np.array([vehicle]))[0])
 
     def heartbeat(self, i: int, wall_s: float) -> None:
         """A GCS or companion HEARTBEAT arrived for vehicle i."""
@@ -82,13 +113,12 @@ class FailsafeMixin:
             self._enter(i, Mode.LOITER, "failsafe")
 
     def _check_fence(self) -> None:
-        if self.fence is None:
+        if self.fence is None and not self._has_zones.any():
             return
         active = self.fence_enabled() & self.armed & (self.landed != Landed.ON_GROUND)
         if not (active.any() or self.fence_breached.any()):
             return
-        inside = self.fence.contains(self.state.pos_enu_m, self.params.array("FENCE_MARGIN"))
-        breach = active & ~inside
+        breach = active & self._outside_fence(self.state.pos_enu_m, np.arange(self.n))
         for i in np.flatnonzero(breach & ~self.fence_breached):
             self.fence_breached[i] = True
             self.fence_breach_count[i] += 1

@@ -16,6 +16,7 @@ from ..dynamics import G_M_S2, AirframeParams
 from ..guidance import GuidanceParams
 from ..params import ParamTable
 from .failsafe import FenceBox
+from .geofence import Geofence
 from .mission_items import MissionItem
 from .outcomes import Event, Landed, Severity
 
@@ -101,7 +102,9 @@ class AutopilotState:
         self.last_hb_wall_s = np.full(n, -np.inf)
         self.fs_active = np.zeros(n, dtype=bool)
         self.fs_pending = np.zeros(n, dtype=bool)
-        # Geofence.
+        # Geofence: uploaded zones per vehicle (none until a fence upload).
+        self.geofences: list[Geofence] = [Geofence(()) for _ in range(n)]
+        self._has_zones = np.zeros(n, dtype=bool)
         self.fence_breached = np.zeros(n, dtype=bool)
         self.fence_breach_count = np.zeros(n, dtype=np.int64)
         self.fence_breach_t_s = np.zeros(n)

@@ -7,7 +7,8 @@ ones get the result ArduPlane gives (DENIED for bad arguments or targets outside
 FAILED for "not now") plus a STATUSTEXT saying why.
 
 One class, `Protocol`, assembled from one module per concern sharing `base.ProtocolBase`:
-`commands` (COMMAND_LONG / COMMAND_INT / SET_MODE), `parameters`, `mission_transfer`,
+`commands` (COMMAND_LONG / COMMAND_INT / SET_MODE), `parameters`, `mission_transfer` (with
+`fence_transfer` for MISSION_TYPE_FENCE),
 `messages` (heartbeats, time, stream requests, MAVFTP).
 """
 

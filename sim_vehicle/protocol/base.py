@@ -95,6 +95,7 @@ class ProtocolBase:
         self.flavour = flavour
         self.sysids = sysids
         self.uploads: dict[int, missions.Upload] = {}
+        self.fence_uploads: dict[int, missions.Upload] = {}  # MISSION_TYPE_FENCE
         self._statustext_id = 0
         self._after_ack: list[Callable[[], bytes]] = []
 

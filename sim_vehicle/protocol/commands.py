@@ -244,12 +244,13 @@ class CommandsMixin(ProtocolBase):
 
     def _cmd_reposition(self, i: int, link: object, cmd: Command) -> Outcome:
         if (self.flavour == FLAVOUR_PX4 and cmd.msg_type == "COMMAND_INT"
-                and cmd.frame != FRAME_GLOBAL_INT):
-            # PX4 takes a reposition only in MAV_FRAME_GLOBAL_INT (altitude AMSL); the real
-            # one answered frame 6 (relative altitude) with result 9 and did not move.
+                and cmd.frame not in (FRAME_GLOBAL, FRAME_GLOBAL_INT)):
+            # PX4 takes a reposition only with its altitude AMSL: the real one answered
+            # frame 6 (relative altitude) with result 9 and did not move, and flew frame 5;
+            # frame 0 (GLOBAL) is what MAVSDK's goto_location sends it.
             return Outcome(Result.UNSUPPORTED_MAV_FRAME,
                            f"DO_REPOSITION frame {cmd.frame} unsupported: PX4 takes only "
-                           f"{FRAME_GLOBAL_INT} (GLOBAL_INT, altitude AMSL)")
+                           f"{FRAME_GLOBAL} or {FRAME_GLOBAL_INT} (altitude AMSL)")
         target = self._target(i, cmd)
         if isinstance(target, Outcome):
             return target

@@ -8,11 +8,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .. import missions
 from ..autopilot import Outcome, Result, Severity
-from .base import Command, ProtocolBase
+from .base import Command
+from .fence_transfer import MISSION_TYPE_FENCE, FenceTransferMixin
 
 
-class MissionTransferMixin(ProtocolBase):
-    """Mission messages, and the uploads in progress."""
+class MissionTransferMixin(FenceTransferMixin):
+    """Mission messages, and the uploads in progress; fence-type ones go to
+    `FenceTransferMixin`."""
 
     def _mission_ack(self, i: int, link: object, peer: tuple[int, int], result: int,
                      mission_type: int = 0) -> None:
@@ -23,8 +25,11 @@ class MissionTransferMixin(ProtocolBase):
                        wall_s: float) -> None:
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
         mission_type = getattr(msg, "mission_type", 0)
+        if mission_type == MISSION_TYPE_FENCE:
+            self._fence_count(i, link, peer, msg.count, wall_s)
+            return
         if mission_type != 0:
-            self.sink.note(i, "warning", f"mission type {mission_type} (fence/rally) upload "
+            self.sink.note(i, "warning", f"mission type {mission_type} (rally) upload "
                            "not supported")
             self._mission_ack(i, link, peer, missions.MISSION_UNSUPPORTED, mission_type)
             return
@@ -48,10 +53,13 @@ class MissionTransferMixin(ProtocolBase):
 
     def _request_item(self, i: int, upload: missions.Upload) -> None:
         self._reply(i, upload.link, mavlink.MAVLink_mission_request_int_message(
-            upload.peer[0], upload.peer[1], upload.next_seq, 0))
+            upload.peer[0], upload.peer[1], upload.next_seq, upload.mission_type))
 
     def _mission_item(self, i: int, link: object, msg: mavlink.MAVLink_message,
                       wall_s: float) -> None:
+        if getattr(msg, "mission_type", 0) == MISSION_TYPE_FENCE:
+            self._fence_item(i, link, msg, wall_s)
+            return
         is_int = msg.get_type() == "MISSION_ITEM_INT"
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
         if msg.current in (2, 3):
@@ -116,12 +124,18 @@ class MissionTransferMixin(ProtocolBase):
                               wall_s: float) -> None:
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
         mission_type = getattr(msg, "mission_type", 0)
+        if mission_type == MISSION_TYPE_FENCE:
+            self._fence_download_count(i, link, peer)
+            return
         count = len(self.ap.mission_for_download(i)) if mission_type == 0 else 0
         self._reply(i, link, mavlink.MAVLink_mission_count_message(
             peer[0], peer[1], count, mission_type))
 
     def _mission_request(self, i: int, link: object, msg: mavlink.MAVLink_message,
                          wall_s: float) -> None:
+        if getattr(msg, "mission_type", 0) == MISSION_TYPE_FENCE:
+            self._fence_request(i, link, msg)
+            return
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
         items = self.ap.mission_for_download(i) if getattr(msg, "mission_type", 0) == 0 else []
         if not 0 <= msg.seq < len(items):
@@ -146,6 +160,9 @@ class MissionTransferMixin(ProtocolBase):
                            wall_s: float) -> None:
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
         mission_type = getattr(msg, "mission_type", 0)
+        if mission_type == MISSION_TYPE_FENCE:
+            self._fence_clear(i, link, peer)
+            return
         if mission_type == 0:
             self.uploads.pop(i, None)
             self.ap.set_mission(i, [])
@@ -161,19 +178,22 @@ class MissionTransferMixin(ProtocolBase):
 
     def poll_uploads(self, wall_s: float) -> None:
         """Re-request items a client has not sent yet; give up after a few tries."""
-        for i, upload in list(self.uploads.items()):
-            if wall_s - upload.last_wall_s < missions.UPLOAD_RETRY_WALL_S:
-                continue
-            if upload.retries >= missions.UPLOAD_MAX_RETRIES:
-                del self.uploads[i]
-                self.sink.note(i, "warning", f"mission upload timed out waiting for item "
-                               f"{upload.next_seq} of {upload.count}")
-                continue
-            upload.retries += 1
-            upload.last_wall_s = wall_s
-            self._request_item(i, upload)
+        for uploads in (self.uploads, self.fence_uploads):
+            for i, upload in list(uploads.items()):
+                if wall_s - upload.last_wall_s < missions.UPLOAD_RETRY_WALL_S:
+                    continue
+                if upload.retries >= missions.UPLOAD_MAX_RETRIES:
+                    del uploads[i]
+                    what = "fence" if upload.mission_type == MISSION_TYPE_FENCE else "mission"
+                    self.sink.note(i, "warning", f"{what} upload timed out waiting for item "
+                                   f"{upload.next_seq} of {upload.count}")
+                    continue
+                upload.retries += 1
+                upload.last_wall_s = wall_s
+                self._request_item(i, upload)
 
     def drop_link(self, link: object) -> None:
-        for i, upload in list(self.uploads.items()):
-            if upload.link is link:
-                del self.uploads[i]
+        for uploads in (self.uploads, self.fence_uploads):
+            for i, upload in list(uploads.items()):
+                if upload.link is link:
+                    del uploads[i]
