@@ -222,13 +222,15 @@ def test_px4_in_air_takeoff_below_current_altitude_completes_at_once() -> None:
     assert rig.ap.mode[0] == Mode.LOITER and rig.ap.landed[0] == Landed.IN_AIR
 
 
-def test_px4_reposition_only_in_frame_global_int() -> None:
+def test_px4_reposition_only_in_amsl_frames() -> None:
+    """Frame 6 was refused with 9 by the recorded PX4 and frame 5 flown; frame 0 (GLOBAL,
+    AMSL too) is what MAVSDK's goto_location sends PX4, so it is taken as well."""
     rig = Rig()
     rig.takeoff_amsl(HOME_AMSL + 60)
     until(rig, lambda r: r.ap.mode[0] == Mode.LOITER, 120)
     center = rig.ap.center_enu_m[0].copy()
     lat, lon = rig.latlon(400, 900)
-    for frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL,
+    for frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                   mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
         assert rig.command_int(mavlink.MAV_CMD_DO_REPOSITION, frame, (-1, 1, 0, math.nan), lat,
                                lon, 100) == 9  # MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME
@@ -237,6 +239,11 @@ def test_px4_reposition_only_in_frame_global_int() -> None:
                            (-1, 1, 0, math.nan), lat, lon, HOME_AMSL + 100) == 0
     assert np.allclose(rig.ap.center_enu_m[0], [400, 900], atol=0.5)
     assert rig.ap.alt_target_m[0] == pytest.approx(100)
+    lat, lon = rig.latlon(-200, 700)
+    assert rig.command_int(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_FRAME_GLOBAL,
+                           (-1, 1, 0, math.nan), lat, lon, HOME_AMSL + 110) == 0
+    assert np.allclose(rig.ap.center_enu_m[0], [-200, 700], atol=0.5)
+    assert rig.ap.alt_target_m[0] == pytest.approx(110)
     # COMMAND_LONG has no frame field; PX4 reads it as AMSL and takes it.
     lat, lon = rig.latlon(-300, 600)
     assert rig.command_long(mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat, lon,
