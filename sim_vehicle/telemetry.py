@@ -634,7 +634,11 @@ class TelemetryEncoder:
 
     def _mission_current(self, i: int) -> bytes:
         ap = self.ap
+        # ArduPilot leaves its home slot out of the total (as MAVLink asks; the recorded
+        # ArduPlane said total 0 with only home stored), PX4 has none to leave out.
         total = len(ap.missions[i])
+        if self.flavour != FLAVOUR_PX4:
+            total = max(total - 1, 0)
         return self.framers[i].pack(
             mavlink.MAVLink_mission_current_message, int(ap.mission_seq[i]) if total else 0,
             total, ap.mission_state(i), 1 if ap.mode[i] == 10 else 0)

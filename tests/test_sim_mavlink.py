@@ -293,7 +293,8 @@ def test_four_waypoint_mission_upload_download_and_auto_flight() -> None:
         assert reached == [1, 2, 3, 4, 5]
         recv(conn, "STATUSTEXT", 10, lambda m: "Mission complete" in m.text)
         heartbeat_mode(conn, RTL)
-        assert recv(conn, "MISSION_CURRENT").total == 6
+        current = recv(conn, "MISSION_CURRENT")  # the last item, 5 of 5 (home not counted)
+        assert (current.seq, current.total, current.mission_state) == (5, 5, 5)
 
 
 def test_two_vehicles_have_their_own_ports_and_ids_and_share_one_clock() -> None:
