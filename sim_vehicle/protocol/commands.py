@@ -288,7 +288,9 @@ class CommandsMixin(ProtocolBase):
         if self.flavour != FLAVOUR_PX4:
             if first != 0 or last != 0:
                 return Outcome(Result.DENIED, "MISSION_START first/last items not supported")
-            return self.ap.start_mission(i)
+            # ArduPlane: MISSION_START is a switch to AUTO, so in AUTO it changes nothing and
+            # a mission part-flown resumes (MAVSDK's start_mission sends it after the mode).
+            return self.ap.set_mode(i, Mode.AUTO, "mission start")
         outcome = self.ap.start_mission(i)
         if outcome.ok and math.isfinite(first) and first > 0:
             return self.ap.set_mission_current(i, int(first))
