@@ -81,11 +81,14 @@ class SdkVehicle:
 
 
 def _wait_takeoff(v: SdkVehicle, flavour: str) -> None:
-    """Until the takeoff is over: PX4 ends it itself by switching to Hold (a mode change
-    before that makes it fail, as on a real PX4); ArduPlane's climbs on in GUIDED."""
+    """Until the takeoff is over (EXTENDED_SYS_STATE in air, not taking off): PX4 ends it
+    itself by switching to Hold, and a mode change before that makes it fail, as on a real
+    PX4; ArduPlane's climbs on in GUIDED."""
+    recv(v.observer, "EXTENDED_SYS_STATE", MISSION_WALL_S,
+         lambda m: m.landed_state == 2)  # MAV_LANDED_STATE_IN_AIR
     if flavour == "px4":
-        v.wait_sim_s(lambda: v.telemetry.flight_mode() == FlightMode.HOLD, 90,
-                     "PX4 to end its takeoff in Hold")
+        v.wait_sim_s(lambda: v.telemetry.flight_mode() == FlightMode.HOLD, 10,
+                     "PX4 to be in Hold after its takeoff")
     v.wait_sim_s(lambda: v.telemetry.position().relative_altitude_m > 40, 90, "takeoff climb")
 
 
@@ -196,6 +199,8 @@ def test_mavsdk_action_takeoff_goto_rtl_and_telemetry(flavour: str) -> None:
 
             v.telemetry.subscribe_position(on_position)
             wait_for(lambda: v.telemetry.health().is_armable, 15, "is_armable")
+            # HOME_POSITION comes after the GPS fix (PX4: streamed at 0.5 Hz)
+            wait_for(lambda: math.isfinite(v.telemetry.home().latitude_deg), 15, "home")
             home_pos = v.telemetry.home()
             assert distance_m(home_pos.latitude_deg, home_pos.longitude_deg, *HOME[:2]) < 1
             assert v.telemetry.gps_info().fix_type.value >= 3
