@@ -15,6 +15,7 @@ from tests.link_harness import mavproxy_console
 HOME = (-35.3632621, 149.1652374, 584.0)
 MODULES = "param,wp,fence,mode,arm,cmdlong"
 WALL_S = 30.0  # safety net per console answer
+GEOFENCE = 0x100000  # MAV_SYS_STATUS_GEOFENCE
 
 
 def _wp_file(path: Path, flavour: str) -> list[tuple[float, float]]:
@@ -119,6 +120,11 @@ def test_mavproxy_param_wp_fence_mode_rtl(flavour: str, tmp_path: Path) -> None:
             assert fence[4].param1 == pytest.approx(150.0)
             mark = mp.send("fence list")
             mp.wait_log("Requesting 5 fence items", WALL_S, mark)
+            mp.send("fence enable")  # DO_FENCE_ENABLE: SYS_STATUS says on, and inside
+            status = recv(obs, "SYS_STATUS", WALL_S,
+                          lambda m: m.onboard_control_sensors_enabled & GEOFENCE)
+            assert status.onboard_control_sensors_present & GEOFENCE
+            assert status.onboard_control_sensors_health & GEOFENCE
 
             # mode, arm, AUTO flies the mission; rtl
             wait_armable(obs)

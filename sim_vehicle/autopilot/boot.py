@@ -47,9 +47,8 @@ class BootMixin(AutopilotState):
         """(N,) pre-arm checks pass (the SYS_STATUS PREARM_CHECK health bit); ARMING_CHECK
         0 skips them."""
         ok = np.full(self.n, self.t_s >= self.boot_s)
-        if self.fence is not None or self._has_zones.any():
-            ok &= ~self.fence_enabled() | ~self._outside_fence(self.state.pos_enu_m,
-                                                               np.arange(self.n))
+        if self.fence is not None or self._any_zones:
+            ok &= ~self.fence_enabled() | ~self._outside_fence(self.state.pos_enu_m)
         return ok | (self.params.array("ARMING_CHECK") == 0)
 
     def prearm_failures(self, i: int) -> list[str]:

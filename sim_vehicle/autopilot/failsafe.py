@@ -55,19 +55,28 @@ class FailsafeMixin:
         """Replace vehicle i's uploaded fence (validated by the adapter; empty clears it)."""
         self.geofences[i] = fence
         self._has_zones[i] = not fence.empty
+        self._any_zones = bool(self._has_zones.any())
         self._event(i, "fence", f"Fence with {len(fence.items)} items", statustext=False,
                     count=len(fence.items))
 
-    def _outside_fence(self, pos_enu_m: np.ndarray, vehicles: np.ndarray) -> np.ndarray:
-        """(len(vehicles),) whether each vehicle at its (k, 2) position is outside its fence
-        (the rectangle grown by FENCE_MARGIN, and the uploaded zones), enabled or not."""
+    def _outside_fence(self, pos_enu_m: np.ndarray,
+                       vehicles: np.ndarray | None = None) -> np.ndarray:
+        """Whether each vehicle (all, or those listed) at its (k, 2) position is outside its
+        fence (the rectangle grown by FENCE_MARGIN, and the uploaded zones), enabled or not.
+        Every step runs this for all vehicles, so that case is one array expression."""
         pos = np.asarray(pos_enu_m, dtype=np.float64).reshape(-1, 2)
-        out = np.zeros(len(vehicles), dtype=bool)
+        margin = self.params.array("FENCE_MARGIN")
+        zoned = self._has_zones
+        if vehicles is not None:
+            margin, zoned = margin[vehicles], zoned[vehicles]
         if self.fence is not None:
-            margin = self.params.array("FENCE_MARGIN")[vehicles]
-            out |= ~self.fence.contains(pos, margin)
-        for k in np.flatnonzero(self._has_zones[vehicles]):
-            out[k] |= bool(self.geofences[vehicles[k]].breached(pos[k])[0])
+            out = ~self.fence.contains(pos, margin)
+        else:
+            out = np.zeros(pos.shape[0], dtype=bool)
+        if self._any_zones:
+            for k in np.flatnonzero(zoned):
+                i = k if vehicles is None else vehicles[k]
+                out[k] |= bool(self.geofences[i].breached(pos[k])[0])
         return out
 
     def inside_fence(self, pos_enu_m: np.ndarray, vehicle: int) -> bool:
@@ -113,12 +122,12 @@ class FailsafeMixin:
             self._enter(i, Mode.LOITER, "failsafe")
 
     def _check_fence(self) -> None:
-        if self.fence is None and not self._has_zones.any():
+        if self.fence is None and not self._any_zones:
             return
         active = self.fence_enabled() & self.armed & (self.landed != Landed.ON_GROUND)
         if not (active.any() or self.fence_breached.any()):
             return
-        breach = active & self._outside_fence(self.state.pos_enu_m, np.arange(self.n))
+        breach = active & self._outside_fence(self.state.pos_enu_m)
         for i in np.flatnonzero(breach & ~self.fence_breached):
             self.fence_breached[i] = True
             self.fence_breach_count[i] += 1

@@ -105,6 +105,7 @@ class AutopilotState:
         # Geofence: uploaded zones per vehicle (none until a fence upload).
         self.geofences: list[Geofence] = [Geofence(()) for _ in range(n)]
         self._has_zones = np.zeros(n, dtype=bool)
+        self._any_zones = False  # _has_zones.any(), kept by set_geofence for the step
         self.fence_breached = np.zeros(n, dtype=bool)
         self.fence_breach_count = np.zeros(n, dtype=np.int64)
         self.fence_breach_t_s = np.zeros(n)
