@@ -79,6 +79,15 @@ def test_autopilot_enforces_an_uploaded_fence_and_refuses_targets_outside() -> N
     assert "fence_breach" in events and ap.mode[0] == Mode.RTL
     fly(ap, 60)
     assert not ap.fence_breached[0] and ap.fence_breach_count[0] == 1
+    # Breached, then the fence is cleared: the breach ends with it.
+    ap.set_mode(0, Mode.GUIDED)
+    ap.set_geofence(0, parse_fence(_square(CMD_FENCE_POLYGON_INCLUSION, 5000, 5000, 100), GEO,
+                                   union=False))
+    fly(ap, 1)
+    assert ap.fence_breached[0] and ap.mode[0] == Mode.RTL
+    ap.set_geofence(0, parse_fence([], GEO, union=False))
+    fly(ap, 1)
+    assert not ap.fence_breached[0] and not ap.has_geofence(0)
     # Off: not checked (ArduPilot's FENCE_ENABLE); no zones: nothing to check.
     ap.params.set(0, "FENCE_ENABLE", 0)
     assert ap.reposition(0, np.array([0.0, 700.0]), 80.0, change_mode=True).ok

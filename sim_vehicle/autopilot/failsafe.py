@@ -122,8 +122,8 @@ class FailsafeMixin:
             self._enter(i, Mode.LOITER, "failsafe")
 
     def _check_fence(self) -> None:
-        if self.fence is None and not self._any_zones:
-            return
+        if self.fence is None and not self._any_zones and not self.fence_breached.any():
+            return  # (a breach outlives its fence only until this step clears it)
         active = self.fence_enabled() & self.armed & (self.landed != Landed.ON_GROUND)
         if not (active.any() or self.fence_breached.any()):
             return
