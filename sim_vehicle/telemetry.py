@@ -611,12 +611,14 @@ class TelemetryEncoder:
         # As ArduPilot (GCS_MAVLINK::update_sensor_status_flags): the geofence is present
         # while a fence is loaded or on, enabled while on, and healthy unless breached, also
         # when there is none (MAVProxy says "fence breach" whenever the health bit is clear).
-        if self._fence_on[i] or self.ap.has_geofence(i):
-            present |= SENSOR_GEOFENCE
-        if self._fence_on[i]:
-            enabled |= SENSOR_GEOFENCE
-        if not (self._fence_on[i] and self.ap.fence_breached[i]):
-            health |= SENSOR_GEOFENCE
+        # The recorded PX4 set none of the three.
+        if self.flavour != FLAVOUR_PX4:
+            if self._fence_on[i] or self.ap.has_geofence(i):
+                present |= SENSOR_GEOFENCE
+            if self._fence_on[i]:
+                enabled |= SENSOR_GEOFENCE
+            if not (self._fence_on[i] and self.ap.fence_breached[i]):
+                health |= SENSOR_GEOFENCE
         return self.framers[i].pack(
             mavlink.MAVLink_sys_status_message, present, enabled, health, 100, 12600, 1000,
             0, 0, 0, 0, 0, 0, 100, 0, 0, 0)

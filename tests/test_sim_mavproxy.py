@@ -120,11 +120,17 @@ def test_mavproxy_param_wp_fence_mode_rtl(flavour: str, tmp_path: Path) -> None:
             assert fence[4].param1 == pytest.approx(150.0)
             mark = mp.send("fence list")
             mp.wait_log("Requesting 5 fence items", WALL_S, mark)
-            mp.send("fence enable")  # DO_FENCE_ENABLE: SYS_STATUS says on, and inside
-            status = recv(obs, "SYS_STATUS", WALL_S,
-                          lambda m: m.onboard_control_sensors_enabled & GEOFENCE)
-            assert status.onboard_control_sensors_present & GEOFENCE
-            assert status.onboard_control_sensors_health & GEOFENCE
+            mark = mp.send("fence enable")  # DO_FENCE_ENABLE
+            mp.wait_log("ACCEPTED", WALL_S, mark)
+            if px4:  # the recorded PX4 marks no geofence in SYS_STATUS
+                status = recv(obs, "SYS_STATUS", WALL_S)
+                assert not (status.onboard_control_sensors_present
+                            | status.onboard_control_sensors_health) & GEOFENCE
+            else:  # ArduPilot: on, and healthy (inside)
+                status = recv(obs, "SYS_STATUS", WALL_S,
+                              lambda m: m.onboard_control_sensors_enabled & GEOFENCE)
+                assert status.onboard_control_sensors_present & GEOFENCE
+                assert status.onboard_control_sensors_health & GEOFENCE
 
             # mode, arm, AUTO flies the mission; rtl
             wait_armable(obs)
