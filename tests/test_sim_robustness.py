@@ -65,7 +65,8 @@ def test_every_message_packs_whatever_the_state_of_a_vehicle_holds(poison: float
 def test_a_message_one_vehicle_cannot_pack_is_lost_for_it_alone_and_reported() -> None:
     ap, telemetry = _pair()
     ap.mission_seq[0] = 10**6  # no command gets it there: a stand-in for an unforeseen bug
-    ap.missions[0] = [None]  # MISSION_CURRENT reports the seq of a non-empty mission
+    # MISSION_CURRENT reports the seq of a mission with items besides ArduPilot's home slot
+    ap.missions[0] = [None, None]
     schedule = StreamSchedule(ap)
     schedule.open("a", 0)
     schedule.open("b", 1)
