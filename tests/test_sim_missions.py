@@ -70,3 +70,23 @@ def test_arduplane_mission_reporting_and_mission_start() -> None:
         recv(conn, "HEARTBEAT", 10, lambda h: h.custom_mode == 11)  # then RTL, as ArduPlane
         conn.close()
         assert sim.alive()
+
+
+def test_px4_mission_counts_from_zero_and_holds_at_the_end() -> None:
+    with Sim(speedup=20, args=("--flavour", "px4", "--home", "{},{},{}".format(*HOME))) as sim:
+        conn = connect(sim.port())
+        sysid = sim.sysid()
+        rows = [(22, 6, *HOME[:2], 50.0), (16, 6, *offset(HOME[0], HOME[1], 600, 0), 60.0),
+                (16, 6, *offset(HOME[0], HOME[1], 600, 600), 60.0)]
+        assert _upload(conn, sysid, rows) == mavlink.MAV_MISSION_ACCEPTED
+        assert recv(conn, "MISSION_CURRENT").total == 3  # no home slot on PX4
+        wait_armable(conn)
+        assert command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert command(conn, mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 4) == 0  # AUTO.MISSION
+        reached = [recv(conn, "MISSION_ITEM_REACHED", 120).seq for _ in rows]
+        assert reached == [0, 1, 2]  # the takeoff item, then both waypoints
+        done = recv(conn, "MISSION_CURRENT", 10, lambda m: m.mission_state == 5)
+        assert (done.seq, done.total) == (2, 3)
+        recv(conn, "HEARTBEAT", 10, lambda h: h.custom_mode == 0x03040000)  # AUTO.LOITER
+        conn.close()
+        assert sim.alive()
