@@ -39,6 +39,7 @@ from sim_vehicle.testing import (  # noqa: E402
     Sim,
     connect,
     distance_m,
+    drain,
     offset,
     recv,
     wait_for,
@@ -125,6 +126,7 @@ def test_mavsdk_mission_flies_every_waypoint_with_progress_and_finishes(flavour:
             plan = _plan(flavour)
             mission.upload_mission(plan)
             wait_for(lambda: v.telemetry.health().is_armable, 15, "is_armable")
+            drain(v.observer)  # from here on it queues what the flight sends
             v.action.arm()
             mission.start_mission()
             wait_for(lambda: v.telemetry.flight_mode() == FlightMode.MISSION, 10, "MISSION mode")
@@ -158,7 +160,9 @@ def test_mavsdk_mission_flies_every_waypoint_with_progress_and_finishes(flavour:
             assert any(c == start + 1 for c, _ in seen)  # the takeoff's successor reported
             # At the end: ArduPlane switches to RTL, PX4 holds; both stay armed.
             after = FlightMode.RETURN_TO_LAUNCH if flavour == "ardupilot" else FlightMode.HOLD
-            v.wait_sim_s(lambda: v.telemetry.flight_mode() == after, 5, f"{after.name}")
+            wanted = 11 if flavour == "ardupilot" else 0x03040000  # RTL / AUTO.LOITER
+            recv(v.observer, "HEARTBEAT", 10, lambda m: m.custom_mode == wanted)
+            wait_for(lambda: v.telemetry.flight_mode() == after, 10, after.name)  # MAVSDK's view
             assert v.telemetry.armed()
             current = recv(v.observer, "MISSION_CURRENT")
             assert current.mission_state == 5  # MISSION_STATE_COMPLETE
