@@ -294,7 +294,8 @@ def test_four_waypoint_mission_upload_download_and_auto_flight() -> None:
         assert reached == [1, 2, 3, 4, 5]
         recv(conn, "STATUSTEXT", 10, lambda m: "Mission complete" in m.text)
         heartbeat_mode(conn, RTL)
-        assert recv(conn, "MISSION_CURRENT").total == 6
+        current = recv(conn, "MISSION_CURRENT")  # the last item, 5 of 5 (home not counted)
+        assert (current.seq, current.total, current.mission_state) == (5, 5, 5)
 
 
 def test_two_vehicles_have_their_own_ports_and_ids_and_share_one_clock() -> None:
@@ -494,7 +495,8 @@ def test_px4_flavour_speaks_px4_modes_and_needs_change_mode() -> None:
         assert command(conn, mav.MAV_CMD_DO_SET_MODE, 1, 4, 5) == 0  # AUTO.RTL
         assert command_int(conn, mav.MAV_CMD_DO_REPOSITION, mav.MAV_FRAME_GLOBAL_INT,
                            (-1, 0, 0, math.nan), *target, HOME[2] + 80) == mav.MAV_RESULT_DENIED
-        # Only frame GLOBAL_INT: a relative-altitude frame is result 9, as the real PX4 says.
+        # Only AMSL frames (GLOBAL_INT, GLOBAL): a relative-altitude one is result 9, as the
+        # real PX4 says.
         assert command_int(conn, mav.MAV_CMD_DO_REPOSITION, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                            (-1, 1, 0, math.nan), *target, 80) == 9
         heartbeat_mode(conn, (4 << 16) | (5 << 24))  # still AUTO.RTL: not flown
