@@ -8,6 +8,7 @@ UAV by `--uav-id`. The swarm's science parameters are the batch simulator's (`sw
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -86,6 +87,16 @@ class SimParams:
     # cap-swarm's companions stop the streams they do not read (link.quiet_streams): N of
     # them share the simulator's host and no ground station shares their links.
     quiet_streams: bool = True
+    # The simulator holds its clock while a companion is more than this many simulated
+    # seconds behind (sim-vehicle --pace-max-lag-s; null: never): a loaded host then runs
+    # the swarm slower instead of every decision landing late (docs/results.md).
+    pace_max_lag_s: float | None = 0.5
+
+    def __post_init__(self) -> None:
+        lag = self.pace_max_lag_s
+        if lag is not None and not (isinstance(lag, int | float) and math.isfinite(lag)
+                                    and lag > 0):
+            raise ValueError("sim.pace_max_lag_s must be a number > 0, or null")
 
 
 @dataclass(frozen=True)

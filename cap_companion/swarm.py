@@ -198,6 +198,8 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False) -> dic
                "--fence-origin", f"{origin.origin_lat_deg},{origin.origin_lon_deg}",
                "--fence-size-m", f"{g.width_m:g},{g.height_m:g}", "--fence-margin-m", "500",
                "--defaults", str(airframe_path), "--quiet", *cfg.sim.extra_args]
+    if cfg.sim.pace_max_lag_s is not None:
+        sim_cmd += ["--pace-max-lag-s", f"{cfg.sim.pace_max_lag_s:g}"]
     for lat, lon, alt in homes:
         sim_cmd += ["--home", f"{lat:.8f},{lon:.8f},{alt:.1f}"]
     procs: list[subprocess.Popen] = []

@@ -182,6 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="physics/autopilot rate in simulated Hz (default 20)")
     p.add_argument("--truth-hz", type=float, default=2.0,
                    help="ground-truth samples per simulated second in sim.mcap (default 2)")
+    p.add_argument("--pace-max-lag-s", type=_positive, default=None, metavar="S",
+                   help="hold the simulated clock while a client that answers TIMESYNC is "
+                        "more than S simulated seconds behind (a loaded host then runs "
+                        "slower instead of its clients lagging); default: never hold")
     p.add_argument("--duration-s", type=_positive, default=math.inf,
                    help="stop after this many simulated seconds")
     p.add_argument("--defaults", metavar="FILE.parm", action="append", default=[],
@@ -257,7 +261,7 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         signing_key=key, rate_hz=args.rate_hz, bind_host=args.bind, outs=tuple(args.out),
         serials=args.serials, px4_udp=args.px4_udp,
         fence=fence, log_dir=args.log, truth_hz=args.truth_hz, duration_s=args.duration_s,
-        boot_s=args.boot_s, params=params)
+        boot_s=args.boot_s, params=params, pace_max_lag_s=args.pace_max_lag_s)
 
 
 def _recorder(cfg: SimConfig, args: argparse.Namespace) -> SimRecorder:
@@ -274,6 +278,7 @@ def _recorder(cfg: SimConfig, args: argparse.Namespace) -> SimRecorder:
             "serials": cfg.serials, "px4_udp": cfg.px4_udp,
             "fence": None if cfg.fence is None else vars(cfg.fence).copy(),
             "truth_hz": cfg.truth_hz, "boot_s": cfg.boot_s, "params": cfg.params,
+            "pace_max_lag_s": cfg.pace_max_lag_s,
             "defaults_files": list(args.defaults),
             "argv": sys.argv[1:],
         }

@@ -40,6 +40,7 @@ from swarm_shared.geo import GeoOrigin
 
 from .autopilot import Autopilot, Event, FenceBox, Severity
 from .clock import SimClock
+from .pacing import Pacer
 from .params import ParamTable
 from .protocol import Protocol
 from .recorder import SimRecorder
@@ -118,6 +119,9 @@ class SimConfig:
     duration_s: float = math.inf
     boot_s: float = 3.0
     params: dict[str, float] = field(default_factory=dict)
+    # Pacing (sim_vehicle/pacing.py): hold the clock while a client that answers TIMESYNC
+    # is more than this many simulated seconds behind. None: run at the speedup regardless.
+    pace_max_lag_s: float | None = None
 
     def sysid(self, i: int) -> int:
         return self.instance + i + 1
@@ -225,6 +229,8 @@ class SimServer:
         self._stop = False
         self._last_flush = 0.0
         self.clock: SimClock | None = None
+        self.pacer = Pacer(cfg.pace_max_lag_s) if cfg.pace_max_lag_s is not None else None
+        self._holder: Link | None = None
 
     @staticmethod
     def _homes(cfg: SimConfig, geo: GeoOrigin) -> tuple[np.ndarray, np.ndarray]:
@@ -271,6 +277,10 @@ class SimServer:
                           data["name"], data["result_name"], data.get("params"))
         if self.recorder is not None:
             self.recorder.command(self.ap.t_s, vehicle, kind, data)
+
+    def timesync_reply(self, link: object, ts1_ns: int) -> None:
+        if self.pacer is not None:
+            self.pacer.answered(link, ts1_ns / 1e9)
 
     def _log(self, level: str, line: str) -> None:
         getattr(log, level if level != "fatal" else "critical")(line)
@@ -366,6 +376,8 @@ class SimServer:
             self.links[link.vehicle].remove(link)
         self.protocol.drop_link(link)
         self.schedule.close(link)
+        if self.pacer is not None:
+            self.pacer.forget(link)
         self.note(link.vehicle, "info", f"client {link.peer} {why}")
 
     def _read(self, link: Link, wall_s: float) -> None:
@@ -512,10 +524,39 @@ class SimServer:
                 links[slot].queue(data)
         if self.recorder is not None:
             self.recorder.truth(ap)
+        if self.pacer is not None:
+            self._ask_timesync(wall_s)
         speedup = self.params.value("SIM_SPEEDUP", 0)
         if speedup != self.clock.speedup:
             self.clock.set_speedup(speedup, wall_s)
             self._log("info", f"speedup now {speedup:g}x")
+
+    def _ask_timesync(self, wall_s: float) -> None:
+        """Pacing's round trips: a TIMESYNC request on every link that is due one."""
+        pacer, t = self.pacer, self.ap.t_s
+        assert pacer is not None
+        for i, links in enumerate(self.links):
+            for link in links:
+                if pacer.due(link, t) and link.queue(self.telemetry.pack("TIMESYNC", i)):
+                    pacer.sent(link, t, wall_s)
+
+    def _pace(self, wall_s: float) -> None:
+        """Hold the clock while a client is too far behind; say so when it starts and ends."""
+        pacer, clock = self.pacer, self.clock
+        assert pacer is not None and clock is not None
+        holder = pacer.holder(self.ap.t_s, wall_s)
+        for link in pacer.given_up:
+            self.note(link.vehicle, "warning", f"client {link.peer} stopped answering "
+                      f"TIMESYNC for {pacer.give_up_wall_s:g} s: not waiting for it")
+        pacer.given_up.clear()
+        if holder is not None:
+            if not clock.held:
+                clock.hold(wall_s)
+                self.note(holder.vehicle, "info", f"clock held: client {holder.peer} is "
+                          f"{pacer.lag_s(holder, self.ap.t_s):.2f} s behind",
+                          key="pacing-hold")
+        elif clock.held:
+            clock.release(wall_s)
 
     def _publish_event(self, event: Event) -> None:
         i = event.vehicle
@@ -545,6 +586,8 @@ class SimServer:
         report = (wall0, 0.0, 0.0)  # wall, simulated t, lag at the last report
         while not self._stop and self.ap.t_s < cfg.duration_s:
             now = time.monotonic()
+            if self.pacer is not None:
+                self._pace(now)
             ticks = 0
             while self.clock.due(now) and ticks < MAX_TICKS_PER_LOOP:
                 self._tick(now)
@@ -600,7 +643,8 @@ class SimServer:
         achieved = t / max(wall_s, 1e-9)
         s = self.stats
         self._log("info", f"stopped after {t:.1f} s simulated in {wall_s:.1f} s wall "
-                  f"({achieved:.2f}x of {clock.speedup:g}x), lag {lag:.2f} s; "
+                  f"({achieved:.2f}x of {clock.speedup:g}x), lag {lag:.2f} s, held "
+                  f"{clock.held_wall_s:.1f} s wall for clients; "
                   f"{s['commands']} commands, {s['garbage_bytes']} garbage bytes, "
                   f"{s['wrong_target']} messages for other systems, "
                   f"{s['signing_rejected']} signing rejects, "

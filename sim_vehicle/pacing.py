@@ -5,10 +5,10 @@ A simulator running at speedup S multiplies every wall-clock delay of its client
 loaded host a companion that gets the CPU late answers late, and in simulated time its
 decisions land seconds after the positions they were made on: the swarm it flies is not the
 one it would fly on an aircraft. With pacing on, the simulator asks each client for a
-TIMESYNC round trip every `period_s` of simulated time (as autopilots do to measure their
-links) and holds its clock while a client that answers TIMESYNC has a request outstanding for
-longer than `max_lag_s` of simulated time. Effective speedup then drops to what the host can
-serve, and no client falls further behind than `max_lag_s`.
+TIMESYNC round trip every `period_s` of simulated time (default `max_lag_s`; autopilots
+measure their links the same way) and holds its clock while a client that answers TIMESYNC
+has a request outstanding for longer than `max_lag_s` of simulated time. Effective speedup
+then drops to what the host can serve, and no client falls far behind.
 
 A client that never answered is not waited for (a ground station that ignores TIMESYNC), nor
 is one that has left a request unanswered for `give_up_wall_s` of wall time (a dead or
@@ -35,7 +35,7 @@ class Pacer:
         if not max_lag_s > 0:
             raise ValueError("pacing: max_lag_s must be > 0")
         self.max_lag_s = float(max_lag_s)
-        self.period_s = float(period_s) if period_s is not None else self.max_lag_s / 2
+        self.period_s = float(period_s) if period_s is not None else self.max_lag_s
         if not self.period_s > 0:
             raise ValueError("pacing: period_s must be > 0")
         self.give_up_wall_s = float(give_up_wall_s)
@@ -47,7 +47,7 @@ class Pacer:
         c = self._clients.get(key)
         if c is None or not c.outstanding:
             return True
-        return sim_s - c.outstanding[-1][0] >= self.period_s - 1e-9
+        return sim_s - c.outstanding[-1][0] >= self.period_s - 1e-6
 
     def sent(self, key: Hashable, sim_s: float, wall_s: float) -> None:
         self._clients.setdefault(key, _Client()).outstanding.append((sim_s, wall_s))
@@ -56,9 +56,9 @@ class Pacer:
         """A TIMESYNC reply echoing the request sent at `echoed_sim_s`; False when it
         answers nothing we asked (another client's, or a stale echo)."""
         c = self._clients.get(key)
-        if c is None or not c.outstanding or echoed_sim_s < c.outstanding[0][0] - 1e-9:
+        if c is None or not c.outstanding or echoed_sim_s < c.outstanding[0][0] - 1e-6:
             return False
-        while c.outstanding and c.outstanding[0][0] <= echoed_sim_s + 1e-9:
+        while c.outstanding and c.outstanding[0][0] <= echoed_sim_s + 1e-6:
             c.outstanding.popleft()
         c.paced = True
         return True

@@ -3,10 +3,15 @@ holding and resuming without a burst."""
 
 from __future__ import annotations
 
+import socket
+import time
+
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_vehicle.clock import SimClock
 from sim_vehicle.pacing import Pacer
+from sim_vehicle.testing import Sim
 
 
 def test_a_client_that_answers_in_time_never_holds_the_clock() -> None:
@@ -60,8 +65,8 @@ def test_an_echo_of_nothing_asked_is_ignored() -> None:
 
 
 def test_requests_go_out_once_per_period() -> None:
-    p = Pacer(max_lag_s=2.0)
-    assert p.period_s == 1.0
+    p = Pacer(max_lag_s=2.0, period_s=1.0)
+    assert p.period_s == 1.0 and Pacer(max_lag_s=0.5).period_s == 0.5
     p.sent("c", 0.0, 0.0)
     assert not p.due("c", 0.5) and p.due("c", 1.0)
 
@@ -86,3 +91,93 @@ def test_a_held_clock_resumes_at_its_speedup_without_catching_up() -> None:
     assert not clock.due(wall + 5.0 + 0.001)
     assert clock.due(wall + 5.0 + 0.05 / 20 + 1e-9)
     assert clock.lag_s(wall + 5.0 + 0.05 / 20) < 0.06
+
+
+# --- a real sim-vehicle process and raw TCP clients ------------------------------------
+
+
+class RawClient:
+    """A MAVLink client on a plain socket: it reads and answers TIMESYNC only when told."""
+
+    def __init__(self, port: int, answer: bool = True) -> None:
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=10)
+        self.sock.setblocking(False)
+        self.mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=191)
+        self.mav.robust_parsing = True
+        self.answer = answer
+        self.t_s = 0.0  # newest simulated time seen (time_boot_ms)
+        self.answered = 0
+
+    def pump(self) -> None:
+        """Read what is queued; answer its TIMESYNC requests if answering."""
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except BlockingIOError:
+                return
+            if not data:
+                return
+            for msg in self.mav.parse_buffer(data) or []:
+                if hasattr(msg, "time_boot_ms"):
+                    self.t_s = max(self.t_s, msg.time_boot_ms / 1000.0)
+                if msg.get_type() == "TIMESYNC" and msg.tc1 == 0 and self.answer:
+                    self.sock.sendall(self.mav.timesync_encode(1, msg.ts1).pack(self.mav))
+                    self.answered += 1
+
+    def run_for(self, wall_s: float) -> None:
+        end = time.monotonic() + wall_s
+        while time.monotonic() < end:
+            self.pump()
+            time.sleep(0.002)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _run_until(client: RawClient, sim_s: float, wall_timeout_s: float) -> None:
+    end = time.monotonic() + wall_timeout_s
+    while client.t_s < sim_s:
+        assert time.monotonic() < end, f"simulated time stuck at {client.t_s:.1f} s"
+        client.pump()
+        time.sleep(0.002)
+
+
+def test_a_client_that_falls_behind_holds_the_clock_and_releases_it() -> None:
+    with Sim(count=1, speedup=20.0, args=("--pace-max-lag-s", "1.0")) as sim:
+        client = RawClient(sim.port())
+        try:
+            _run_until(client, 5.0, 30.0)
+            assert client.answered >= 3
+            before = client.t_s
+            time.sleep(1.5)  # the client stalls: 30 simulated seconds at 20x unpaced
+            client.answer = False
+            client.pump()  # what the simulator sent while the client slept
+            stalled = client.t_s - before
+            # At most the lag bound, a request period and a telemetry interval on top.
+            assert stalled <= 2.5, f"the clock ran {stalled:.1f} s while the client slept"
+            client.answer = True
+            _run_until(client, before + 10.0, 30.0)  # answered: the clock runs again
+        finally:
+            client.close()
+        log = sim.log_text()
+    assert "clock held" in log
+
+
+def test_clients_that_never_answer_or_stop_answering_do_not_freeze_the_clock() -> None:
+    with Sim(count=1, speedup=20.0, args=("--pace-max-lag-s", "1.0")) as sim:
+        silent = RawClient(sim.port(), answer=False)  # a GCS that ignores TIMESYNC
+        try:
+            _run_until(silent, 15.0, 30.0)
+        finally:
+            silent.close()
+        quitter = RawClient(sim.port())
+        try:
+            _run_until(quitter, 25.0, 30.0)
+            assert quitter.answered >= 3
+            quitter.answer = False  # alive, reading, but no longer answering
+            start = quitter.t_s
+            _run_until(quitter, start + 20.0, 30.0)
+        finally:
+            quitter.close()
+        log = sim.wait_log("stopped answering TIMESYNC")
+    assert "not waiting for it" in log

@@ -36,6 +36,9 @@ class FakeSink:
     def send(self, link: object, frame: bytes) -> None:
         self.sent.extend(self.parser.parse_buffer(frame) or [])
 
+    def timesync_reply(self, link: object, ts1_ns: int) -> None:
+        pass
+
     def broadcast(self, vehicle: int, frame: bytes) -> None:
         self.send(None, frame)
 
