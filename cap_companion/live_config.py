@@ -8,6 +8,7 @@ UAV by `--uav-id`. The swarm's science parameters are the batch simulator's (`sw
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -95,6 +96,10 @@ class SimParams:
     # cap-swarm makes a new Ed25519 key per UAV for every run (in <run>/keys/) and signs
     # hellos with them, unless the config already authenticates hellos.
     hello_keys: bool = True
+    # The simulator holds its clock while a companion is more than this many simulated
+    # seconds behind (sim-vehicle --pace-max-lag-s; null: never): a loaded host then runs
+    # the swarm slower instead of every decision landing late (docs/results.md).
+    pace_max_lag_s: float | None = 0.5
 
     def __post_init__(self) -> None:
         # Checked here, before any process starts: sim-vehicle would refuse these only
@@ -107,6 +112,10 @@ class SimParams:
             raise ValueError("sim.flavour must be ardupilot or px4")
         if not -20 <= self.companion_nice <= 19:
             raise ValueError("sim.companion_nice must be a niceness, -20..19")
+        lag = self.pace_max_lag_s
+        if lag is not None and not (isinstance(lag, int | float) and math.isfinite(lag)
+                                    and lag > 0):
+            raise ValueError("sim.pace_max_lag_s must be a number > 0, or null")
 
 
 @dataclass(frozen=True)

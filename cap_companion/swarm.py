@@ -303,6 +303,8 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
                "--fence-size-m", f"{g.width_m:g},{g.height_m:g}", "--fence-margin-m", "500",
                "--defaults", str(airframe_path), "--time-anchor-unix-ns", anchor, "--quiet",
                *cfg.sim.extra_args]
+    if cfg.sim.pace_max_lag_s is not None:
+        sim_cmd += ["--pace-max-lag-s", f"{cfg.sim.pace_max_lag_s:g}"]
     for lat, lon, alt in homes:
         sim_cmd += ["--home", f"{lat:.8f},{lon:.8f},{alt:.1f}"]
     if cfg.mavlink_signing_key_file is not None:
