@@ -14,7 +14,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cap_companion.adapters.mavlink_link import VehicleLink
 from cap_companion.config import ConfigError
-from cap_companion.core.grid import GeoOrigin
 from cap_companion.live_config import load_live_config
 from mavlink_vocab.signing import (
     NEW_STREAM_WINDOW,
@@ -27,6 +26,7 @@ from mavlink_vocab.signing import (
 )
 from sim_vehicle.testing import Sim
 from sim_vehicle.wire import Framer
+from swarm_shared.geo import GeoOrigin
 
 KEY = bytes(range(32))
 HOME = ("--home", "-35.3632621,149.1652374,584")

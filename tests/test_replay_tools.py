@@ -13,7 +13,8 @@ import pytest
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from cap_companion import replay, timebase
+from cap_companion import replay
+from swarm_shared import timebase
 from tests.test_live_swarm import _config, _exe
 
 BIN = Path(sys.executable).parent

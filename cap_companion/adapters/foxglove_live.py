@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from .mcap_log import FOXGLOVE_SCHEMAS
+from swarm_shared.mcap_log import FOXGLOVE_SCHEMAS
 
 
 def parse_host_port(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
