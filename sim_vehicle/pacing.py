@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 class _Client:
     paced: bool = False  # has answered at least once, and not given up on since
     outstanding: deque[tuple[float, float]] = field(default_factory=deque)  # (sim, wall)
+    last_sent_s: float = float("-inf")  # simulated time of the last request
 
 
 class Pacer:
@@ -45,12 +46,12 @@ class Pacer:
     def due(self, key: Hashable, sim_s: float) -> bool:
         """Whether client `key` should get a TIMESYNC request now."""
         c = self._clients.get(key)
-        if c is None or not c.outstanding:
-            return True
-        return sim_s - c.outstanding[-1][0] >= self.period_s - 1e-6
+        return c is None or sim_s - c.last_sent_s >= self.period_s - 1e-6
 
     def sent(self, key: Hashable, sim_s: float, wall_s: float) -> None:
-        self._clients.setdefault(key, _Client()).outstanding.append((sim_s, wall_s))
+        c = self._clients.setdefault(key, _Client())
+        c.outstanding.append((sim_s, wall_s))
+        c.last_sent_s = sim_s
 
     def answered(self, key: Hashable, echoed_sim_s: float) -> bool:
         """A TIMESYNC reply echoing the request sent at `echoed_sim_s`; False when it

@@ -97,11 +97,12 @@ def test_every_file_of_a_run_shares_one_utc_time_base_and_logs_every_position(li
     assert len(anchors) == 1  # the simulator and every companion: one anchor
     for k in range(N_UAVS):
         _meta, msgs = _read(live_run / f"uav{k}.mcap")
+        # Before its GPS fix an ArduPlane reports 0 N 0 E, which is no position.
         received = [(t, m) for t, m in _frames(msgs, f"/uav{k}/mavlink")
-                    if m.get_type() == "GLOBAL_POSITION_INT"]
+                    if m.get_type() == "GLOBAL_POSITION_INT" and (m.lat, m.lon) != (0, 0)]
         gps = [(t, json.loads(d)) for topic, t, d in msgs if topic == f"/uav{k}/gps"]
         states = [d for topic, _, d in msgs if topic == f"/uav{k}/state"]
-        # Every GLOBAL_POSITION_INT is on /uavK/gps (the companion steps on fewer), each
+        # Every GLOBAL_POSITION_INT with a fix is on /uavK/gps (the companion steps on fewer), each
         # stamped with its own time_boot_ms on the run's time base.
         assert len(gps) == len(received) > 300 and len(gps) >= len(states)
         assert [t for t, _ in gps] == [
@@ -118,7 +119,10 @@ def test_tlog_is_read_by_pymavlink_tools_with_real_dates_and_a_flight_time(live_
     dump = subprocess.run([py, str(BIN / "mavlogdump.py"), "--types", "GLOBAL_POSITION_INT",
                            str(out)], capture_output=True, text=True, timeout=120)
     assert dump.returncode == 0, dump.stderr
-    lines = [ln for ln in dump.stdout.splitlines() if "GLOBAL_POSITION_INT" in ln]
+    # Every position report of the log is in the tlog (those before the GPS fix, at 0 N 0 E,
+    # are in the tlog as on the wire, and not on /uav1/gps).
+    lines = [ln for ln in dump.stdout.splitlines()
+             if "GLOBAL_POSITION_INT" in ln and "lat : 0, lon : 0," not in ln]
     _meta, msgs = _read(live_run / "uav1.mcap")
     gps = [t for topic, t, _ in msgs if topic == "/uav1/gps"]
     assert len(lines) == len(gps)

@@ -15,7 +15,7 @@ from sim_vehicle.testing import Sim
 
 
 def test_a_client_that_answers_in_time_never_holds_the_clock() -> None:
-    p = Pacer(max_lag_s=1.0)
+    p = Pacer(max_lag_s=1.0, period_s=0.5)
     for k in range(20):
         t = k * 0.5
         assert p.due("c", t)
@@ -68,6 +68,9 @@ def test_requests_go_out_once_per_period() -> None:
     p = Pacer(max_lag_s=2.0, period_s=1.0)
     assert p.period_s == 1.0 and Pacer(max_lag_s=0.5).period_s == 0.5
     p.sent("c", 0.0, 0.0)
+    assert not p.due("c", 0.5) and p.due("c", 1.0)
+    # An answer does not bring the next request forward.
+    p.answered("c", 0.0)
     assert not p.due("c", 0.5) and p.due("c", 1.0)
 
 
