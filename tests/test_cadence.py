@@ -18,7 +18,7 @@ from tests.test_link_faults import CompanionProc, _config
 
 @pytest.mark.slow
 def test_on_arduplane_defaults_at_most_a_tenth_of_decisions_wait_for_the_timeout(tmp_path):
-    with Sim(count=1, speedup=10.0) as sim:
+    with Sim(count=1, speedup=20.0, args=("--pace-max-lag-s", "0.5")) as sim:
         comp = CompanionProc(_config(tmp_path, sim.instance), f"tcp:127.0.0.1:{sim.port()}",
                              tmp_path)
         try:

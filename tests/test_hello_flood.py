@@ -25,7 +25,7 @@ from tests.link_proxy import TcpRelay
 from tests.test_link_faults import SPEEDUP, CompanionProc, _config, _read, _wait_vehicle_s
 
 RATE = 2000.0
-FLOOD_WALL_S = 20.0
+FLOOD_WALL_S = 12.0
 ARDUPLANE_RTL = 11
 
 

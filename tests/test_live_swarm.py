@@ -42,7 +42,7 @@ def _config(tmp: Path, **over) -> Path:
         "n_uavs": 5, "speed_m_s": 20, "model": {"name": "cap", "beta": 2}, "seed": 7,
         "swarm": {"tx_m": 600},
         "mission": {"start_s": 30, "duration_s": 260},
-        "sim": {"speedup": 10},
+        "sim": {"speedup": 20},
         "mavlink_instance": free_instance(6),
         "swarm_id": random.randrange(1, 2**31),
         "hello_transport": {"mode": "multicast", "port": random.randrange(20000, 40000),
@@ -103,7 +103,7 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
     homes = swarm.home_positions(cfg)
     # The airframe cap-swarm gives its simulator: the batch simulator's.
     sim_cmd = [*_exe("sim-vehicle"), "--count", "5", "--instance", str(cfg.mavlink_instance),
-               "--speedup", "10", "--log", str(run_dir), "--quiet",
+               "--speedup", "20", "--pace-max-lag-s", "0.5", "--log", str(run_dir), "--quiet",
                "--defaults", str(swarm.write_airframe_parm(cfg, tmp_path))]
     for lat, lon, alt in homes:
         sim_cmd += ["--home", f"{lat:.8f},{lon:.8f},{alt:.1f}"]

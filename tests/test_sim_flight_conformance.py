@@ -32,7 +32,7 @@ STREAM_MIN_HZ = 0.4  # below this a type is an event or a reply, not a stream
 RATE_TOLERANCE = 0.15
 GUIDED_REPLAY_S = 200.0  # of the recorded search, then the recorded RTL
 RTL_S = 60.0
-SPEEDUP = 8
+SPEEDUP = 20
 WALL_LIMIT_S = 240.0
 COMPANION = 191
 PX4_HOLD, PX4_TAKEOFF, PX4_RTL = 0x03040000, 0x02040000, 0x05040000  # AUTO.LOITER, ...
@@ -339,7 +339,7 @@ def _fly_sim(flavour: str, recorded: list[Seen], sim_args: tuple[str, ...],
     setup, takeoff, search, rtl = _split(_recorded_commands(recorded), flavour)
     # ArduPlane: boot as recorded (pre-arm at 23.7 s); the recorded PX4 was booted already.
     boot_s = 23.7 if flavour == FLAVOUR_ARDUPILOT else 2.0
-    with Sim(speedup=1, boot_s=boot_s, args=("--flavour", flavour, *sim_args)) as sim:
+    with Sim(speedup=SPEEDUP, boot_s=boot_s, args=("--flavour", flavour, *sim_args)) as sim:
         links = [Link("companion", sim.port(), (sim.sysid(), COMPANION))]
         if observer:
             links.append(Link("observer", sim.port(serial=1), (255, 190)))

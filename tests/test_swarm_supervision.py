@@ -31,7 +31,7 @@ def _config(tmp: Path, n_uavs: int = 3, duration_s: float = 150) -> Path:
         "n_uavs": n_uavs, "speed_m_s": 20, "model": {"name": "cap", "beta": 2}, "seed": 3,
         "swarm": {"tx_m": 600},
         "mission": {"start_s": 30, "duration_s": duration_s},
-        "sim": {"speedup": 10},
+        "sim": {"speedup": 20},
         "mavlink_instance": free_instance(n_uavs),
         "swarm_id": random.randrange(1, 2**31),
         "hello_transport": {"mode": "unicast",
