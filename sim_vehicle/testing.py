@@ -30,13 +30,15 @@ START_TIMEOUT_S = 30.0
 
 def ports_free(instance: int, count: int) -> bool:
     """Whether the TCP ports (SERIAL0..2) of `count` vehicles from `instance` on can be bound
-    now."""
+    now, as sim-vehicle binds them (SO_REUSEADDR: a port whose last connection is in
+    TIME_WAIT is free for it)."""
     socks = []
     try:
         for i in range(count):
             for port in serial_tcp_ports(instance, i):
                 s = socket.socket()
                 socks.append(s)
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 s.bind(("127.0.0.1", port))
         return True
     except OSError:
