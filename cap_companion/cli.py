@@ -16,15 +16,6 @@ from .config import ConfigError
 from .live_config import default_run_id, load_live_config
 
 
-def _anchor(text: str) -> int:
-    try:
-        anchor = timebase.parse_anchor_ns(text, "--time-anchor-unix-ns")
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    assert anchor is not None
-    return anchor
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="cap-companion", description=__doc__)
     ap.add_argument("--config", required=True, help="the swarm's YAML config")
@@ -34,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
                     "this UAV, tcp 5760 + 10 id)")
     ap.add_argument("--log-dir", default="logs", help="where <run-id>/uav<K>.mcap goes")
     ap.add_argument("--run-id", help="run directory name (default: a timestamp)")
-    ap.add_argument("--time-anchor-unix-ns", type=_anchor, metavar="NS",
+    ap.add_argument("--time-anchor-unix-ns", type=timebase.anchor_arg, metavar="NS",
                     help="the run's time anchor, UTC ns (log_time = anchor + vehicle time; "
                     "default: the wall clock minus the vehicle clock at the first position)")
     ap.add_argument("--quiet", action="store_true", help="only warnings on stderr")

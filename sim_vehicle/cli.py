@@ -214,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--boot-s", type=_finite, default=3.0,
                    help="simulated seconds before pre-arm checks pass (default 3)")
     p.add_argument("--bind", default="127.0.0.1", help="TCP listen address")
-    p.add_argument("--time-anchor-unix-ns", type=_anchor_ns, metavar="NS",
+    p.add_argument("--time-anchor-unix-ns", type=timebase.anchor_arg, metavar="NS",
                    help="the run's time anchor for sim.mcap, UTC ns (log_time = anchor + "
                    "simulated time; default: when the simulator starts)")
     p.add_argument("--quiet", action="store_true", help="only warnings and errors")
@@ -289,14 +289,6 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         fence=fence, log_dir=args.log, truth_hz=args.truth_hz, duration_s=args.duration_s,
         boot_s=args.boot_s, params=params, pace_max_lag_s=args.pace_max_lag_s)
 
-
-def _anchor_ns(text: str) -> int:
-    try:
-        anchor = timebase.parse_anchor_ns(text, "--time-anchor-unix-ns")
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    assert anchor is not None
-    return anchor
 
 
 def _recorder(cfg: SimConfig, args: argparse.Namespace) -> SimRecorder:

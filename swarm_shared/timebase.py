@@ -10,6 +10,7 @@ since the simulator started (anchor 0); their companions recorded only `started_
 
 from __future__ import annotations
 
+import argparse
 import datetime as dt
 from collections.abc import Mapping
 
@@ -40,6 +41,19 @@ def parse_anchor_ns(value: str | int | None, what: str = ANCHOR_KEY) -> int | No
     if ns < 0:
         raise ValueError(f"{what}: must be >= 0, got {ns}")
     return ns
+
+
+def anchor_arg(text: str) -> int:
+    """argparse type of --time-anchor-unix-ns (the launcher gives every process of a run
+    the same anchor)."""
+    try:
+        anchor = parse_anchor_ns(text, "--time-anchor-unix-ns")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    if anchor is None:
+        raise argparse.ArgumentTypeError("--time-anchor-unix-ns: an integer of ns since "
+                                         "1970-01-01 UTC, got ''")
+    return anchor
 
 
 def log_anchor_ns(run_meta: Mapping[str, str]) -> int:
