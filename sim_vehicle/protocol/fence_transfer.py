@@ -56,13 +56,9 @@ class FenceTransferMixin(ProtocolBase):
 
     def _fence_item(self, i: int, link: object, msg: mavlink.MAVLink_message,
                     wall_s: float) -> None:
-        upload = self.fence_uploads.get(i)
-        if upload is None or upload.link is not link:
-            self.sink.note(i, "warning", f"fence item {msg.seq} without an upload in "
-                           "progress ignored", key=f"stray-fence-{i}")
-            return
-        if msg.seq != upload.next_seq:
-            self._request_item(i, upload)  # duplicate or out of order: ask again
+        upload = self._expected_item(self.fence_uploads, i, link, msg.seq, "fence",
+                                     "stray-fence")
+        if upload is None:
             return
         peer = upload.peer
         if msg.frame not in _FRAMES:

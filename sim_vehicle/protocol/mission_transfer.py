@@ -51,6 +51,20 @@ class MissionTransferMixin(FenceTransferMixin):
         self.uploads[i] = missions.Upload(link, peer, msg.count, wall_s)
         self._request_item(i, self.uploads[i])
 
+    def _expected_item(self, uploads: dict, i: int, link: object, seq: int, kind: str,
+                       key: str) -> missions.Upload | None:
+        """The upload an item `seq` from `link` continues, when it is the one asked for; a
+        stray item is noted, a duplicate or out-of-order one asked for again."""
+        upload = uploads.get(i)
+        if upload is None or upload.link is not link:
+            self.sink.note(i, "warning", f"{kind} item {seq} without an upload in "
+                           "progress ignored", key=f"{key}-{i}")
+            return None
+        if seq != upload.next_seq:
+            self._request_item(i, upload)  # duplicate or out of order: ask again
+            return None
+        return upload
+
     def _request_item(self, i: int, upload: missions.Upload) -> None:
         self._reply(i, upload.link, mavlink.MAVLink_mission_request_int_message(
             upload.peer[0], upload.peer[1], upload.next_seq, upload.mission_type))
@@ -65,13 +79,8 @@ class MissionTransferMixin(FenceTransferMixin):
         if msg.current in (2, 3):
             self._guided_item(i, link, msg, is_int, peer)
             return
-        upload = self.uploads.get(i)
-        if upload is None or upload.link is not link:
-            self.sink.note(i, "warning", f"mission item {msg.seq} without an upload in "
-                           "progress ignored", key=f"stray-item-{i}")
-            return
-        if msg.seq != upload.next_seq:
-            self._request_item(i, upload)  # duplicate or out of order: ask again
+        upload = self._expected_item(self.uploads, i, link, msg.seq, "mission", "stray-item")
+        if upload is None:
             return
         check = missions.parse_item(
             msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue,
