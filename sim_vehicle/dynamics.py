@@ -70,10 +70,11 @@ class VehicleState:
 
     def ground_velocity_m_s(self, params: AirframeParams) -> np.ndarray:
         """(B, 2) east/north ground velocity: air velocity plus wind."""
-        air = self.airspeed_m_s[:, None] * np.stack(
-            [np.sin(self.heading_rad), np.cos(self.heading_rad)], axis=-1
-        )
-        return air + np.asarray(params.wind_enu_m_s, dtype=np.float64)
+        out = np.empty((self.n, 2))
+        _ground_velocity_kernel(_f64(self.airspeed_m_s), _f64(self.heading_rad),
+                                float(params.wind_enu_m_s[0]), float(params.wind_enu_m_s[1]),
+                                out)
+        return out
 
     def course_rad(self, params: AirframeParams) -> np.ndarray:
         """(B,) compass course over ground."""
@@ -91,6 +92,25 @@ class VehicleState:
             arr[index] = getattr(other, f)
             out[f] = arr
         return VehicleState(**out)
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _ground_velocity_kernel(airspeed: np.ndarray, heading: np.ndarray, wind_e: float,
+                            wind_n: float, out: np.ndarray) -> None:
+    for i in range(airspeed.shape[0]):
+        out[i, 0] = airspeed[i] * math.sin(heading[i]) + wind_e
+        out[i, 1] = airspeed[i] * math.cos(heading[i]) + wind_n
+
+
+def _per_vehicle(a: np.ndarray | float, n: int) -> np.ndarray:
+    if isinstance(a, np.ndarray) and a.shape == (n,) and a.dtype == np.float64 \
+            and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(a, np.float64), (n,)))
 
 
 def course_rad_of(vel_enu_m_s: np.ndarray) -> np.ndarray:
@@ -137,10 +157,10 @@ def step(
     # Exact discretisation of the lag: stable for any dt.
     blend = 1.0 - math.exp(-dt_s / params.bank_time_constant_s)
     _step_kernel(
-        *(np.ascontiguousarray(getattr(state, f), dtype=np.float64) for f in _FIELDS),
-        *(np.ascontiguousarray(np.broadcast_to(np.asarray(getattr(command, f), np.float64),
-                                               (n,))) for f in ("bank_rad", "airspeed_m_s",
-                                                                "alt_m")),
+        _f64(state.pos_enu_m), _f64(state.alt_m), _f64(state.heading_rad),
+        _f64(state.airspeed_m_s), _f64(state.bank_rad), _f64(state.climb_m_s),
+        _per_vehicle(command.bank_rad, n), _per_vehicle(command.airspeed_m_s, n),
+        _per_vehicle(command.alt_m, n),
         float(dt_s), params.bank_limit_rad, blend, params.airspeed_rate_m_s2 * dt_s,
         params.airspeed_min_m_s, params.airspeed_max_m_s, params.altitude_time_constant_s,
         params.sink_rate_max_m_s, params.climb_rate_max_m_s,

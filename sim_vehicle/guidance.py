@@ -59,6 +59,9 @@ def _vel(state: VehicleState, airframe: AirframeParams, vel: np.ndarray | None) 
 
 def _rows(a: np.ndarray | float, n: int, width: int = 0) -> np.ndarray:
     shape = (n,) if width == 0 else (n, width)
+    if (isinstance(a, np.ndarray) and a.shape == shape and a.dtype == np.float64
+            and a.flags.c_contiguous):
+        return a  # the batch's per-step case: no broadcast and no copy
     return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), shape))
 
 

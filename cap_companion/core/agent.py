@@ -13,6 +13,7 @@ Events, in the order a harness applies them within one instant:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
@@ -337,14 +338,11 @@ class Agents:
         """New positions of all B UAVs. Those that entered a cell on the map (or all, with
         `force`) scan it: deposit 1 and count an entry. Returns those rows."""
         grid = self.swarm.grid
-        new_cell = cell_of(_finite("pos_enu_m", pos_enu_m), grid)
-        moved = force | (new_cell != self.cell).any(axis=-1)
-        self.cell = new_cell
-        idx = np.nonzero(moved & in_grid(new_cell, grid))[0]
-        if idx.size:
-            pheromone.deposit(self.maps, idx, new_cell[idx], grid)
-            self.entries[idx] += 1
-        return idx
+        pos = np.ascontiguousarray(_finite("pos_enu_m", pos_enu_m)).reshape(self.B, 2)
+        rows = np.empty(self.B, np.int64)
+        n = _move_kernel(pos, grid.cell_size_m, grid.n_cells_x, grid.n_cells_y, force,
+                         self.cell, pheromone.map_stack(self.maps), self.entries, rows)
+        return rows[:n]
 
 
 def _concat_decisions(a: Decision, b: Decision) -> Decision:
@@ -387,3 +385,20 @@ def _store_hellos(rows, which, sender, seq, t_s, pos, wp, course, vel, own_id,
         nbr_wp[r, j, 0], nbr_wp[r, j, 1] = wp[h, 0], wp[h, 1]
         nbr_heading[r, j] = course[h]
         nbr_vel[r, j, 0], nbr_vel[r, j, 1] = vel[h, 0], vel[h, 1]
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _move_kernel(pos, cell_m, nx, ny, force, cell, stack, entries, rows) -> int:
+    # grid.cell_of per UAV; one that entered a cell on the map (or every one, with force)
+    # deposits there as pheromone.deposit does and counts an entry. Returns how many.
+    n = 0
+    for b in range(pos.shape[0]):
+        x, y = math.floor(pos[b, 0] / cell_m), math.floor(pos[b, 1] / cell_m)
+        moved = force or x != cell[b, 0] or y != cell[b, 1]
+        cell[b, 0], cell[b, 1] = x, y
+        if moved and 0 <= x < nx and 0 <= y < ny:
+            stack[b, y + pheromone.BORDER, x + pheromone.BORDER] = 1.0
+            entries[b] += 1
+            rows[n] = b
+            n += 1
+    return n

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 
@@ -13,6 +16,27 @@ def gamma(distance_m: np.ndarray, tx_m: float) -> np.ndarray:
     return np.clip(2.5 * (1.0 - d / tx_m), 0.0, 1.0)
 
 
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def degree_one(px: float, py: float, neighbor: np.ndarray, valid: np.ndarray,
+               tx_m: float) -> float:
+    """K (eq. 8) at point (px, py) against neighbours (M, 2) where `valid` (M,): gamma
+    (as `gamma`) summed in table-slot order, so the value is the same on every machine."""
+    k = 0.0
+    for j in range(neighbor.shape[0]):
+        if valid[j]:
+            dx, dy = px - neighbor[j, 0], py - neighbor[j, 1]
+            k += min(max(2.5 * (1.0 - math.sqrt(dx * dx + dy * dy) / tx_m), 0.0), 1.0)
+    return k
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _degree_kernel(p: np.ndarray, q: np.ndarray, valid: np.ndarray, tx_m: float,
+                   out: np.ndarray) -> None:
+    for b in range(p.shape[0]):
+        for i in range(p.shape[1]):
+            out[b, i] = degree_one(p[b, i, 0], p[b, i, 1], q[b], valid[b], tx_m)
+
+
 def degree_at(
     point_enu_m: np.ndarray, neighbor_enu_m: np.ndarray, neighbor_valid: np.ndarray, tx_m: float
 ) -> np.ndarray:
@@ -22,13 +46,12 @@ def degree_at(
     neighbours' advertised next waypoints; neighbor_valid (B, M): table entries that count.
     Returns (B, K).
     """
-    p = np.asarray(point_enu_m, dtype=np.float64)
-    q = np.asarray(neighbor_enu_m, dtype=np.float64)
-    dx = p[:, :, None, 0] - q[:, None, :, 0]
-    dy = p[:, :, None, 1] - q[:, None, :, 1]
-    g = gamma(np.sqrt(dx * dx + dy * dy), tx_m)
-    g *= np.asarray(neighbor_valid, dtype=bool)[:, None, :]
-    return g.sum(axis=-1)
+    p = np.ascontiguousarray(point_enu_m, dtype=np.float64)
+    q = np.ascontiguousarray(neighbor_enu_m, dtype=np.float64)
+    out = np.empty(p.shape[:2])
+    _degree_kernel(p, q, np.ascontiguousarray(neighbor_valid, dtype=np.bool_), float(tx_m),
+                   out)
+    return out
 
 
 def adjacency(pos_enu_m: np.ndarray, tx_m: float) -> np.ndarray:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 TC_COVERAGE_FRACTION = 0.9
@@ -71,17 +72,10 @@ class CoverageCounter:
         """Run runs[i] entered cell cells_xy[i] (x, y) at `t_s`. Returns the cells each run
         covered for the first time (several UAVs of a run entering one fresh cell at once
         count it once)."""
-        _, ny, nx = self.counts.shape
-        runs = np.asarray(runs, np.int64).reshape(-1)
-        cells = np.asarray(cells_xy, np.int64).reshape(-1, 2)
-        on = (cells[:, 0] >= 0) & (cells[:, 0] < nx) & (cells[:, 1] >= 0) & (cells[:, 1] < ny)
-        runs, cells = runs[on], cells[on]
-        flat = (runs * ny + cells[:, 1]) * nx + cells[:, 0]
-        counts = self.counts.reshape(-1)
-        before = counts[flat] == 0
-        np.add.at(counts, flat, 1)
-        fresh = np.bincount(np.unique(flat[before]) // self.n_cells,
-                            minlength=len(self.covered))
+        runs = np.ascontiguousarray(runs, np.int64).reshape(-1)
+        cells = np.ascontiguousarray(cells_xy, np.int64).reshape(-1, 2)
+        fresh = np.zeros(len(self.covered), np.int64)
+        _enter_kernel(self.counts, runs, cells, fresh)
         self.covered += fresh
         reached = (self.covered >= TC_COVERAGE_FRACTION * self.n_cells) & np.isnan(self.tc_s)
         self.tc_s[reached] = t_s
@@ -91,3 +85,17 @@ class CoverageCounter:
     def coverage(self) -> np.ndarray:
         """Fraction of cells covered, per run."""
         return self.covered / self.n_cells
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _enter_kernel(counts: np.ndarray, runs: np.ndarray, cells: np.ndarray,
+                  fresh: np.ndarray) -> None:
+    # One entry at a time: a second UAV of a run entering a cell the first just covered
+    # finds it counted, so a fresh cell is counted once.
+    _, ny, nx = counts.shape
+    for i in range(runs.shape[0]):
+        x, y, r = cells[i, 0], cells[i, 1], runs[i]
+        if 0 <= x < nx and 0 <= y < ny:
+            if counts[r, y, x] == 0:
+                fresh[r] += 1
+            counts[r, y, x] += 1

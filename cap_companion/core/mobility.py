@@ -28,14 +28,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from . import bscap, connectivity, pheromone, rossler
 from .grid import (
+    CANDIDATE_TURNS,
+    HEADING_STEP_DEG,
     HEADING_STEPS,
+    N_CANDIDATES,
     N_HEADINGS,
     GridSpec,
-    candidate_cells,
     cell_center_m,
     cell_of,
     heading_bin,
@@ -181,30 +184,84 @@ class Decision:
 def _candidates(
     obs: Observation, rules: DecisionRules
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(base cell (B, 2), heading bin (B,), candidate cells (B, 5, 2), valid (B, 5))."""
     # A fixed-wing turning at the border can be off the map when it decides: candidates are
     # then taken from the nearest cell on the map, so that some of them always lie on it.
     grid = rules.grid
-    base = np.clip(cell_of(obs.pos_enu_m, grid), 0, [grid.n_cells_x - 1, grid.n_cells_y - 1])
-    bins = heading_bin(obs.heading_deg)
-    cells, valid = candidate_cells(base, bins, rules.hop_cells, rules.grid)
-    if rules.candidates_off_map:
-        return base, bins, cells, np.ones_like(valid)
-    stuck = ~valid.any(axis=-1)
-    if stuck.any():
-        bins = np.where(stuck, np.mod(bins + N_HEADINGS // 2, N_HEADINGS), bins)
-        cells, valid = candidate_cells(base, bins, rules.hop_cells, rules.grid)
+    pos = np.ascontiguousarray(obs.pos_enu_m, dtype=np.float64).reshape(-1, 2)
+    b = pos.shape[0]
+    base = np.empty((b, 2), np.int64)
+    bins = np.empty(b, np.int64)
+    cells = np.empty((b, N_CANDIDATES, 2), np.int64)
+    valid = np.empty((b, N_CANDIDATES), np.bool_)
+    _candidates_kernel(pos, np.ascontiguousarray(obs.heading_deg, dtype=np.float64).reshape(b),
+                       rules.hop_cells, grid.n_cells_x, grid.n_cells_y, grid.cell_size_m,
+                       rules.candidates_off_map, base, bins, cells, valid)
     return base, bins, cells, valid
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _candidates_kernel(pos, heading_deg, hop, nx, ny, cell_m, off_map, base, bins, cells,
+                       valid) -> None:
+    # grid.cell_of, clipped onto the map; grid.heading_bin; grid.candidate_cells; with no
+    # candidate on the map (facing a corner) the candidates around the reverse heading.
+    for b in range(pos.shape[0]):
+        bx = min(max(math.floor(pos[b, 0] / cell_m), 0), nx - 1)
+        by = min(max(math.floor(pos[b, 1] / cell_m), 0), ny - 1)
+        base[b, 0], base[b, 1] = bx, by
+        h = int(np.rint(heading_deg[b] / HEADING_STEP_DEG)) % N_HEADINGS
+        for attempt in range(2):
+            any_on = False
+            for i in range(N_CANDIDATES):
+                step = (h + CANDIDATE_TURNS[i]) % N_HEADINGS
+                x = bx + HEADING_STEPS[step, 0] * hop
+                y = by + HEADING_STEPS[step, 1] * hop
+                cells[b, i, 0], cells[b, i, 1] = x, y
+                on = off_map or (0 <= x < nx and 0 <= y < ny)
+                valid[b, i] = on
+                any_on = any_on or on
+            if any_on or attempt == 1:
+                break
+            h = (h + N_HEADINGS // 2) % N_HEADINGS
+        bins[b] = h
 
 
 def _argmax_tie_break(weight: np.ndarray, valid: np.ndarray, draw: np.ndarray) -> np.ndarray:
     """Slot of the largest valid weight; exact ties broken by the uniform draw."""
-    masked = np.where(valid, weight, -np.inf)
-    best = masked.max(axis=-1, keepdims=True)
-    tied = valid & (masked >= best - _TIE_TOLERANCE)
-    n_tied = tied.sum(axis=-1)
-    pick = np.minimum((np.asarray(draw) * n_tied).astype(np.int64), n_tied - 1)
-    rank = np.cumsum(tied, axis=-1) - 1
-    return np.argmax(tied & (rank == pick[:, None]), axis=-1)
+    weight = np.ascontiguousarray(weight, dtype=np.float64)
+    valid = np.ascontiguousarray(valid, dtype=np.bool_)
+    draw = np.ascontiguousarray(np.broadcast_to(np.asarray(draw, np.float64), weight.shape[:1]))
+    out = np.empty(weight.shape[0], np.int64)
+    _tie_break_kernel(weight, valid, draw, out)
+    return out
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _tie_break_kernel(weight: np.ndarray, valid: np.ndarray, draw: np.ndarray,
+                      out: np.ndarray) -> None:
+    for b in range(weight.shape[0]):
+        out[b] = _tie_break_one(weight[b], valid[b], draw[b])
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _tie_break_one(weight: np.ndarray, valid: np.ndarray, draw: float) -> int:
+    # Slots within _TIE_TOLERANCE of the best valid weight are tied; the draw picks the
+    # floor(draw * n)-th of them in slot order. No valid slot at all: slot 0.
+    best = -np.inf
+    for i in range(weight.shape[0]):
+        if valid[i] and weight[i] > best:
+            best = weight[i]
+    n_tied = 0
+    for i in range(weight.shape[0]):
+        if valid[i] and weight[i] >= best - _TIE_TOLERANCE:
+            n_tied += 1
+    pick = min(int(draw * n_tied), n_tied - 1)
+    for i in range(weight.shape[0]):
+        if valid[i] and weight[i] >= best - _TIE_TOLERANCE:
+            if pick == 0:
+                return i
+            pick -= 1
+    return 0
 
 
 def _cacoc2_choice(

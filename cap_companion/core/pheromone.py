@@ -57,6 +57,12 @@ def interior(maps: np.ndarray) -> np.ndarray:
     return maps[..., BORDER:-BORDER, BORDER:-BORDER]
 
 
+def map_stack(maps: np.ndarray) -> np.ndarray:
+    """(M, H+2, W+2) view of maps with any leading shape, for kernels that update maps in
+    place (ValueError unless the maps are C-contiguous)."""
+    return _as_stack(maps)
+
+
 def _as_stack(maps: np.ndarray) -> np.ndarray:
     """(M, H+2, W+2) view of maps with any leading shape; never a copy."""
     stack = maps.reshape(-1, maps.shape[-2], maps.shape[-1])
@@ -169,12 +175,6 @@ def deposit(maps: np.ndarray, map_index: np.ndarray, cell_xy: np.ndarray, grid: 
     maps.reshape(-1)[idx] = 1.0
 
 
-# Eq. 6 weights: 4 for the cell itself, 1 for each of its 8 neighbours, over 12.
-_LOOK_AHEAD_DX = np.array([-1, 0, 1, -1, 0, 1, -1, 0, 1], dtype=np.int64)
-_LOOK_AHEAD_DY = np.array([-1, -1, -1, 0, 0, 0, 1, 1, 1], dtype=np.int64)
-_LOOK_AHEAD_WEIGHTS = np.where((_LOOK_AHEAD_DX == 0) & (_LOOK_AHEAD_DY == 0), 4.0, 1.0) / 12.0
-
-
 def look_ahead(
     maps: np.ndarray, map_index: np.ndarray, cell_xy: np.ndarray, grid: GridSpec,
     outside: float = 1.0,
@@ -185,12 +185,39 @@ def look_ahead(
     `outside`: 1 by default, "nothing left to find there"; with 0 the border would look
     like unexplored ground and UAVs fly along it. Returned as float64 (B, K).
     """
-    cell_xy = np.asarray(cell_xy)
-    x = cell_xy[..., 0, None] + _LOOK_AHEAD_DX
-    y = cell_xy[..., 1, None] + _LOOK_AHEAD_DY
-    idx, valid = _flat_index(maps, np.asarray(map_index)[:, None, None], x, y, grid)
-    values = np.where(valid, maps.reshape(-1)[idx].astype(np.float64), outside)
-    return values @ _LOOK_AHEAD_WEIGHTS
+    stack = _as_stack(maps)
+    cells = np.ascontiguousarray(cell_xy, dtype=np.int64)
+    index = np.ascontiguousarray(np.broadcast_to(np.asarray(map_index, dtype=np.int64),
+                                                 cells.shape[:1]))
+    out = np.empty(cells.shape[:2])
+    _look_ahead_kernel(stack, index, cells, grid.n_cells_x, grid.n_cells_y, float(outside), out)
+    return out
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def look_ahead_at(grid_map: np.ndarray, x: int, y: int, nx: int, ny: int,
+                  outside: float) -> float:
+    """P' (eq. 6) at cell (x, y) of one bordered map. The sum runs in a fixed order (rows
+    from south, cells from west, the centre weighted 4) in float64 and is divided by 12
+    once: the same value on every machine, whatever BLAS numpy has."""
+    total = 0.0
+    for dy in range(-1, 2):
+        yy = y + dy
+        for dx in range(-1, 2):
+            xx = x + dx
+            v = (float(grid_map[yy + BORDER, xx + BORDER])
+                 if 0 <= xx < nx and 0 <= yy < ny else outside)
+            total += 4.0 * v if dx == 0 and dy == 0 else v
+    return total / 12.0
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _look_ahead_kernel(stack: np.ndarray, map_index: np.ndarray, cells: np.ndarray, nx: int,
+                       ny: int, outside: float, out: np.ndarray) -> None:
+    for b in range(cells.shape[0]):
+        grid_map = stack[map_index[b]]
+        for i in range(cells.shape[1]):
+            out[b, i] = look_ahead_at(grid_map, cells[b, i, 0], cells[b, i, 1], nx, ny, outside)
 
 
 def read_patch(
