@@ -390,14 +390,14 @@ def _store_hellos(rows, which, sender, seq, t_s, pos, wp, course, vel, own_id,
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _move_kernel(pos, cell_m, nx, ny, force, cell, stack, entries, rows) -> int:
     # grid.cell_of per UAV; one that entered a cell on the map (or every one, with force)
-    # deposits there as pheromone.deposit does and counts an entry. Returns how many.
+    # deposits there and counts an entry. Returns how many.
     n = 0
     for b in range(pos.shape[0]):
         x, y = math.floor(pos[b, 0] / cell_m), math.floor(pos[b, 1] / cell_m)
         moved = force or x != cell[b, 0] or y != cell[b, 1]
         cell[b, 0], cell[b, 1] = x, y
         if moved and 0 <= x < nx and 0 <= y < ny:
-            stack[b, y + pheromone.BORDER, x + pheromone.BORDER] = 1.0
+            pheromone.deposit_at(stack, b, x, y, nx, ny)
             entries[b] += 1
             rows[n] = b
             n += 1

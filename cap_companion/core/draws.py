@@ -9,6 +9,7 @@ The mixer is SplitMix64 (Steele, Lea, Flood 2014), applied twice.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -22,10 +23,22 @@ STREAM_ROSSLER_START = 3
 STREAM_START_JITTER = 4
 
 
-def _mix(z: np.ndarray) -> np.ndarray:
+@numba.njit(cache=True, nogil=True)
+def _mix(z: np.uint64) -> np.uint64:
     z = (z ^ (z >> np.uint64(30))) * _M1
     z = (z ^ (z >> np.uint64(27))) * _M2
     return z ^ (z >> np.uint64(31))
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _uniform_kernel(key: np.ndarray, stream: np.uint64, uav: np.ndarray, counter: np.ndarray,
+                    out: np.ndarray) -> None:
+    # uint64 arithmetic wraps, as the mixer needs.
+    for i in range(out.shape[0]):
+        z = key[i] ^ (stream * _GOLDEN)
+        z = _mix(z + uav[i] * _GOLDEN)
+        z = _mix(z + (counter[i] + np.uint64(1)) * _GOLDEN)
+        out[i] = float(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
 def run_key(seed: int) -> np.uint64:
@@ -38,8 +51,11 @@ def uniform(
     key: np.ndarray | np.uint64, stream: int, uav: np.ndarray | int, counter: np.ndarray | int
 ) -> np.ndarray:
     """Uniform float64 in [0, 1) for each broadcast (key, uav, counter) of a stream."""
-    with np.errstate(over="ignore"):
-        z = np.asarray(key, dtype=np.uint64) ^ (np.uint64(stream) * _GOLDEN)
-        z = _mix(z + np.asarray(uav, dtype=np.uint64) * _GOLDEN)
-        z = _mix(z + (np.asarray(counter, dtype=np.uint64) + np.uint64(1)) * _GOLDEN)
-    return (z >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+    arrays = np.broadcast_arrays(np.asarray(key, dtype=np.uint64),
+                                 np.asarray(uav).astype(np.uint64),
+                                 np.asarray(counter).astype(np.uint64))
+    shape = arrays[0].shape
+    flat = [np.ascontiguousarray(a).reshape(-1) for a in arrays]
+    out = np.empty(flat[0].shape[0])
+    _uniform_kernel(flat[0], np.uint64(stream), flat[1], flat[2], out)
+    return out.reshape(shape) if shape else out[0]

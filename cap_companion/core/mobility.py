@@ -310,6 +310,57 @@ def _cacoc2_choice(
     return slot, weight, rho, force
 
 
+def _decide_cap_or_repel(model: CapModel | RepelModel, rules: DecisionRules,
+                         obs: Observation, base: np.ndarray, bins: np.ndarray,
+                         cells: np.ndarray, valid: np.ndarray) -> Decision:
+    """CAP's W = alpha (1 - P') (or the repel model's 1 - P') and the choice, in one
+    compiled pass over the candidates."""
+    b, k = valid.shape
+    look, degree, alpha, weight = (np.empty((b, k)) for _ in range(4))
+    choice = np.empty(b, np.int64)
+    grid = rules.grid
+    beta = float(model.beta) if isinstance(model, CapModel) else 0.0
+    _cap_kernel(pheromone.map_stack(obs.maps), np.ascontiguousarray(obs.map_index, np.int64),
+                cells, valid, grid.n_cells_x, grid.n_cells_y, grid.cell_size_m,
+                float(rules.outside_pheromone), rules.outside_pheromone > 1.0,
+                np.ascontiguousarray(obs.nbr_next_wp_enu_m, np.float64),
+                np.ascontiguousarray(obs.nbr_valid, np.bool_), float(rules.tx_m), beta,
+                np.ascontiguousarray(obs.tie_draw, np.float64), look, degree, alpha, weight,
+                choice)
+    next_cell = cells[np.arange(b), choice]
+    return Decision(
+        base_cell=base, heading_bin=bins, candidate_cells=cells, valid=valid, look_ahead=look,
+        degree=degree, alpha=alpha, weight=weight, choice=choice, next_cell=next_cell,
+        next_wp_enu_m=cell_center_m(next_cell, grid),
+        chaos_index=np.asarray(obs.chaos_index, dtype=np.int64), rho=np.full(b, np.nan),
+    )
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _cap_kernel(stack, map_index, cells, valid, nx, ny, cell_m, outside, clip_seen, nbr_wp,
+                nbr_valid, tx_m, beta, draw, look, degree, alpha, weight, choice) -> None:
+    # beta > 0: CAP (eqs. 6-10); beta 0: the repel model (alpha 1, no K). Invalid candidates
+    # keep K but read NaN for P' and W. P' is clipped to 1 where W uses it when the border
+    # is padded above 1 (the authors' profile), as their code does.
+    for b in range(cells.shape[0]):
+        grid_map = stack[map_index[b]]
+        for i in range(cells.shape[1]):
+            x, y = cells[b, i, 0], cells[b, i, 1]
+            p = (pheromone.look_ahead_at(grid_map, x, y, nx, ny, outside) if valid[b, i]
+                 else np.nan)
+            seen = min(p, 1.0) if clip_seen else p
+            look[b, i] = p
+            if beta > 0.0:
+                k = connectivity.degree_one((x + 0.5) * cell_m, (y + 0.5) * cell_m, nbr_wp[b],
+                                            nbr_valid[b], tx_m)
+                a = min(k / beta, 1.0)
+            else:
+                k, a = np.nan, 1.0
+            degree[b, i], alpha[b, i] = k, a
+            weight[b, i] = a * (1.0 - seen) if valid[b, i] else np.nan
+        choice[b] = _tie_break_one(weight[b], valid[b], draw[b])
+
+
 def _unit_rows(v: np.ndarray) -> np.ndarray:
     """Unit vectors along the last axis; zero vectors stay zero."""
     norm = np.hypot(v[..., 0], v[..., 1])[..., None]
@@ -320,6 +371,9 @@ def decide(model: Model, rules: DecisionRules, obs: Observation) -> Decision:
     """Pick the next waypoint of every UAV in the batch. Pure: same inputs, same output."""
     batch = np.arange(len(obs.map_index))
     base, bins, cells, valid = _candidates(obs, rules)
+    if isinstance(model, CapModel | RepelModel):
+        # CAP and repel in one compiled pass; BS-CAP and CACOC2 below, in numpy.
+        return _decide_cap_or_repel(model, rules, obs, base, bins, cells, valid)
     look = pheromone.look_ahead(
         obs.maps, obs.map_index, cells, rules.grid, rules.outside_pheromone
     )
@@ -330,20 +384,8 @@ def decide(model: Model, rules: DecisionRules, obs: Observation) -> Decision:
     rho = np.full(len(batch), np.nan)
     chaos_index = np.asarray(obs.chaos_index, dtype=np.int64)
 
-    if isinstance(model, CapModel):
-        centers = cell_center_m(cells, rules.grid)
-        degree = connectivity.degree_at(
-            centers, obs.nbr_next_wp_enu_m, obs.nbr_valid, rules.tx_m
-        )
-        alpha = np.minimum(degree / model.beta, 1.0)
-        weight = alpha * (1.0 - seen)
-        choice = _argmax_tie_break(weight, valid, obs.tie_draw)
-    elif isinstance(model, BsCapModel):
+    if isinstance(model, BsCapModel):
         degree, alpha, weight = bscap.weights(model.beta, rules, obs, cells, seen)
-        choice = _argmax_tie_break(weight, valid, obs.tie_draw)
-    elif isinstance(model, RepelModel):
-        degree, alpha = nan5, np.ones(valid.shape)
-        weight = 1.0 - seen
         choice = _argmax_tie_break(weight, valid, obs.tie_draw)
     elif isinstance(model, Cacoc2Model):
         degree, alpha = nan5, nan5

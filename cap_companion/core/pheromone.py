@@ -170,9 +170,24 @@ def deposit(maps: np.ndarray, map_index: np.ndarray, cell_xy: np.ndarray, grid: 
 
     Off-grid cells land on the scratch border, which no read sees.
     """
-    cell_xy = np.asarray(cell_xy)
-    idx, _ = _flat_index(maps, map_index, cell_xy[..., 0], cell_xy[..., 1], grid)
-    maps.reshape(-1)[idx] = 1.0
+    cells = np.ascontiguousarray(cell_xy, dtype=np.int64).reshape(-1, 2)
+    index = np.ascontiguousarray(np.broadcast_to(np.asarray(map_index, np.int64),
+                                                 cells.shape[:1]))
+    _deposit_kernel(_as_stack(maps), index, cells, grid.n_cells_x, grid.n_cells_y)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _deposit_kernel(stack: np.ndarray, map_index: np.ndarray, cells: np.ndarray, nx: int,
+                    ny: int) -> None:
+    for i in range(cells.shape[0]):
+        deposit_at(stack, map_index[i], cells[i, 0], cells[i, 1], nx, ny)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def deposit_at(stack: np.ndarray, m: int, x: int, y: int, nx: int, ny: int) -> None:
+    """The deposit of one UAV scanning cell (x, y) into map m of a bordered stack. Clamped
+    onto the border ring, as _flat_index does: an index never leaves its map."""
+    stack[m, min(max(y, -BORDER), ny) + BORDER, min(max(x, -BORDER), nx) + BORDER] = 1.0
 
 
 def look_ahead(
