@@ -28,6 +28,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--time-anchor-unix-ns", type=timebase.anchor_arg, metavar="NS",
                     help="the run's time anchor, UTC ns (log_time = anchor + vehicle time; "
                     "default: the wall clock minus the vehicle clock at the first position)")
+    ap.add_argument("--live-map", action="store_true",
+                    help="put this UAV's pheromone map in each status line on stdout (for "
+                    "cap-swarm's live Foxglove view; at most about 2.5 kB a line on a 60 x 60 "
+                    "grid)")
     ap.add_argument("--quiet", action="store_true", help="only warnings on stderr")
     args = ap.parse_args(argv)
     # `kill -USR1` a companion that seems stuck: every thread's stack goes to stderr.
@@ -55,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
 
     run_id = args.run_id or default_run_id()
     return run_companion(cfg, args.uav_id, url, Path(args.log_dir), run_id,
-                         time_anchor_ns=args.time_anchor_unix_ns)
+                         time_anchor_ns=args.time_anchor_unix_ns, live_map=args.live_map)
 
 
 if __name__ == "__main__":

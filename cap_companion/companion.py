@@ -476,8 +476,7 @@ class Companion:
         self._decide(tel, pos, course, vel, out)
         if tel.t_s - self._last_grid_log >= self.mission.pheromone_log_period_s:
             self._last_grid_log = tel.t_s
-            out.records.append(("pheromone", {"t_s": tel.t_s,
-                                              "map": pheromone.interior(ag.maps)[0]}))
+            out.records.append(("pheromone", {"t_s": tel.t_s, "map": self.pheromone_map()}))
 
     def _tick_until(self, t_s: float, pos: np.ndarray, vel: np.ndarray, course: np.ndarray,
                     speed: np.ndarray, out: StepOutput) -> None:
@@ -561,6 +560,11 @@ class Companion:
         self._goto(tel.t_s, dec.next_wp_enu_m[0], "cap decision", out)
 
     # --- what the runtime shows ----------------------------------------------------------
+
+    def pheromone_map(self) -> np.ndarray | None:
+        """This UAV's own map of the search area (rows south to north, a view: copy to
+        keep); None before the search starts."""
+        return None if self.agents is None else pheromone.interior(self.agents.maps)[0]
 
     def waypoint_enu_m(self) -> tuple[float, float] | None:
         if self.agents is None:

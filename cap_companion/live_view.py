@@ -1,12 +1,18 @@
 """`cap-swarm run ... --foxglove [HOST:]PORT`: the flying swarm on a Foxglove WebSocket.
 
-From the companions' status lines (one per wall second each: position, phase, new cells)
-the launcher publishes, about once a wall second, the same swarm topics as a merged run file
+From the companions' status lines (one per wall second each: position, phase, new cells and,
+since the launcher starts them with `--live-map`, the core's own pheromone map) the launcher
+publishes, about once a wall second, the same topics as a merged run file
 (cap_companion/merge.py), so docs/foxglove-layout.json shows both: `/uavK/gps`
 (foxglove.LocationFix), `/swarm/uavs` and `/swarm/links` (foxglove.GeoJSON), `/swarm/coverage`
-(foxglove.Grid of cell entries) and `/swarm/metrics` (coverage, NCC, ANC). log_time is the
-run's time anchor + the swarm's vehicle time. A UAV's own pheromone map is not in the status
-lines: the live view does not have it (the merged file and `cap-replay serve` do).
+(foxglove.Grid of cell entries), `/swarm/metrics` (coverage, NCC, ANC) and `/uavK/pheromone`
+(foxglove.Grid, field `pheromone`, frame `enu`: UAV K's own map, as the companion logs it).
+log_time is the run's time anchor + the swarm's vehicle time (a UAV's map: its own).
+
+Every UAV's pheromone topic is advertised from the start, so a client picks the UAV by the
+topic it subscribes to (the 3D panel's topic list); a map is decoded and sent only while some
+client subscribes to its topic (the SDK's `has_sinks`), so 20 UAVs cost nothing for nobody.
+The status-line map is quantised to 1/255 (status_map.py): a view, not the logged float32.
 """
 
 from __future__ import annotations
@@ -18,7 +24,9 @@ import numpy as np
 from swarm_shared import timebase
 from swarm_shared.mcap_log import grid_entry, location_fix
 
+from . import status_map
 from .adapters.foxglove_live import LiveView
+from .companion_core import pheromone_grid
 from .core import connectivity
 from .merge import GEOJSON_SCHEMA, METRICS_SCHEMA, feature_lines, feature_points
 
@@ -28,6 +36,15 @@ class SwarmPublisher:
         self.view, self.cfg, self.anchor_ns = view, cfg, anchor_ns
         self.origin = cfg.geo.origin()
         self.published = 0
+        # Pheromone grids sent, by UAV (only while someone subscribes to the UAV's topic).
+        self.maps_sent: dict[int, int] = {}
+        self.bad_maps = 0  # status-line maps that could not be decoded
+        for k in range(cfg.n_uavs):  # advertised at once: the topic choice is the selection
+            view.channel(self.pheromone_topic(k), "foxglove.Grid")
+
+    @staticmethod
+    def pheromone_topic(uav: int) -> str:
+        return f"/uav{uav}/pheromone"
 
     def publish(self, latest: dict[int, dict[str, Any]], counts: np.ndarray,
                 coverage: float) -> None:
@@ -65,4 +82,21 @@ class SwarmPublisher:
             "links": int(np.triu(links, 1).sum()),
             "decisions": int(sum(latest[k].get("decisions", 0) for k in ids))},
             stamp, METRICS_SCHEMA)
+        self._publish_maps(latest)
         self.published += 1
+
+    def _publish_maps(self, latest: dict[int, dict[str, Any]]) -> None:
+        cell_m = self.cfg.swarm.grid.cell_size_m
+        for k, line in sorted(latest.items()):
+            topic = self.pheromone_topic(k)
+            if line.get("map") is None or not self.view.subscribed(topic):
+                continue
+            try:
+                values = status_map.decode_map(line["map"])
+            except ValueError:
+                self.bad_maps += 1  # a companion of another version; the rest goes on
+                continue
+            stamp = timebase.log_time_ns(self.anchor_ns, float(line["t_s"]))
+            self.view.publish(topic, "foxglove.Grid", pheromone_grid(stamp, values, cell_m),
+                              stamp)
+            self.maps_sent[k] = self.maps_sent.get(k, 0) + 1

@@ -13,7 +13,9 @@ vehicle time (swarm_shared/timebase.py, docs/logs.md). The anchor is given by th
 first position report (wall clock minus vehicle time: the vehicle clock's UTC). Nothing is
 stamped before the vehicle clock is known: earlier records wait and get the first
 position's time.
-Progress: one JSON line per wall second on stdout (the launcher reads it).
+Progress: one JSON line per wall second on stdout (the launcher reads it); with `live_map`
+(`cap-companion --live-map`, which `cap-swarm run --foxglove` passes) it also carries the
+core's own pheromone map, compactly (cap_companion/status_map.py), for the live view.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from swarm_shared import timebase
 from swarm_shared.mcap_log import McapLog, location_fix, log_entry
 
 from . import companion_core as core
+from . import status_map
 from .adapters.mavlink_commands import CommandOutcome
 from .adapters.mavlink_link import VehicleLink
 from .adapters.udp_hello import HelloTransport, HelloTransportConfig
@@ -64,8 +67,9 @@ HELD_RECORDS_MAX = 20_000
 class CompanionRuntime:
     def __init__(self, cfg: LiveConfig, uav_id: int, mavlink_url: str, log_dir: Path,
                  run_id: str, vehicle: VehicleFactory | None = None,
-                 time_anchor_ns: int | None = None) -> None:
+                 time_anchor_ns: int | None = None, live_map: bool = False) -> None:
         self.cfg, self.uav_id, self.url = cfg, uav_id, mavlink_url
+        self.live_map = live_map
         self.started_unix_s = round(time.time(), 3)
         self.anchor_ns = time_anchor_ns
         self._clock_known = False  # a position report has given the vehicle clock
@@ -337,6 +341,11 @@ class CompanionRuntime:
                 "malformed": co.malformed, "connected": self.link.status.connected,
                 "security": dict(co.security.counts), "kernel_drops": self._kernel_drops()}
         co.new_cells = []
+        if self.live_map:
+            # The map the core steps on, not a copy kept here: what it was at the last step.
+            m = self.companion.pheromone_map()
+            if m is not None:
+                line["map"] = status_map.encode_map(m)
         sys.stdout.write(json.dumps(line) + "\n")
         sys.stdout.flush()
 
@@ -502,7 +511,8 @@ class CompanionRuntime:
 
 
 def run_companion(cfg: LiveConfig, uav_id: int, mavlink_url: str, log_dir: Path,
-                  run_id: str, time_anchor_ns: int | None = None) -> int:
+                  run_id: str, time_anchor_ns: int | None = None,
+                  live_map: bool = False) -> int:
     """Run until SIGINT/SIGTERM; the MCAP file is finished either way."""
     async def main() -> int:
         stop = asyncio.Event()
@@ -510,7 +520,7 @@ def run_companion(cfg: LiveConfig, uav_id: int, mavlink_url: str, log_dir: Path,
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
         runtime = CompanionRuntime(cfg, uav_id, mavlink_url, log_dir, run_id,
-                                   time_anchor_ns=time_anchor_ns)
+                                   time_anchor_ns=time_anchor_ns, live_map=live_map)
         return await runtime.run(stop)
 
     return asyncio.run(main())

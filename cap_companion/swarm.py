@@ -314,7 +314,9 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
     def companion_cmd(k: int) -> list[str]:
         return [*_tool("cap-companion"), "--config", str(config_path), "--uav-id", str(k),
                 "--log-dir", str(out_dir.parent), "--run-id", out_dir.name,
-                "--time-anchor-unix-ns", anchor, "--quiet"]
+                "--time-anchor-unix-ns", anchor, "--quiet",
+                # The live view shows each UAV's own map: only then is it worth the pipe.
+                *(["--live-map"] if foxglove is not None else [])]
 
     sim: subprocess.Popen | None = None
     stop = threading.Event()

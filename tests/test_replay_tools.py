@@ -22,7 +22,10 @@ N_UAVS = 3
 pytestmark = pytest.mark.slow  # one live run (a few minutes on a busy 2-core machine)
 
 
-LIVE_TOPICS = {"/uav0/gps", "/uav2/gps", "/swarm/metrics", "/swarm/links", "/swarm/coverage"}
+# /uav1/pheromone: a client picks UAV 1's own map by subscribing to its topic (every UAV's is
+# advertised; only subscribed ones are sent).
+LIVE_TOPICS = {"/uav0/gps", "/uav2/gps", "/swarm/metrics", "/swarm/links", "/swarm/coverage",
+               "/uav1/pheromone"}
 LIVE_VIEW: dict = {}  # what a WebSocket client saw of the live run's --foxglove view
 
 
@@ -452,3 +455,45 @@ def test_the_live_swarm_is_on_a_foxglove_websocket_while_it_flies(live_run):
     assert fix["frame_id"] == "uav2" and -90 <= fix["latitude"] <= 90
     metrics = got["/swarm/metrics"][-1][1]
     assert 0 <= metrics["coverage"] <= 1 and metrics["t_s"] > 0
+
+
+def test_the_live_view_shows_a_chosen_uavs_own_pheromone_map(live_run):
+    """UAV 1's map as its companion's core held it: the grid's shape, values in [0, 1], and
+    (nearly) 1 at the cell UAV 1 was in at that step, as its own log says (a deposit sets 1;
+    a few seconds of evaporation and diffusion take a little off)."""
+    import base64
+
+    import numpy as np
+
+    assert "got" in LIVE_VIEW, LIVE_VIEW
+    schemas, got = LIVE_VIEW["schemas"], LIVE_VIEW["got"]
+    assert schemas["/uav1/pheromone"] == "foxglove.Grid"
+    grids = got.get("/uav1/pheromone", [])
+    assert len(grids) >= 3, {t: len(v) for t, v in got.items()}
+    cfg, _logs = replay.read_run(live_run)
+    g = cfg.swarm.grid
+    meta, msgs = _read(live_run / "uav1.mcap")
+    anchor = int(meta["run"][timebase.ANCHOR_KEY])
+    states = sorted((json.loads(d)["t_s"], json.loads(d)) for topic, _, d in msgs
+                    if topic == "/uav1/state")
+    state_t = [t for t, _ in states]
+    checked = 0
+    for log_time, grid in grids:
+        assert grid["frame_id"] == "enu" and grid["fields"][0]["name"] == "pheromone"
+        assert grid["column_count"] == g.n_cells_x and grid["cell_size"]["x"] == g.cell_size_m
+        values = np.frombuffer(base64.b64decode(grid["data"]), "<f4")
+        values = values.reshape(-1, grid["column_count"])
+        assert values.shape == (g.n_cells_y, g.n_cells_x)
+        assert values.min() >= 0 and values.max() <= 1
+        # The map is the one of UAV 1's last step at or before the line's time (t_s is
+        # rounded to 10 ms in the status line).
+        t_s = (log_time - anchor) / 1e9
+        n = int(np.searchsorted(state_t, t_s + 0.006)) - 1
+        assert n >= 0, t_s
+        st = states[n][1]
+        ix, iy = (int(v // g.cell_size_m) for v in st["pos_enu_m"])
+        if st["phase"] != "SEARCH" or not (0 <= ix < g.n_cells_x and 0 <= iy < g.n_cells_y):
+            continue
+        assert values[iy, ix] >= 0.85, (t_s, st["pos_enu_m"], values[iy, ix], values.max())
+        checked += 1
+    assert checked >= 2, (checked, len(grids))

@@ -53,6 +53,11 @@ class LiveView:
                                         data=json.dumps(body).encode()))
         return channel
 
+    def subscribed(self, topic: str) -> bool:
+        """Whether some client subscribes to `topic` now (False for a topic not made yet)."""
+        channel = self._channels.get(topic)
+        return channel is not None and channel.has_sinks()
+
     def publish(self, topic: str, schema_name: str, message: dict[str, Any] | bytes,
                 log_time_ns: int, schema: dict[str, Any] | None = None) -> None:
         channel = self.channel(topic, schema_name, schema)
