@@ -167,3 +167,25 @@ def test_salvage_reports_what_it_could_not_read(tmp_path: Path, capsys) -> None:
     counts = salvage(good, tmp_path / "copy.mcap")
     assert counts["messages"] == 1 and counts["stopped_at"] == "end of file"
     assert salvage_main([str(good), str(good)]) == 2
+
+
+def test_chunks_are_zstd_compressed_and_every_chunk_keeps_its_message_indexes(tmp_path: Path):
+    """Compression is on by default (a companion's /uavK/input is mostly hello datagrams,
+    which zstd takes back to about their own entropy), and message indexes stay: they cost
+    16 bytes a message, but Foxglove refuses chunks without them (docs/logs.md, "What the
+    flight recorder costs")."""
+    path = tmp_path / "c.mcap"
+    with McapLog(path) as log:
+        log.json_channel("/uav0/input", "cap.CompanionInput")
+        log.raw_channel("/uav0/mavlink", "application/x-mavlink")
+        for n in range(500):
+            log.write("/uav0/input", 10**18 + n * 10**7, {"kind": "coast", "t_s": n / 100})
+            log.write_raw("/uav0/mavlink", 10**18 + n * 10**7, bytes([0xFD, n % 256]) * 8)
+            if n % 100 == 99:
+                log.flush()
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) == 5
+    for ci in summary.chunk_indexes:
+        assert ci.compression == "zstd" and ci.compressed_size < ci.uncompressed_size
+        assert set(ci.message_index_offsets) == set(summary.channels)
