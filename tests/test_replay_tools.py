@@ -49,8 +49,9 @@ def live_run(tmp_path_factory) -> Path:
     def watch() -> None:  # a real client on the live view while the swarm flies
         for _ in range(600):
             try:
+                LIVE_VIEW["advertised"] = set()
                 LIVE_VIEW["schemas"], LIVE_VIEW["got"] = asyncio.run(_foxglove_messages(
-                    f"ws://127.0.0.1:{port}", LIVE_TOPICS, 3, 300))
+                    f"ws://127.0.0.1:{port}", LIVE_TOPICS, 3, 300, LIVE_VIEW["advertised"]))
                 return
             except OSError as exc:
                 LIVE_VIEW["error"] = repr(exc)
@@ -191,12 +192,9 @@ def test_merge_writes_one_foxglove_file_with_every_uav_the_truth_and_swarm_topic
     counts = np.frombuffer(base64.b64decode(grid["data"]), "<f4")
     assert grid["column_count"] == 60 and counts.size == 3600
     assert abs((counts > 0).mean() - cov[-1]) < 1e-9
-    # The shipped layout only names topics the merged file has.
-    layout = json.loads((Path(__file__).parents[1] / "docs/foxglove-layout.json").read_text())
-    named = {p["value"].split(".")[0] for c in layout["configById"].values()
-             for p in c.get("paths", [])}
-    named |= set(layout["configById"]["3D!grids"]["topics"])
-    assert named <= set(schema_of)
+    # The shipped layout only names topics the merged file has (every panel's).
+    named = set().union(*_layout_topics(N_UAVS).values())
+    assert named and named <= set(schema_of), named - set(schema_of)
 
 
 def test_whatif_asks_another_model_at_every_logged_decision(live_run):
@@ -368,10 +366,38 @@ def test_rerun_refies_every_companion_bit_for_bit_and_catches_every_tamper(live_
     assert _rerun(same)["identical"]
 
 
-async def _foxglove_messages(url: str, topics: set[str], want: int, timeout_s: float):
+# Panel types as the Foxglove app names them in a layout's configById ("<type>!<id>"); the
+# Log panel is "RosOut" there.
+FOXGLOVE_PANEL_TYPES = {"map", "3D", "Plot", "RawMessages", "RosOut"}
+
+
+def _layout_topics(n_uavs: int) -> dict[str, set[str]]:
+    """Every topic docs/foxglove-layout.json names, by panel id (a UAV's topics only for the
+    UAVs a run of `n_uavs` has), after checking the panel types and the panel tree."""
+    layout = json.loads((Path(__file__).parents[1] / "docs/foxglove-layout.json").read_text())
+    panels = layout["configById"]
+
+    def leaves(node) -> list[str]:
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(
+            node["second"])
+
+    assert sorted(leaves(layout["layout"])) == sorted(panels)  # every panel placed, once
+    assert {pid.split("!")[0] for pid in panels} <= FOXGLOVE_PANEL_TYPES
+    out: dict[str, set[str]] = {}
+    for pid, cfg in panels.items():
+        names = {p["value"].split(".")[0] for p in cfg.get("paths", [])}
+        names |= set(cfg.get("topics", {})) | set(cfg.get("topicColors", {}))
+        names |= {cfg[k] for k in ("topicPath", "topicToRender") if k in cfg}
+        out[pid] = {t for t in names
+                    if not t.startswith("/uav") or int(t[4:].split("/")[0]) < n_uavs}
+    return out
+
+
+async def _foxglove_messages(url: str, topics: set[str], want: int, timeout_s: float,
+                             advertised: set[str] | None = None):
     """A real WebSocket client speaking the Foxglove protocol: it subscribes to `topics` as
     they are advertised and decodes each message (opcode 1: subscription id, log time,
-    payload) until it has `want` of each."""
+    payload) until it has `want` of each. Every advertised topic goes into `advertised`."""
     import asyncio
     import struct
 
@@ -392,6 +418,8 @@ async def _foxglove_messages(url: str, topics: set[str], want: int, timeout_s: f
                 break  # out of time, or the server went away (the run ended)
             if isinstance(frame, str):
                 d = json.loads(frame)
+                if advertised is not None and d["op"] == "advertise":
+                    advertised.update(ch["topic"] for ch in d["channels"])
                 new = [ch for ch in (d.get("channels", []) if d["op"] == "advertise" else [])
                        if ch["topic"] in topics and ch["topic"] not in schemas]
                 for ch in new:
@@ -421,7 +449,8 @@ def test_serve_plays_a_run_to_a_real_foxglove_websocket_client(live_run, tmp_pat
         url = line.split(" on ", 1)[1].split()[0]
         assert url.startswith("ws://127.0.0.1:"), line
         topics = {"/uav0/gps", "/uav1/pheromone", "/swarm/metrics", "/swarm/links"}
-        schemas, got = asyncio.run(_foxglove_messages(url, topics, 3, 60))
+        advertised: set[str] = set()
+        schemas, got = asyncio.run(_foxglove_messages(url, topics, 3, 60, advertised))
         assert all(len(got.get(t, [])) >= 3 for t in topics), (
             {t: len(v) for t, v in got.items()}, schemas)
     finally:
@@ -439,6 +468,9 @@ def test_serve_plays_a_run_to_a_real_foxglove_websocket_client(live_run, tmp_pat
     times = [t for t, _ in got["/swarm/metrics"]]
     assert all(t >= anchor for t in times) and times == sorted(times)
     assert {"coverage", "ncc", "anc"} <= set(got["/swarm/metrics"][0][1])
+    # Every topic of the shipped layout is served.
+    named = set().union(*_layout_topics(N_UAVS).values())
+    assert named <= advertised, named - advertised
 
 
 def test_the_live_swarm_is_on_a_foxglove_websocket_while_it_flies(live_run):
@@ -455,6 +487,13 @@ def test_the_live_swarm_is_on_a_foxglove_websocket_while_it_flies(live_run):
     assert fix["frame_id"] == "uav2" and -90 <= fix["latitude"] <= 90
     metrics = got["/swarm/metrics"][-1][1]
     assert 0 <= metrics["coverage"] <= 1 and metrics["t_s"] > 0
+    # The shipped layout's map, 3D and plot panels find their topics live (every UAV's
+    # pheromone grid among them); decisions and events are only in the logs (merge, serve).
+    panels = _layout_topics(N_UAVS)
+    live = set().union(*(t for pid, t in panels.items()
+                         if pid.split("!")[0] in ("map", "3D", "Plot")))
+    assert live <= LIVE_VIEW["advertised"], live - LIVE_VIEW["advertised"]
+    assert {f"/uav{k}/pheromone" for k in range(N_UAVS)} <= LIVE_VIEW["advertised"]
 
 
 def test_the_live_view_shows_a_chosen_uavs_own_pheromone_map(live_run):
