@@ -265,10 +265,10 @@ class Agents:
         if idx.size == 0:
             return ok
         if self.swarm.hello.patch_cells == 0:
-            pheromone.merge_whole(self.maps, rows[idx], hellos.patch, which[idx])
+            pheromone.merge_whole(self.maps, rows[idx], hellos.patch, which[idx], checked=True)
         else:
             pheromone.merge_patches(self.maps, rows[idx], hellos.patch_center, hellos.patch,
-                                    self.swarm.grid, which[idx])
+                                    self.swarm.grid, which[idx], checked=True)
         return ok
 
     def decide(

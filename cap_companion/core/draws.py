@@ -51,10 +51,12 @@ def uniform(
     key: np.ndarray | np.uint64, stream: int, uav: np.ndarray | int, counter: np.ndarray | int
 ) -> np.ndarray:
     """Uniform float64 in [0, 1) for each broadcast (key, uav, counter) of a stream."""
-    arrays = np.broadcast_arrays(np.asarray(key, dtype=np.uint64),
-                                 np.asarray(uav).astype(np.uint64),
-                                 np.asarray(counter).astype(np.uint64))
+    arrays = [np.asarray(key, dtype=np.uint64), np.asarray(uav).astype(np.uint64, copy=False),
+              np.asarray(counter).astype(np.uint64, copy=False)]
     shape = arrays[0].shape
+    if not (arrays[1].shape == shape and arrays[2].shape == shape):
+        shape = np.broadcast_shapes(*(a.shape for a in arrays))
+        arrays = [np.broadcast_to(a, shape) for a in arrays]
     flat = [np.ascontiguousarray(a).reshape(-1) for a in arrays]
     out = np.empty(flat[0].shape[0])
     _uniform_kernel(flat[0], np.uint64(stream), flat[1], flat[2], out)

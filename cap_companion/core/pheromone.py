@@ -280,16 +280,18 @@ def check_pheromone(values: np.ndarray, what: str) -> None:
 
 def merge_patches(
     maps: np.ndarray, map_index: np.ndarray, center_xy: np.ndarray, patches: np.ndarray,
-    grid: GridSpec, which: np.ndarray | None = None,
+    grid: GridSpec, which: np.ndarray | None = None, checked: bool = False,
 ) -> None:
     """Element-wise max of patches (S, P, P) centred at `center_xy` (S, 2) into maps, in
     place: map `map_index[i]` takes patch `which[i]` (default: patch i). Several patches may
     target the same map. Cells of a patch off the grid are ignored, so whatever a sender put
-    there never enters the grid. ValueError for a value that is not in [0, 1] (NaN, inf, 2).
+    there never enters the grid. ValueError for a value that is not in [0, 1] (NaN, inf, 2),
+    unless `checked`: the caller has checked them already (Agents.receive does).
     """
     stack = _as_stack(maps)
     patches = np.ascontiguousarray(patches, dtype=MAP_DTYPE)
-    check_pheromone(patches, "merge_patches")
+    if not checked:
+        check_pheromone(patches, "merge_patches")
     map_index = np.ascontiguousarray(map_index, dtype=np.int64)
     which = (np.arange(len(map_index), dtype=np.int64) if which is None
              else np.ascontiguousarray(which, dtype=np.int64))
@@ -322,14 +324,38 @@ def _merge_kernel(stack: np.ndarray, map_index: np.ndarray, center: np.ndarray,
 
 
 def merge_whole(
-    maps: np.ndarray, map_index: np.ndarray, others: np.ndarray, which: np.ndarray | None = None
+    maps: np.ndarray, map_index: np.ndarray, others: np.ndarray, which: np.ndarray | None = None,
+    checked: bool = False,
 ) -> None:
     """Element-wise max of whole interiors `others` (S, H, W) into maps, in place: map
     `map_index[i]` takes `others[which[i]]` (default: i). For the authors' variant that
-    exchanges whole maps (patch size 0). ValueError for a value that is not in [0, 1].
+    exchanges whole maps (patch size 0). ValueError for a value that is not in [0, 1],
+    unless `checked` (the caller has checked them already).
     """
     stack = _as_stack(maps)
-    check_pheromone(np.asarray(others), "merge_whole")
-    order = range(len(map_index)) if which is None else np.asarray(which)
-    for i, j in zip(np.asarray(map_index), order, strict=True):
-        np.maximum(interior(stack[i]), others[j], out=interior(stack[i]))
+    others = np.ascontiguousarray(others, dtype=MAP_DTYPE)
+    if not checked:
+        check_pheromone(others, "merge_whole")
+    map_index = np.ascontiguousarray(map_index, dtype=np.int64)
+    which = (np.arange(len(map_index), dtype=np.int64) if which is None
+             else np.ascontiguousarray(which, dtype=np.int64))
+    if which.shape != map_index.shape:
+        raise ValueError("merge_whole: map_index and which differ in length")
+    if others.shape[1:] != (stack.shape[1] - 2 * BORDER, stack.shape[2] - 2 * BORDER):
+        raise ValueError(f"merge_whole: maps of shape {others.shape[1:]} do not fit the grid")
+    _merge_whole_kernel(stack, map_index, others, which)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _merge_whole_kernel(stack: np.ndarray, map_index: np.ndarray, others: np.ndarray,
+                        which: np.ndarray) -> None:
+    # In delivery order: a map merged into twice takes both, as the loop of np.maximum did.
+    height, width = others.shape[1], others.shape[2]
+    for d in range(map_index.shape[0]):
+        grid_map = stack[map_index[d]]
+        other = others[which[d]]
+        for y in range(height):
+            for x in range(width):
+                v = other[y, x]
+                if v > grid_map[y + BORDER, x + BORDER]:
+                    grid_map[y + BORDER, x + BORDER] = v
