@@ -139,6 +139,8 @@ def _input_shown(rec: dict[str, Any]) -> dict[str, Any]:
 def rerun_file(path: Path) -> dict[str, Any]:
     """Re-run one companion from its file; the result names the first divergence."""
     log = read_file(path)
+    if "uav_id" not in log.meta:
+        raise ValueError(f"{path}: no uav_id in the run metadata (not a companion's file?)")
     uav_id = int(log.meta["uav_id"])
     anchor = timebase.log_anchor_ns(log.meta)
     result: dict[str, Any] = {"file": path.name, "uav": uav_id, "complete": log.complete,
@@ -150,8 +152,12 @@ def rerun_file(path: Path) -> dict[str, Any]:
     if log.config_yaml is None:
         raise ValueError(f"{path}: no config.yaml attachment")
     cfg = load_live_config(yaml.safe_load(log.config_yaml))
+    run_id = log.meta.get("run_id")
+    if not run_id:
+        raise ValueError(f"{path}: no run_id in the run metadata, so the hello epoch "
+                         "cannot be rebuilt (not a companion's flight recorder file?)")
     companion = core.CompanionCore(
-        cfg, uav_id, epoch=epoch_of(str(log.meta.get("run_id", ""))),
+        cfg, uav_id, epoch=epoch_of(str(run_id)),
         session=int(log.meta.get("hello_session", 0)))
     # Records made before the vehicle clock was known are stamped with the first position.
     first_t = next((rec["t_s"] for _, rec in log.inputs if rec["kind"] == "telemetry"), 0.0)

@@ -4,13 +4,13 @@
 # profile") says which function of theirs each follows. Their script runs 2005 s and 20
 # episodes; the sweep here keeps the paper's 8000 s so that Tc is not censored at 2005 s.
 experiment:
-  runs: 4
+  runs: 30
   seed: 1
   duration_s: 8000
-  n_uavs: [20]
+  n_uavs: [20, 40]
   speeds_m_s: [20, 40]
   models:
-    - {name: cap, beta: [0.5, 2, 4]}
+    - {name: cap, beta: [0.5, 2, 3, 4]}
 swarm:
   grid: {n_cells_x: 60, n_cells_y: 60, cell_size_m: 100}
   tx_m: 1000

@@ -1,14 +1,14 @@
 # The paper configuration (configs/paper.yaml) restricted to the set compared with the
-# authors' profile (configs/authors-code.yaml) in docs/results.md: CAP beta in {0.5, 2, 4},
-# 20 UAVs at 20 and 40 m/s.
+# authors' profile (configs/authors-code.yaml) in docs/results.md: CAP beta in
+# {0.5, 2, 3, 4}, 20 and 40 UAVs at 20 and 40 m/s, 30 runs each.
 experiment:
-  runs: 4
+  runs: 30
   seed: 1
   duration_s: 8000
-  n_uavs: [20]
+  n_uavs: [20, 40]
   speeds_m_s: [20, 40]
   models:
-    - {name: cap, beta: [0.5, 2, 4]}
+    - {name: cap, beta: [0.5, 2, 3, 4]}
 swarm:
   grid: {n_cells_x: 60, n_cells_y: 60, cell_size_m: 100}
   tx_m: 1000
