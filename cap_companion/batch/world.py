@@ -247,9 +247,7 @@ class World:
         if global_channel:
             d = pos[senders[s_idx]] - pos[receivers]
             merge = np.einsum("ij,ij->i", d, d) <= sc.swarm.tx_m * sc.swarm.tx_m
-        # hello.chain_merge: the maps merge in order of sender id (Agents.receive).
-        self.agents.receive(receivers, hellos, s_idx, merge=merge,
-                            chain_rows=senders if sc.swarm.hello.chain_merge else None)
+        self.agents.receive(receivers, hellos, s_idx, merge=merge)
 
     def _sample_metrics(self) -> None:
         pos = self.vehicles.pos_enu_m.reshape(self.R, self.N, 2)
@@ -313,7 +311,12 @@ class World:
         if k % self.per_tick == 0:
             self.agents.tick(t, pos, self.vel)
             senders = self.agents.hello_rows()
-            if senders.size:
+            if senders.size and sc.swarm.hello.chain_merge:
+                # One sender ID at a time (all runs together): a loop over IDs, not UAVs.
+                ids = self.uav[senders]
+                for j in np.unique(ids):
+                    self._hello(senders[ids == j], t)
+            elif senders.size:
                 self._hello(senders, t)
         self.agents.decide(t, pos, self.course_deg, self.vel)
         if k % self.per_sample == 0:

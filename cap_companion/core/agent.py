@@ -236,16 +236,13 @@ class Agents:
 
     def receive(
         self, rows: np.ndarray, hellos: HelloBatch, which: np.ndarray | None = None,
-        merge: np.ndarray | None = None, chain_rows: np.ndarray | None = None,
+        merge: np.ndarray | None = None,
     ) -> np.ndarray:
         """Row rows[i] received hello which[i] of `hellos` (default: hello i). Newer hellos
         (by sender time, then seq) from other UAVs of the swarm are merged and stored;
         returns which deliveries were accepted. `merge` (bool per delivery, default all):
         which of them also carry the pheromone patch (hello.channel "global" delivers the
-        table entry to every UAV but the patch only within range). `chain_rows` (the row
-        that sent each hello; hello.chain_merge): merge in order of sender id, each reading
-        the sender's map as it is then, so that within one round a map travels along a chain
-        of increasing ids, as the authors' merge loop does."""
+        table entry to every UAV but the patch only within range)."""
         # All checks before anything is stored: a refused batch changes nothing.
         for name in ("t_s", "pos_enu_m", "next_wp_enu_m", "course_deg", "speed_m_s"):
             _finite(f"hello {name}", getattr(hellos, name))
@@ -266,13 +263,6 @@ class Agents:
                       self.nbr_heading, self.nbr_vel, ok)
         idx = np.nonzero(ok if merge is None else ok & merge)[0]
         if idx.size == 0:
-            return ok
-        if chain_rows is not None:
-            # A stable sort keeps each sender's deliveries in their order.
-            idx = idx[np.argsort(np.asarray(hellos.uav_id)[which[idx]], kind="stable")]
-            pheromone.merge_live(self.maps, rows[idx], np.asarray(chain_rows)[which[idx]],
-                                 np.asarray(hellos.patch_center)[which[idx]],
-                                 self.swarm.hello.patch_cells, self.swarm.grid)
             return ok
         if self.swarm.hello.patch_cells == 0:
             pheromone.merge_whole(self.maps, rows[idx], hellos.patch, which[idx], checked=True)

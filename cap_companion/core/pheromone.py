@@ -359,37 +359,3 @@ def _merge_whole_kernel(stack: np.ndarray, map_index: np.ndarray, others: np.nda
                 v = other[y, x]
                 if v > grid_map[y + BORDER, x + BORDER]:
                     grid_map[y + BORDER, x + BORDER] = v
-
-
-def merge_live(maps: np.ndarray, map_index: np.ndarray, from_index: np.ndarray,
-               center_xy: np.ndarray, patch_cells: int, grid: GridSpec) -> None:
-    """Map `map_index[i]` takes the element-wise max with map `from_index[i]` as that map is
-    at that moment: its whole interior (patch_cells 0) or its patch centred at `center_xy[i]`.
-    One delivery after another, so a map merged into before it is read passes the merge
-    on (the authors' chained merge, hello.chain_merge). Equal to read_patch + merge_patches
-    (or merge_whole) per delivery; the maps hold levels in [0, 1] already."""
-    if patch_cells < 0 or (patch_cells > 0 and patch_cells % 2 == 0):
-        raise ValueError("patch_cells must be 0 (whole maps) or a positive odd number")
-    _merge_live_kernel(_as_stack(maps), np.ascontiguousarray(map_index, dtype=np.int64),
-                       np.ascontiguousarray(from_index, dtype=np.int64),
-                       np.ascontiguousarray(center_xy, dtype=np.int64).reshape(-1, 2),
-                       int(patch_cells), grid.n_cells_x, grid.n_cells_y)
-
-
-@numba.njit(cache=True, boundscheck=False, nogil=True)
-def _merge_live_kernel(stack: np.ndarray, map_index: np.ndarray, from_index: np.ndarray,
-                       center: np.ndarray, size: int, nx: int, ny: int) -> None:
-    for d in range(map_index.shape[0]):
-        dst = stack[map_index[d]]
-        src = stack[from_index[d]]
-        if size == 0:
-            x0, x1, y0, y1 = 0, nx, 0, ny
-        else:
-            r = size // 2
-            x0, x1 = max(center[d, 0] - r, 0), min(center[d, 0] + r + 1, nx)
-            y0, y1 = max(center[d, 1] - r, 0), min(center[d, 1] + r + 1, ny)
-        for y in range(y0, y1):
-            for x in range(x0, x1):
-                v = src[y + BORDER, x + BORDER]
-                if v > dst[y + BORDER, x + BORDER]:
-                    dst[y + BORDER, x + BORDER] = v
