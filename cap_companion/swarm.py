@@ -50,6 +50,7 @@ from .supervisor import (
     salvage_unfinished,
     stop_swarm,
 )
+from .warmup import warm_compiled_core
 
 BIN = Path(sys.executable).parent
 COMPANION_START_S = 180.0
@@ -272,6 +273,10 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
     Ends at the mission's end (every live companion in RTL or DONE), on SIGINT/SIGTERM, when
     the simulator dies (result["failed"] says so) or when no companion is left."""
     check_ports_free(cfg)
+    warm_s = warm_compiled_core()
+    if warm_s > 5.0 and not quiet:
+        print(f"cap-swarm: compiled the core's loops in {warm_s:.0f} s (a cold numba cache); "
+              "the companions load them", file=sys.stderr, flush=True)
     out_dir.mkdir(parents=True, exist_ok=True)
     if cfg.sim.quiet_streams and not cfg.link.quiet_streams:
         # N companions beside their simulator on one host: each stops what it does not read.
