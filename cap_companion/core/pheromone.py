@@ -278,6 +278,22 @@ def check_pheromone(values: np.ndarray, what: str) -> None:
                          "pheromone level (finite, in [0, 1])")
 
 
+def _merge_inputs(maps: np.ndarray, map_index: np.ndarray, values: np.ndarray,
+                  which: np.ndarray | None, checked: bool, what: str
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(map stack, values, map_index, which) as the merge kernels take them, checked."""
+    stack = _as_stack(maps)
+    values = np.ascontiguousarray(values, dtype=MAP_DTYPE)
+    if not checked:
+        check_pheromone(values, what)
+    map_index = np.ascontiguousarray(map_index, dtype=np.int64)
+    which = (np.arange(len(map_index), dtype=np.int64) if which is None
+             else np.ascontiguousarray(which, dtype=np.int64))
+    if which.shape != map_index.shape:
+        raise ValueError(f"{what}: map_index and which differ in length")
+    return stack, values, map_index, which
+
+
 def merge_patches(
     maps: np.ndarray, map_index: np.ndarray, center_xy: np.ndarray, patches: np.ndarray,
     grid: GridSpec, which: np.ndarray | None = None, checked: bool = False,
@@ -288,13 +304,8 @@ def merge_patches(
     there never enters the grid. ValueError for a value that is not in [0, 1] (NaN, inf, 2),
     unless `checked`: the caller has checked them already (Agents.receive does).
     """
-    stack = _as_stack(maps)
-    patches = np.ascontiguousarray(patches, dtype=MAP_DTYPE)
-    if not checked:
-        check_pheromone(patches, "merge_patches")
-    map_index = np.ascontiguousarray(map_index, dtype=np.int64)
-    which = (np.arange(len(map_index), dtype=np.int64) if which is None
-             else np.ascontiguousarray(which, dtype=np.int64))
+    stack, patches, map_index, which = _merge_inputs(maps, map_index, patches, which,
+                                                     checked, "merge_patches")
     _merge_kernel(stack, map_index, np.ascontiguousarray(center_xy, dtype=np.int64), patches,
                   which, grid.n_cells_x, grid.n_cells_y)
 
@@ -332,15 +343,8 @@ def merge_whole(
     exchanges whole maps (patch size 0). ValueError for a value that is not in [0, 1],
     unless `checked` (the caller has checked them already).
     """
-    stack = _as_stack(maps)
-    others = np.ascontiguousarray(others, dtype=MAP_DTYPE)
-    if not checked:
-        check_pheromone(others, "merge_whole")
-    map_index = np.ascontiguousarray(map_index, dtype=np.int64)
-    which = (np.arange(len(map_index), dtype=np.int64) if which is None
-             else np.ascontiguousarray(which, dtype=np.int64))
-    if which.shape != map_index.shape:
-        raise ValueError("merge_whole: map_index and which differ in length")
+    stack, others, map_index, which = _merge_inputs(maps, map_index, others, which, checked,
+                                                    "merge_whole")
     if others.shape[1:] != (stack.shape[1] - 2 * BORDER, stack.shape[2] - 2 * BORDER):
         raise ValueError(f"merge_whole: maps of shape {others.shape[1:]} do not fit the grid")
     _merge_whole_kernel(stack, map_index, others, which)
