@@ -161,3 +161,33 @@ def test_whole_map_merge_is_elementwise_max():
 def test_patch_size_must_be_odd():
     with pytest.raises(ValueError, match="odd"):
         ph.read_patch(ph.new_maps((1,), SMALL), np.array([0]), np.array([[2, 2]]), 4, SMALL)
+
+
+def test_look_ahead_sums_in_its_documented_order_to_the_last_bit():
+    # P' is the float64 sum of the nine terms, rows from south, cells from west, the centre
+    # counted 4 times, divided by 12 once (docs/models.md): the same bits on every machine.
+    rng = np.random.default_rng(11)
+    maps = ph.new_maps((1,), SMALL)
+    ph.interior(maps)[0] = rng.random((5, 7)).astype(np.float32)
+    inner = ph.interior(maps)[0].astype(np.float64)
+    for x, y in [(3, 2), (1, 1), (5, 3)]:
+        total = 0.0
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                v = inner[y + dy, x + dx]
+                total += 4.0 * v if dx == dy == 0 else v
+        got = ph.look_ahead(maps, np.array([0]), np.array([[[x, y]]]), SMALL)[0, 0]
+        assert got == total / 12.0
+
+
+def test_merges_refuse_a_which_of_another_length_and_a_map_of_another_grid():
+    maps = ph.new_maps((2,), SMALL)
+    patches = np.zeros((2, 3, 3), np.float32)
+    with pytest.raises(ValueError, match="which differ in length"):
+        ph.merge_patches(maps, np.array([0, 1]), np.array([[1, 1], [2, 2]]), patches, SMALL,
+                         which=np.array([0]))
+    with pytest.raises(ValueError, match="which differ in length"):
+        ph.merge_whole(maps, np.array([0, 1]), np.zeros((1, 5, 7), np.float32),
+                       which=np.array([0, 0, 0]))
+    with pytest.raises(ValueError, match="do not fit the grid"):
+        ph.merge_whole(maps, np.array([0]), np.zeros((1, 4, 7), np.float32))
