@@ -68,21 +68,38 @@ def adjacency(pos_enu_m: np.ndarray, tx_m: float) -> np.ndarray:
 def component_labels(links: np.ndarray) -> np.ndarray:
     """Connected-component label of every node (..., N): the smallest node index in it.
 
-    Min-label propagation over the boolean adjacency, all graphs of the batch at once; it
-    converges in at most (graph diameter) rounds, and each round is one masked reduction.
+    One compiled search per graph of the batch (a component is labelled from its smallest
+    node, visited first); links are read as a symmetric boolean adjacency.
     """
     links = np.asarray(links, dtype=bool)
     n = links.shape[-1]
-    labels = np.broadcast_to(np.arange(n), links.shape[:-1]).copy()
-    big = np.int64(n)
-    while True:
-        neighbor_min = np.where(links, labels[..., None, :], big).min(axis=-1)
-        new = np.minimum(labels, neighbor_min)
-        # Pointer jumping: a node adopts its label's label, halving the rounds on long chains.
-        new = np.take_along_axis(new, new, axis=-1)
-        if np.array_equal(new, labels):
-            return labels
-        labels = new
+    flat = np.ascontiguousarray(links).reshape(-1, n, n)
+    labels = np.empty(flat.shape[:2], np.int64)
+    _labels_kernel(flat, labels)
+    return labels.reshape(links.shape[:-1])
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _labels_kernel(links: np.ndarray, labels: np.ndarray) -> None:
+    n = links.shape[1]
+    stack = np.empty(n, np.int64)
+    for g in range(links.shape[0]):
+        labels[g, :] = -1
+        for root in range(n):  # ascending: each component is reached first at its minimum
+            if labels[g, root] >= 0:
+                continue
+            labels[g, root] = root
+            top = 0
+            stack[top] = root
+            top += 1
+            while top > 0:
+                top -= 1
+                u = stack[top]
+                for v in range(n):
+                    if links[g, u, v] and labels[g, v] < 0:
+                        labels[g, v] = root
+                        stack[top] = v
+                        top += 1
 
 
 def n_components(links: np.ndarray) -> np.ndarray:
