@@ -28,6 +28,7 @@ from mavlink_vocab.modes import (
 
 from .autopilot import NAV_PARKED, Autopilot
 from .dynamics import G_M_S2, course_rad_of
+from .missions import FRAME_GLOBAL, FRAME_GLOBAL_INT
 from .wire import Framer
 
 MAV_TYPE_FIXED_WING = 1
@@ -38,8 +39,6 @@ MAV_STATE_CALIBRATING = 2
 MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
 MAV_STATE_CRITICAL = 5
-MAV_FRAME_GLOBAL = 0
-MAV_FRAME_GLOBAL_INT = 5
 # POSITION_TARGET_GLOBAL_INT.type_mask as ArduPlane sends it (only lat, lon, alt are used).
 ARDUPLANE_TARGET_TYPE_MASK = 0xFDF8
 
@@ -686,11 +685,11 @@ class TelemetryEncoder:
             return self.framers[i].pack(
                 mavlink.MAVLink_position_target_global_int_message, self._time_boot_ms,
                 s["target_lat"][i], s["target_lon"][i], s["target_alt_m"][i], nan, nan, nan,
-                nan, nan, nan, nan, nan, 0, MAV_FRAME_GLOBAL_INT)
+                nan, nan, nan, nan, nan, 0, FRAME_GLOBAL_INT)
         return self.framers[i].pack(
             mavlink.MAVLink_position_target_global_int_message, self._time_boot_ms,
             s["target_lat"][i], s["target_lon"][i], s["target_alt_m"][i], 0.0, 0.0, 0.0, 0.0,
-            0.0, 0.0, 0.0, 0.0, ARDUPLANE_TARGET_TYPE_MASK, MAV_FRAME_GLOBAL)
+            0.0, 0.0, 0.0, 0.0, ARDUPLANE_TARGET_TYPE_MASK, FRAME_GLOBAL)
 
     def _timesync(self, i: int) -> bytes:
         # A request (tc1 = 0) stamped with the simulated clock in ns.

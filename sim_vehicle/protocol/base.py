@@ -17,17 +17,19 @@ from swarm_shared.geo import GeoOrigin
 
 from .. import missions
 from ..autopilot import Autopilot, Outcome, Result
+from ..missions import (
+    FRAME_GLOBAL,
+    FRAME_GLOBAL_INT,
+    FRAME_GLOBAL_RELATIVE_ALT,
+    FRAME_GLOBAL_RELATIVE_ALT_INT,
+)
 from ..params import ParamTable
 from ..telemetry import StreamSchedule, TelemetryEncoder
 from ..wire import Framer, statustext_chunks
 
 INT32_MAX = 2**31 - 1
 
-# MAV_FRAME numbering
-FRAME_GLOBAL = 0
-FRAME_GLOBAL_RELATIVE_ALT = 3
-FRAME_GLOBAL_INT = 5
-FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+# MAV_FRAME numbering: the global frames are missions.py's, one definition for the package.
 FRAME_LOCAL_OFFSET_NED = 7
 
 
