@@ -68,16 +68,10 @@ class FenceTransferMixin(ProtocolBase):
             return
         is_int = msg.get_type() == "MISSION_ITEM_INT"
         x, y = (int(msg.x), int(msg.y)) if is_int else (round(msg.x * 1e7), round(msg.y * 1e7))
-        upload.items.append(MissionItem(seq=msg.seq, frame=msg.frame, command=msg.command,
-                                        param1=msg.param1, x=x, y=y,
-                                        mission_type=MISSION_TYPE_FENCE))
-        upload.last_wall_s = wall_s
-        upload.retries = 0
-        if upload.next_seq < upload.count:
-            self._request_item(i, upload)
-            return
-        del self.fence_uploads[i]
-        self._install_fence(i, link, peer, upload.items)
+        item = MissionItem(seq=msg.seq, frame=msg.frame, command=msg.command,
+                           param1=msg.param1, x=x, y=y, mission_type=MISSION_TYPE_FENCE)
+        if self._take_item(self.fence_uploads, i, upload, item, wall_s):
+            self._install_fence(i, link, peer, upload.items)
 
     def _install_fence(self, i: int, link: object, peer: tuple[int, int],
                        items: list[MissionItem]) -> None:

@@ -65,6 +65,19 @@ class MissionTransferMixin(FenceTransferMixin):
             return None
         return upload
 
+    def _take_item(self, uploads: dict, i: int, upload: missions.Upload, item: missions.MissionItem,
+                   wall_s: float) -> bool:
+        """Store the item asked for; ask for the next one, or, after the last, end the upload
+        and return True (the caller installs the items)."""
+        upload.items.append(item)
+        upload.last_wall_s = wall_s
+        upload.retries = 0
+        if upload.next_seq < upload.count:
+            self._request_item(i, upload)
+            return False
+        del uploads[i]
+        return True
+
     def _request_item(self, i: int, upload: missions.Upload) -> None:
         self._reply(i, upload.link, mavlink.MAVLink_mission_request_int_message(
             upload.peer[0], upload.peer[1], upload.next_seq, upload.mission_type))
@@ -92,13 +105,8 @@ class MissionTransferMixin(FenceTransferMixin):
             self.sink.note(i, "warning", f"mission upload rejected: {check.reason}")
             self.statustext(i, Severity.WARNING, f"Mission: {check.reason}", link)
             return
-        upload.items.append(check.item)
-        upload.last_wall_s = wall_s
-        upload.retries = 0
-        if upload.next_seq < upload.count:
-            self._request_item(i, upload)
+        if not self._take_item(self.uploads, i, upload, check.item, wall_s):
             return
-        del self.uploads[i]
         self.ap.set_mission(i, upload.items)
         self._mission_ack(i, link, peer, missions.MISSION_ACCEPTED)
         self.sink.record(i, "mission", {"count": upload.count})
