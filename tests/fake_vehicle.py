@@ -9,6 +9,8 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import math
+from collections.abc import Callable
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -107,3 +109,18 @@ class FakeVehicle:
 
     def configure_loss_failsafe(self) -> list[str]:
         return []
+
+
+def fly_runtime_to_end(make_runtime: Callable[[], Any]) -> int:
+    """Run the CompanionRuntime `make_runtime()` builds (inside the event loop) until its
+    companion is in RTL or DONE, then stop it as SIGTERM would; its exit code."""
+    async def main() -> int:
+        stop = asyncio.Event()
+        runtime = make_runtime()
+        task = asyncio.create_task(runtime.run(stop))
+        while runtime.companion.phase not in ("RTL", "DONE"):
+            await asyncio.sleep(0.05)
+        stop.set()
+        return await asyncio.wait_for(task, 5)
+
+    return asyncio.run(main())

@@ -219,7 +219,6 @@ def test_the_runtime_flies_any_vehicle_behind_the_vehicle_interface(tmp_path):
     """CompanionRuntime against a fake vehicle (tests/fake_vehicle.py) instead of MAVLink:
     the whole flight flow, decisions, a heartbeat per vehicle second, every command logged
     with its outcome, and a finished MCAP file."""
-    import asyncio
     import json
     import random
 
@@ -227,7 +226,7 @@ def test_the_runtime_flies_any_vehicle_behind_the_vehicle_interface(tmp_path):
 
     from cap_companion.live_config import load_live_config
     from cap_companion.runtime import CompanionRuntime
-    from tests.fake_vehicle import FakeVehicle
+    from tests.fake_vehicle import FakeVehicle, fly_runtime_to_end
 
     cfg = load_live_config({
         "n_uavs": 1, "mission": {"start_s": 40, "duration_s": 200},
@@ -238,16 +237,8 @@ def test_the_runtime_flies_any_vehicle_behind_the_vehicle_interface(tmp_path):
         fakes.append(FakeVehicle(on_frame, on_outcome, on_event, speedup=100.0))
         return fakes[-1]
 
-    async def main() -> int:
-        stop = asyncio.Event()
-        runtime = CompanionRuntime(cfg, 0, "fake", tmp_path, "run", vehicle=fake)
-        task = asyncio.create_task(runtime.run(stop))
-        while runtime.companion.phase not in ("RTL", "DONE"):
-            await asyncio.sleep(0.05)
-        stop.set()
-        return await asyncio.wait_for(task, 5)
-
-    assert asyncio.run(main()) == 0
+    assert fly_runtime_to_end(
+        lambda: CompanionRuntime(cfg, 0, "fake", tmp_path, "run", vehicle=fake)) == 0
     vehicle = fakes[0]
     span = vehicle.t_s - 1.0
     assert 0.9 * span <= len(vehicle.heartbeats) <= span + 2

@@ -4,7 +4,6 @@ nothing stamped before the vehicle clock is known."""
 
 from __future__ import annotations
 
-import asyncio
 import json
 import random
 import time
@@ -14,7 +13,7 @@ from mcap.reader import make_reader
 from cap_companion.live_config import load_live_config
 from cap_companion.runtime import CompanionRuntime
 from swarm_shared import timebase
-from tests.fake_vehicle import FakeVehicle
+from tests.fake_vehicle import FakeVehicle, fly_runtime_to_end
 
 
 def _fly(tmp_path, anchor_ns, start_t_s):
@@ -29,17 +28,8 @@ def _fly(tmp_path, anchor_ns, start_t_s):
         fakes[-1].t_s = start_t_s  # a vehicle clock that started long before the companion
         return fakes[-1]
 
-    async def main() -> int:
-        stop = asyncio.Event()
-        runtime = CompanionRuntime(cfg, 0, "fake", tmp_path, "run", vehicle=fake,
-                                   time_anchor_ns=anchor_ns)
-        task = asyncio.create_task(runtime.run(stop))
-        while runtime.companion.phase not in ("RTL", "DONE"):
-            await asyncio.sleep(0.05)
-        stop.set()
-        return await asyncio.wait_for(task, 5)
-
-    assert asyncio.run(main()) == 0
+    assert fly_runtime_to_end(lambda: CompanionRuntime(
+        cfg, 0, "fake", tmp_path, "run", vehicle=fake, time_anchor_ns=anchor_ns)) == 0
     with open(tmp_path / "run" / "uav0.mcap", "rb") as f:
         reader = make_reader(f)
         (meta,) = [m.metadata for m in reader.iter_metadata() if m.name == "run"]
