@@ -9,23 +9,39 @@ import numpy as np
 
 
 def gamma(distance_m: np.ndarray, tx_m: float) -> np.ndarray:
-    """Distance-weighted connectivity gamma_uv (eq. 7): 1 up to 0.6 Tx, then
-    2.5 (1 - d / Tx) down to 0 at Tx, 0 beyond. The taper is >= 1 exactly where
-    d <= 0.6 Tx and <= 0 where d >= Tx, so clipping it to [0, 1] is eq. 7."""
+    """Distance-weighted connectivity gamma_uv (eq. 7) of distances (any shape); see
+    `gamma_at`."""
     d = np.asarray(distance_m, dtype=np.float64)
-    return np.clip(2.5 * (1.0 - d / tx_m), 0.0, 1.0)
+    flat = np.ascontiguousarray(d).reshape(-1)
+    out = np.empty_like(flat)
+    _gamma_kernel(flat, float(tx_m), out)
+    return out.reshape(d.shape)
+
+
+@numba.njit(cache=True, nogil=True)
+def gamma_at(distance_m: float, tx_m: float) -> float:
+    """gamma_uv (eq. 7): 1 up to 0.6 Tx, then 2.5 (1 - d / Tx) down to 0 at Tx, 0 beyond.
+    The taper is >= 1 exactly where d <= 0.6 Tx and <= 0 where d >= Tx, so clipping it to
+    [0, 1] is eq. 7."""
+    return min(max(2.5 * (1.0 - distance_m / tx_m), 0.0), 1.0)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _gamma_kernel(d: np.ndarray, tx_m: float, out: np.ndarray) -> None:
+    for i in range(d.shape[0]):
+        out[i] = gamma_at(d[i], tx_m)
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def degree_one(px: float, py: float, neighbor: np.ndarray, valid: np.ndarray,
                tx_m: float) -> float:
     """K (eq. 8) at point (px, py) against neighbours (M, 2) where `valid` (M,): gamma
-    (as `gamma`) summed in table-slot order, so the value is the same on every machine."""
+    summed in table-slot order, so the value is the same on every machine."""
     k = 0.0
     for j in range(neighbor.shape[0]):
         if valid[j]:
             dx, dy = px - neighbor[j, 0], py - neighbor[j, 1]
-            k += min(max(2.5 * (1.0 - math.sqrt(dx * dx + dy * dy) / tx_m), 0.0), 1.0)
+            k += gamma_at(math.sqrt(dx * dx + dy * dy), tx_m)
     return k
 
 
