@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 N_HEADINGS = 8
@@ -55,8 +56,31 @@ class GridSpec:
 
 
 def heading_bin(heading_deg: np.ndarray) -> np.ndarray:
-    """Nearest of the 8 heading bins for compass headings in degrees."""
-    return np.mod(np.rint(np.asarray(heading_deg) / HEADING_STEP_DEG).astype(np.int64), N_HEADINGS)
+    """Nearest of the 8 heading bins for compass headings in degrees (`bin_of_heading`)."""
+    h = np.asarray(heading_deg, dtype=np.float64)
+    flat = np.ascontiguousarray(h).reshape(-1)
+    out = np.empty(flat.shape[0], np.int64)
+    _heading_bins(flat, out)
+    return out.reshape(h.shape)
+
+
+@numba.njit(cache=True, nogil=True)
+def bin_of_heading(heading_deg: float) -> int:
+    """The heading bin nearest a compass heading (halves round to even, as np.rint)."""
+    return int(np.rint(heading_deg / HEADING_STEP_DEG)) % N_HEADINGS
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _heading_bins(h: np.ndarray, out: np.ndarray) -> None:
+    for i in range(h.shape[0]):
+        out[i] = bin_of_heading(h[i])
+
+
+@numba.njit(cache=True, nogil=True)
+def candidate_step(heading_bin_index: int, slot: int) -> tuple[int, int]:
+    """(dx, dy) of one cell toward candidate `slot` (0..4) around a heading bin."""
+    step = candidate_bin(heading_bin_index, slot)
+    return HEADING_STEPS[step, 0], HEADING_STEPS[step, 1]
 
 
 def bin_heading_deg(bin_index: np.ndarray) -> np.ndarray:
@@ -89,8 +113,26 @@ def in_grid(cell_xy: np.ndarray, grid: GridSpec) -> np.ndarray:
 
 
 def candidate_bins(heading_bin_index: np.ndarray) -> np.ndarray:
-    """Heading bins of the 5 candidates (..., 5), ordered from 90 deg left to 90 deg right."""
-    return np.mod(np.asarray(heading_bin_index)[..., None] + CANDIDATE_TURNS, N_HEADINGS)
+    """Heading bins of the 5 candidates (..., 5), ordered from 90 deg left to 90 deg right
+    (`candidate_bin`)."""
+    h = np.asarray(heading_bin_index, dtype=np.int64)
+    flat = np.ascontiguousarray(h).reshape(-1)
+    out = np.empty((flat.shape[0], N_CANDIDATES), np.int64)
+    _candidate_bins_kernel(flat, out)
+    return out.reshape(*h.shape, N_CANDIDATES)
+
+
+@numba.njit(cache=True, nogil=True)
+def candidate_bin(heading_bin_index: int, slot: int) -> int:
+    """Heading bin of candidate `slot` (0 = 90 deg left .. 4 = 90 deg right)."""
+    return (heading_bin_index + CANDIDATE_TURNS[slot]) % N_HEADINGS
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _candidate_bins_kernel(h: np.ndarray, out: np.ndarray) -> None:
+    for b in range(h.shape[0]):
+        for i in range(N_CANDIDATES):
+            out[b, i] = candidate_bin(h[b], i)
 
 
 def candidate_cells(
@@ -101,7 +143,23 @@ def candidate_cells(
     Returns (cells (..., 5, 2) int64, valid (..., 5) bool). Cells outside the map are never
     candidates, so callers must mask them with `valid`.
     """
-    bins = candidate_bins(heading_bin_index)
-    hop = np.asarray(hop_cells, dtype=np.int64)[..., None, None]
-    cells = np.asarray(cell_xy, dtype=np.int64)[..., None, :] + HEADING_STEPS[bins] * hop
+    cell_xy = np.asarray(cell_xy, dtype=np.int64)
+    shape = np.broadcast_shapes(cell_xy.shape[:-1], np.shape(heading_bin_index),
+                                np.shape(hop_cells))
+    x, y, bins, hop = (np.ascontiguousarray(np.broadcast_to(a, shape)).reshape(-1) for a in
+                       (cell_xy[..., 0], cell_xy[..., 1],
+                        np.asarray(heading_bin_index, np.int64), np.asarray(hop_cells, np.int64)))
+    cells = np.empty((x.shape[0], N_CANDIDATES, 2), np.int64)
+    _candidate_cells_kernel(x, y, bins, hop, cells)
+    cells = cells.reshape(*shape, N_CANDIDATES, 2)
     return cells, in_grid(cells, grid)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _candidate_cells_kernel(x: np.ndarray, y: np.ndarray, bins: np.ndarray, hop: np.ndarray,
+                            cells: np.ndarray) -> None:
+    for b in range(x.shape[0]):
+        for i in range(N_CANDIDATES):
+            dx, dy = candidate_step(bins[b], i)
+            cells[b, i, 0] = x[b] + dx * hop[b]
+            cells[b, i, 1] = y[b] + dy * hop[b]

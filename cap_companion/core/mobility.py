@@ -33,12 +33,12 @@ import numpy as np
 
 from . import bscap, connectivity, pheromone, rossler
 from .grid import (
-    CANDIDATE_TURNS,
-    HEADING_STEP_DEG,
     HEADING_STEPS,
     N_CANDIDATES,
     N_HEADINGS,
     GridSpec,
+    bin_of_heading,
+    candidate_step,
     cell_center_m,
     cell_of,
     heading_bin,
@@ -203,19 +203,18 @@ def _candidates(
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _candidates_kernel(pos, heading_deg, hop, nx, ny, cell_m, off_map, base, bins, cells,
                        valid) -> None:
-    # grid.cell_of, clipped onto the map; grid.heading_bin; grid.candidate_cells; with no
+    # grid.cell_of, clipped onto the map, and grid's heading bin and candidate steps; with no
     # candidate on the map (facing a corner) the candidates around the reverse heading.
     for b in range(pos.shape[0]):
         bx = min(max(math.floor(pos[b, 0] / cell_m), 0), nx - 1)
         by = min(max(math.floor(pos[b, 1] / cell_m), 0), ny - 1)
         base[b, 0], base[b, 1] = bx, by
-        h = int(np.rint(heading_deg[b] / HEADING_STEP_DEG)) % N_HEADINGS
+        h = bin_of_heading(heading_deg[b])
         for attempt in range(2):
             any_on = False
             for i in range(N_CANDIDATES):
-                step = (h + CANDIDATE_TURNS[i]) % N_HEADINGS
-                x = bx + HEADING_STEPS[step, 0] * hop
-                y = by + HEADING_STEPS[step, 1] * hop
+                dx, dy = candidate_step(h, i)
+                x, y = bx + dx * hop, by + dy * hop
                 cells[b, i, 0], cells[b, i, 1] = x, y
                 on = off_map or (0 <= x < nx and 0 <= y < ny)
                 valid[b, i] = on
