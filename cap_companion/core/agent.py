@@ -13,7 +13,6 @@ Events, in the order a harness applies them within one instant:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numba
@@ -21,7 +20,7 @@ import numpy as np
 
 from . import draws, pheromone, rossler
 from .collision import authors_escape_waypoints, escape_waypoints, velocity_enu_m_s
-from .grid import cell_of, in_grid
+from .grid import cell_index, cell_of, in_grid
 from .mobility import (
     Cacoc2Model,
     Decision,
@@ -389,11 +388,11 @@ def _store_hellos(rows, which, sender, seq, t_s, pos, wp, course, vel, own_id,
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _move_kernel(pos, cell_m, nx, ny, force, cell, stack, entries, rows) -> int:
-    # grid.cell_of per UAV; one that entered a cell on the map (or every one, with force)
+    # The cell of each UAV; one that entered a cell on the map (or every one, with force)
     # deposits there and counts an entry. Returns how many.
     n = 0
     for b in range(pos.shape[0]):
-        x, y = math.floor(pos[b, 0] / cell_m), math.floor(pos[b, 1] / cell_m)
+        x, y = cell_index(pos[b, 0], cell_m), cell_index(pos[b, 1], cell_m)
         moved = force or x != cell[b, 0] or y != cell[b, 1]
         cell[b, 0], cell[b, 1] = x, y
         if moved and 0 <= x < nx and 0 <= y < ny:

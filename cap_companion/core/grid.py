@@ -7,6 +7,7 @@ Heading bins follow the compass: bin 0 is north, bins increase clockwise in 45 d
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
@@ -89,8 +90,26 @@ def bin_heading_deg(bin_index: np.ndarray) -> np.ndarray:
 
 
 def cell_of(pos_enu_m: np.ndarray, grid: GridSpec) -> np.ndarray:
-    """Integer cell (ix, iy) containing each position; may lie outside the grid."""
-    return np.floor(np.asarray(pos_enu_m, dtype=np.float64) / grid.cell_size_m).astype(np.int64)
+    """Integer cell (ix, iy) containing each position; may lie outside the grid
+    (`cell_index` per coordinate)."""
+    p = np.asarray(pos_enu_m, dtype=np.float64)
+    flat = np.ascontiguousarray(p).reshape(-1)
+    out = np.empty(flat.shape[0], np.int64)
+    _cell_indices(flat, float(grid.cell_size_m), out)
+    return out.reshape(p.shape)
+
+
+@numba.njit(cache=True, nogil=True)
+def cell_index(coord_m: float, cell_size_m: float) -> int:
+    """Index of the cell a coordinate (east or north, metres) lies in: cells are
+    [i c, (i + 1) c)."""
+    return math.floor(coord_m / cell_size_m)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _cell_indices(coords: np.ndarray, cell_size_m: float, out: np.ndarray) -> None:
+    for i in range(coords.shape[0]):
+        out[i] = cell_index(coords[i], cell_size_m)
 
 
 def cell_center_m(cell_xy: np.ndarray, grid: GridSpec) -> np.ndarray:

@@ -40,6 +40,7 @@ from .grid import (
     bin_of_heading,
     candidate_step,
     cell_center_m,
+    cell_index,
     cell_of,
     heading_bin,
     keep_on_map_m,
@@ -203,11 +204,11 @@ def _candidates(
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _candidates_kernel(pos, heading_deg, hop, nx, ny, cell_m, off_map, base, bins, cells,
                        valid) -> None:
-    # grid.cell_of, clipped onto the map, and grid's heading bin and candidate steps; with no
+    # The UAV's cell, clipped onto the map, and grid's heading bin and candidate steps; with no
     # candidate on the map (facing a corner) the candidates around the reverse heading.
     for b in range(pos.shape[0]):
-        bx = min(max(math.floor(pos[b, 0] / cell_m), 0), nx - 1)
-        by = min(max(math.floor(pos[b, 1] / cell_m), 0), ny - 1)
+        bx = min(max(cell_index(pos[b, 0], cell_m), 0), nx - 1)
+        by = min(max(cell_index(pos[b, 1], cell_m), 0), ny - 1)
         base[b, 0], base[b, 1] = bx, by
         h = bin_of_heading(heading_deg[b])
         for attempt in range(2):
