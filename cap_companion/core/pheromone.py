@@ -95,14 +95,16 @@ def evaporate_diffuse(maps: np.ndarray, params: PheromoneParams, step_index: int
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _step_kernel(stack: np.ndarray, a: np.float32, k: np.float32, flush: np.float32) -> None:
-    # The hottest loop of the batch simulator (a third of its time even compiled), hence
-    # numba: the same arithmetic in numpy needs eight array passes and runs 2.6x slower.
+    # The hottest loop of the batch simulator, hence numba: the same arithmetic in numpy
+    # needs eight array passes and runs 2.6x slower.
     # Per cell: v = p + k*rowsum(above) + k*rowsum(here) + k*rowsum(below), summed in that
     # order, then ((v + flush) - flush) * a; flush is 0 or 2**-56.
+    # Two passes per map, each a plain loop over whole rows that LLVM vectorises: all row
+    # sums first (into a map-sized scratch that stays in L1), then the update. A single
+    # pass with three rotating row buffers computes the same values but does not vectorise
+    # and ran 1.5x slower.
     n_maps, height, width = stack.shape
-    above = np.zeros(width, np.float32)
-    here = np.zeros(width, np.float32)
-    below = np.zeros(width, np.float32)
+    row_sums = np.zeros((height, width), np.float32)  # rows 0 and height-1 stay 0
     for m in range(n_maps):
         p = stack[m]
         for x in range(width):
@@ -111,17 +113,20 @@ def _step_kernel(stack: np.ndarray, a: np.float32, k: np.float32, flush: np.floa
         for y in range(height):
             p[y, 0] = 0.0
             p[y, width - 1] = 0.0
-        for x in range(1, width - 1):
-            above[x] = 0.0
-            here[x] = (p[1, x - 1] + p[1, x] + p[1, x + 1]) * k
         for y in range(1, height - 1):
-            # Row sums of the next row are taken before this row is overwritten.
+            src, dst = p[y], row_sums[y]
             for x in range(1, width - 1):
-                below[x] = (p[y + 1, x - 1] + p[y + 1, x] + p[y + 1, x + 1]) * k
-            for x in range(1, width - 1):
-                v = ((p[y, x] + above[x]) + here[x]) + below[x]
-                p[y, x] = ((v + flush) - flush) * a
-            above, here, below = here, below, above
+                dst[x] = (src[x - 1] + src[x] + src[x + 1]) * k
+        for y in range(1, height - 1):
+            row, above, here, below = p[y], row_sums[y - 1], row_sums[y], row_sums[y + 1]
+            if flush == 0.0:
+                # (v + 0) - 0 is v for every v >= 0: the same values, two operations fewer.
+                for x in range(1, width - 1):
+                    row[x] = (((row[x] + above[x]) + here[x]) + below[x]) * a
+            else:
+                for x in range(1, width - 1):
+                    v = ((row[x] + above[x]) + here[x]) + below[x]
+                    row[x] = ((v + flush) - flush) * a
 
 
 def step_and_scan(
