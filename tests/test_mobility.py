@@ -9,6 +9,7 @@ from cap_companion.core.grid import GridSpec, cell_center_m
 from cap_companion.core.mobility import (
     Cacoc2Model,
     CapModel,
+    Decision,
     DecisionRules,
     Observation,
     RepelModel,
@@ -16,6 +17,7 @@ from cap_companion.core.mobility import (
     decide,
     decision_due,
 )
+from cap_companion.core.params import SwarmParams
 from tests import naive
 
 GRID = GridSpec()
@@ -247,3 +249,34 @@ def test_flocking_turns_the_flight_toward_the_neighbours_heading_more_with_large
         v = d.next_wp_enu_m[0] - here
         offsets.append(abs((np.degrees(np.arctan2(v[0], v[1])) - 90.0 + 180) % 360 - 180))
     assert offsets == sorted(offsets, reverse=True) and offsets[-1] < offsets[0]
+
+
+@pytest.mark.parametrize("model", [CapModel(2.0), RepelModel()], ids=["cap", "repel"])
+def test_agents_compiled_decision_is_mobility_decide_of_the_same_observation(model):
+    # Agents decides CAP and repel in one compiled pass over its own tables; replay decides
+    # through mobility.decide on a logged Observation. Both must give the same decision, to
+    # the last bit, on a state with mixed fresh, stale and own table entries.
+    from cap_companion.core import draws, pheromone
+    from cap_companion.core.agent import Agents
+
+    sw = SwarmParams()
+    rng = np.random.default_rng(7)
+    b, n_slots, t_s = 12, 6, 100.0
+    pos = rng.uniform(-50.0, sw.grid.width_m + 50.0, size=(b, 2))  # some off the map
+    ag = Agents(sw, model, 20.0, n_slots, np.arange(b) % n_slots,
+                np.repeat(np.array([draws.run_key(3), draws.run_key(4)]), b // 2), pos)
+    pheromone.interior(ag.maps)[:] = rng.random(pheromone.interior(ag.maps).shape)
+    pheromone.interior(ag.maps)[:, ::7, ::5] = 0.25  # exact ties for the draw to break
+    ag.nbr_wp[:] = pos[:, None, :] + rng.normal(0.0, 300.0, size=(b, n_slots, 2))
+    ag.nbr_stamp[:] = rng.choice([t_s - 1.0, t_s - 50.0, -np.inf], size=(b, n_slots))
+    ag.decisions[:] = rng.integers(0, 40, size=b)
+    ag.t_decided[:] = -1e9  # every UAV is due
+    before = ag.decisions.copy()
+    course = rng.uniform(0.0, 360.0, size=b)
+    expected = decide(model, ag.rules, ag._observe(t_s, np.arange(b), pos, course))
+    rows, got = ag.decide(t_s, pos, course)
+    assert rows.tolist() == list(range(b))
+    for name in Decision.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(got, name), getattr(expected, name), name)
+    assert ag.waypoint.tolist() == expected.next_wp_enu_m.tolist()
+    assert (ag.decisions == before + 1).all()

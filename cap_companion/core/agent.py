@@ -20,13 +20,17 @@ import numpy as np
 
 from . import draws, pheromone, rossler
 from .collision import authors_escape_waypoints, escape_waypoints, velocity_enu_m_s
-from .grid import cell_index, cell_of, in_grid
+from .grid import N_CANDIDATES, cell_center_m, cell_index, cell_of, in_grid
 from .mobility import (
     Cacoc2Model,
+    CapModel,
     Decision,
     DecisionRules,
     Model,
     Observation,
+    RepelModel,
+    candidates_row,
+    cap_row,
     circled_radius_m,
     decide,
     decide_all_headings,
@@ -172,8 +176,11 @@ class Agents:
 
     def neighbor_valid(self, rows: np.ndarray, t_s: float) -> np.ndarray:
         """(len(rows), n_slots): entries heard within the neighbour timeout, not self."""
-        fresh = self.nbr_stamp[rows] >= t_s - self.swarm.hello.neighbor_timeout_s
-        return fresh & self.not_self[rows]
+        rows = np.ascontiguousarray(rows, dtype=np.int64)
+        out = np.empty((rows.shape[0], self.n_slots), np.bool_)
+        _neighbor_valid_kernel(rows, self.nbr_stamp, t_s - self.swarm.hello.neighbor_timeout_s,
+                               self.uav_id, out)
+        return out
 
     # --- events -------------------------------------------------------------------------
 
@@ -316,15 +323,13 @@ class Agents:
                      course_deg: np.ndarray, all_headings: bool = False) -> Decision | None:
         if idx.size == 0:
             return None
-        obs = observe(pos_enu_m[idx], course_deg[idx], self.maps, idx, self.nbr_pos[idx],
-                      self.nbr_wp[idx], self.nbr_heading[idx], self.neighbor_valid(idx, t_s),
-                      self.key[idx], self.uav_id[idx], self.decisions[idx],
-                      self.chaos_index[idx])
         if all_headings:
-            dec = decide_all_headings(self.rules, obs)
+            dec = decide_all_headings(self.rules, self._observe(t_s, idx, pos_enu_m, course_deg))
             self.face_now[idx] = True
+        elif isinstance(self.model, CapModel | RepelModel):
+            dec = self._decide_cap_or_repel(t_s, idx, pos_enu_m, course_deg)
         else:
-            dec = decide(self.model, self.rules, obs)
+            dec = decide(self.model, self.rules, self._observe(t_s, idx, pos_enu_m, course_deg))
         self.waypoint[idx] = dec.next_wp_enu_m
         self.wp_cell[idx] = dec.next_cell
         self.origin[idx] = pos_enu_m[idx]
@@ -332,6 +337,42 @@ class Agents:
         self.decisions[idx] += 1
         self.chaos_index[idx] = dec.chaos_index
         return dec
+
+    def _observe(self, t_s: float, idx: np.ndarray, pos_enu_m: np.ndarray,
+                 course_deg: np.ndarray) -> Observation:
+        return observe(pos_enu_m[idx], course_deg[idx], self.maps, idx, self.nbr_pos[idx],
+                       self.nbr_wp[idx], self.nbr_heading[idx], self.neighbor_valid(idx, t_s),
+                       self.key[idx], self.uav_id[idx], self.decisions[idx],
+                       self.chaos_index[idx])
+
+    def _decide_cap_or_repel(self, t_s: float, idx: np.ndarray, pos_enu_m: np.ndarray,
+                             course_deg: np.ndarray) -> Decision:
+        """What `decide(model, rules, self._observe(...))` gives for CAP and the repel model,
+        in one compiled pass over the rows that reads the agents' own tables: the same
+        row functions (candidates_row, cap_row, uniform_one, entry_valid) as that path."""
+        rules, grid = self.rules, self.swarm.grid
+        idx = np.ascontiguousarray(idx, dtype=np.int64)
+        n = idx.shape[0]
+        base, cells = np.empty((n, 2), np.int64), np.empty((n, N_CANDIDATES, 2), np.int64)
+        bins, choice = np.empty(n, np.int64), np.empty(n, np.int64)
+        valid = np.empty((n, N_CANDIDATES), np.bool_)
+        look, degree, alpha, weight = (np.empty((n, N_CANDIDATES)) for _ in range(4))
+        beta = float(self.model.beta) if isinstance(self.model, CapModel) else 0.0
+        _cap_decide_kernel(
+            idx, pos_enu_m, np.ascontiguousarray(course_deg, dtype=np.float64),
+            pheromone.map_stack(self.maps), rules.hop_cells, grid.n_cells_x, grid.n_cells_y,
+            grid.cell_size_m, rules.candidates_off_map, float(rules.outside_pheromone),
+            rules.outside_pheromone > 1.0, float(rules.tx_m), beta, self.nbr_wp,
+            self.nbr_stamp, t_s - self.swarm.hello.neighbor_timeout_s, self.uav_id, self.key,
+            self.decisions, np.uint64(draws.STREAM_TIE_BREAK), base, bins, cells, valid, look,
+            degree, alpha, weight, choice)
+        next_cell = cells[np.arange(n), choice]
+        return Decision(
+            base_cell=base, heading_bin=bins, candidate_cells=cells, valid=valid,
+            look_ahead=look, degree=degree, alpha=alpha, weight=weight, choice=choice,
+            next_cell=next_cell, next_wp_enu_m=cell_center_m(next_cell, grid),
+            chaos_index=self.chaos_index[idx], rho=np.full(n, np.nan),
+        )
 
     def move(self, pos_enu_m: np.ndarray, force: bool = False) -> np.ndarray:
         """New positions of all B UAVs. Those that entered a cell on the map (or all, with
@@ -362,6 +403,40 @@ def _concat_decisions(a: Decision, b: Decision) -> Decision:
                           else [getattr(a, f), getattr(b, f)])
         for f in Decision.__dataclass_fields__
     })
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def entry_valid(stamp_s: float, fresh_after_s: float, own_id: int, slot: int) -> bool:
+    """A neighbour-table entry counts: heard at or after `fresh_after_s` (now minus the
+    neighbour timeout) and not the UAV's own slot."""
+    return stamp_s >= fresh_after_s and slot != own_id
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _neighbor_valid_kernel(rows, stamp, fresh_after_s, own_id, out) -> None:
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        for j in range(stamp.shape[1]):
+            out[i, j] = entry_valid(stamp[r, j], fresh_after_s, own_id[r], j)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _cap_decide_kernel(idx, pos, course_deg, stack, hop, nx, ny, cell_m, off_map, outside,
+                       clip_seen, tx_m, beta, nbr_wp, nbr_stamp, fresh_after_s, uav_id, key,
+                       decisions, stream, base, bins, cells, valid, look, degree, alpha,
+                       weight, choice) -> None:
+    # Row r = idx[n] decides on its own map (map index r) and table; outputs are per n.
+    nbr_valid = np.empty(nbr_stamp.shape[1], np.bool_)
+    for n in range(idx.shape[0]):
+        r = idx[n]
+        for j in range(nbr_stamp.shape[1]):
+            nbr_valid[j] = entry_valid(nbr_stamp[r, j], fresh_after_s, uav_id[r], j)
+        bins[n] = candidates_row(pos[r, 0], pos[r, 1], course_deg[r], hop, nx, ny, cell_m,
+                                 off_map, base[n], cells[n], valid[n])
+        draw = draws.uniform_one(key[r], stream, np.uint64(uav_id[r]), np.uint64(decisions[r]))
+        choice[n] = cap_row(stack[r], cells[n], valid[n], nx, ny, cell_m, outside, clip_seen,
+                            nbr_wp[r], nbr_valid, tx_m, beta, draw, look[n], degree[n],
+                            alpha[n], weight[n])
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)

@@ -33,12 +33,18 @@ def _mix(z: np.uint64) -> np.uint64:
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _uniform_kernel(key: np.ndarray, stream: np.uint64, uav: np.ndarray, counter: np.ndarray,
                     out: np.ndarray) -> None:
-    # uint64 arithmetic wraps, as the mixer needs.
     for i in range(out.shape[0]):
-        z = key[i] ^ (stream * _GOLDEN)
-        z = _mix(z + uav[i] * _GOLDEN)
-        z = _mix(z + (counter[i] + np.uint64(1)) * _GOLDEN)
-        out[i] = float(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+        out[i] = uniform_one(key[i], stream, uav[i], counter[i])
+
+
+@numba.njit(cache=True, nogil=True)
+def uniform_one(key: np.uint64, stream: np.uint64, uav: np.uint64, counter: np.uint64) -> float:
+    """The draw of `uniform` for one (key, stream, uav, counter), from compiled code."""
+    # uint64 arithmetic wraps, as the mixer needs.
+    z = key ^ (stream * _GOLDEN)
+    z = _mix(z + uav * _GOLDEN)
+    z = _mix(z + (counter + np.uint64(1)) * _GOLDEN)
+    return float(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
 def run_key(seed: int) -> np.uint64:

@@ -204,26 +204,35 @@ def _candidates(
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _candidates_kernel(pos, heading_deg, hop, nx, ny, cell_m, off_map, base, bins, cells,
                        valid) -> None:
-    # The UAV's cell, clipped onto the map, and grid's heading bin and candidate steps; with no
-    # candidate on the map (facing a corner) the candidates around the reverse heading.
     for b in range(pos.shape[0]):
-        bx = min(max(cell_index(pos[b, 0], cell_m), 0), nx - 1)
-        by = min(max(cell_index(pos[b, 1], cell_m), 0), ny - 1)
-        base[b, 0], base[b, 1] = bx, by
-        h = bin_of_heading(heading_deg[b])
-        for attempt in range(2):
-            any_on = False
-            for i in range(N_CANDIDATES):
-                dx, dy = candidate_step(h, i)
-                x, y = bx + dx * hop, by + dy * hop
-                cells[b, i, 0], cells[b, i, 1] = x, y
-                on = off_map or (0 <= x < nx and 0 <= y < ny)
-                valid[b, i] = on
-                any_on = any_on or on
-            if any_on or attempt == 1:
-                break
-            h = (h + N_HEADINGS // 2) % N_HEADINGS
-        bins[b] = h
+        bins[b] = candidates_row(pos[b, 0], pos[b, 1], heading_deg[b], hop, nx, ny, cell_m,
+                                 off_map, base[b], cells[b], valid[b])
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def candidates_row(x_m, y_m, heading_deg, hop, nx, ny, cell_m, off_map, base, cells,
+                   valid) -> int:
+    """The five candidates of one UAV at (x_m, y_m): fills base (2,), cells (5, 2) and
+    valid (5,), returns the heading bin they were taken around. The UAV's cell is clipped
+    onto the map; with no candidate on the map (facing a corner) the candidates are taken
+    around the reverse heading."""
+    bx = min(max(cell_index(x_m, cell_m), 0), nx - 1)
+    by = min(max(cell_index(y_m, cell_m), 0), ny - 1)
+    base[0], base[1] = bx, by
+    h = bin_of_heading(heading_deg)
+    for attempt in range(2):
+        any_on = False
+        for i in range(N_CANDIDATES):
+            dx, dy = candidate_step(h, i)
+            x, y = bx + dx * hop, by + dy * hop
+            cells[i, 0], cells[i, 1] = x, y
+            on = off_map or (0 <= x < nx and 0 <= y < ny)
+            valid[i] = on
+            any_on = any_on or on
+        if any_on or attempt == 1:
+            break
+        h = (h + N_HEADINGS // 2) % N_HEADINGS
+    return h
 
 
 def _argmax_tie_break(weight: np.ndarray, valid: np.ndarray, draw: np.ndarray) -> np.ndarray:
@@ -339,26 +348,35 @@ def _decide_cap_or_repel(model: CapModel | RepelModel, rules: DecisionRules,
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _cap_kernel(stack, map_index, cells, valid, nx, ny, cell_m, outside, clip_seen, nbr_wp,
                 nbr_valid, tx_m, beta, draw, look, degree, alpha, weight, choice) -> None:
-    # beta > 0: CAP (eqs. 6-10); beta 0: the repel model (alpha 1, no K). Invalid candidates
-    # keep K but read NaN for P' and W. P' is clipped to 1 where W uses it when the border
-    # is padded above 1 (the authors' profile), as their code does.
     for b in range(cells.shape[0]):
-        grid_map = stack[map_index[b]]
-        for i in range(cells.shape[1]):
-            x, y = cells[b, i, 0], cells[b, i, 1]
-            p = (pheromone.look_ahead_at(grid_map, x, y, nx, ny, outside) if valid[b, i]
-                 else np.nan)
-            seen = min(p, 1.0) if clip_seen else p
-            look[b, i] = p
-            if beta > 0.0:
-                k = connectivity.degree_one((x + 0.5) * cell_m, (y + 0.5) * cell_m, nbr_wp[b],
-                                            nbr_valid[b], tx_m)
-                a = min(k / beta, 1.0)
-            else:
-                k, a = np.nan, 1.0
-            degree[b, i], alpha[b, i] = k, a
-            weight[b, i] = a * (1.0 - seen) if valid[b, i] else np.nan
-        choice[b] = _tie_break_one(weight[b], valid[b], draw[b])
+        choice[b] = cap_row(stack[map_index[b]], cells[b], valid[b], nx, ny, cell_m, outside,
+                            clip_seen, nbr_wp[b], nbr_valid[b], tx_m, beta, draw[b], look[b],
+                            degree[b], alpha[b], weight[b])
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def cap_row(grid_map, cells, valid, nx, ny, cell_m, outside, clip_seen, nbr_wp, nbr_valid,
+            tx_m, beta, draw, look, degree, alpha, weight) -> int:
+    """CAP's (or the repel model's) decision of one UAV over its candidates cells (K, 2):
+    fills P', K, alpha and W (K,), returns the chosen slot.
+    beta > 0: CAP (eqs. 6-10); beta 0: the repel model (alpha 1, no K). Invalid candidates
+    keep K but read NaN for P' and W. P' is clipped to 1 where W uses it when the border
+    is padded above 1 (the authors' profile), as their code does."""
+    for i in range(cells.shape[0]):
+        x, y = cells[i, 0], cells[i, 1]
+        p = (pheromone.look_ahead_at(grid_map, x, y, nx, ny, outside) if valid[i]
+             else np.nan)
+        seen = min(p, 1.0) if clip_seen else p
+        look[i] = p
+        if beta > 0.0:
+            k = connectivity.degree_one((x + 0.5) * cell_m, (y + 0.5) * cell_m, nbr_wp,
+                                        nbr_valid, tx_m)
+            a = min(k / beta, 1.0)
+        else:
+            k, a = np.nan, 1.0
+        degree[i], alpha[i] = k, a
+        weight[i] = a * (1.0 - seen) if valid[i] else np.nan
+    return _tie_break_one(weight, valid, draw)
 
 
 def _unit_rows(v: np.ndarray) -> np.ndarray:
@@ -522,12 +540,33 @@ def decision_due(
     """(B,) the UAV reached its next-waypoint cell (entered it, unless `cell_entry` is off,
     or came within the capture radius of the waypoint), or its last decision is older than
     the timeout (a waypoint the airframe could not reach must not hold it forever)."""
-    d = np.asarray(waypoint_enu_m) - pos_enu_m
-    near = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= capture_m * capture_m
-    due = near | (np.asarray(since_decision_s) >= timeout_s)
-    if cell_entry:
-        due |= (np.asarray(cell_xy) == np.asarray(waypoint_cell_xy)).all(axis=-1)
-    return due
+    pos = np.ascontiguousarray(pos_enu_m, dtype=np.float64).reshape(-1, 2)
+    b = pos.shape[0]
+    out = np.empty(b, np.bool_)
+    _due_kernel(pos, np.ascontiguousarray(cell_xy, np.int64).reshape(b, 2),
+                np.ascontiguousarray(np.broadcast_to(waypoint_enu_m, (b, 2)), np.float64),
+                np.ascontiguousarray(np.broadcast_to(waypoint_cell_xy, (b, 2)), np.int64),
+                np.ascontiguousarray(np.broadcast_to(since_decision_s, (b,)), np.float64),
+                float(capture_m), float(timeout_s), bool(cell_entry), out)
+    return out
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _due_kernel(pos, cell, waypoint, wp_cell, since_s, capture_m, timeout_s, cell_entry,
+                out) -> None:
+    for b in range(pos.shape[0]):
+        out[b] = due_row(pos[b, 0], pos[b, 1], cell[b], waypoint[b], wp_cell[b], since_s[b],
+                         capture_m, timeout_s, cell_entry)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def due_row(x_m, y_m, cell, waypoint, wp_cell, since_s, capture_m, timeout_s,
+            cell_entry) -> bool:
+    """`decision_due` of one UAV at (x_m, y_m)."""
+    dx, dy = waypoint[0] - x_m, waypoint[1] - y_m
+    if dx * dx + dy * dy <= capture_m * capture_m or since_s >= timeout_s:
+        return True
+    return cell_entry and cell[0] == wp_cell[0] and cell[1] == wp_cell[1]
 
 
 def decide_all_headings(rules: DecisionRules, obs: Observation) -> Decision:
