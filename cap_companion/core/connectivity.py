@@ -32,7 +32,7 @@ def _gamma_kernel(d: np.ndarray, tx_m: float, out: np.ndarray) -> None:
         out[i] = gamma_at(d[i], tx_m)
 
 
-@numba.njit(cache=True, boundscheck=False, nogil=True)
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
 def degree_one(px: float, py: float, neighbor: np.ndarray, valid: np.ndarray,
                tx_m: float) -> float:
     """K (eq. 8) at point (px, py) against neighbours (M, 2) where `valid` (M,): gamma

@@ -209,7 +209,7 @@ def _candidates_kernel(pos, heading_deg, hop, nx, ny, cell_m, off_map, base, bin
                                  off_map, base[b], cells[b], valid[b])
 
 
-@numba.njit(cache=True, boundscheck=False, nogil=True)
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
 def candidates_row(x_m, y_m, heading_deg, hop, nx, ny, cell_m, off_map, base, cells,
                    valid) -> int:
     """The five candidates of one UAV at (x_m, y_m): fills base (2,), cells (5, 2) and
@@ -252,7 +252,7 @@ def _tie_break_kernel(weight: np.ndarray, valid: np.ndarray, draw: np.ndarray,
         out[b] = _tie_break_one(weight[b], valid[b], draw[b])
 
 
-@numba.njit(cache=True, boundscheck=False, nogil=True)
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
 def _tie_break_one(weight: np.ndarray, valid: np.ndarray, draw: float) -> int:
     # Slots within _TIE_TOLERANCE of the best valid weight are tied; the draw picks the
     # floor(draw * n)-th of them in slot order. No valid slot at all: slot 0.
@@ -354,7 +354,7 @@ def _cap_kernel(stack, map_index, cells, valid, nx, ny, cell_m, outside, clip_se
                             degree[b], alpha[b], weight[b])
 
 
-@numba.njit(cache=True, boundscheck=False, nogil=True)
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
 def cap_row(grid_map, cells, valid, nx, ny, cell_m, outside, clip_seen, nbr_wp, nbr_valid,
             tx_m, beta, draw, look, degree, alpha, weight) -> int:
     """CAP's (or the repel model's) decision of one UAV over its candidates cells (K, 2):
@@ -540,33 +540,47 @@ def decision_due(
     """(B,) the UAV reached its next-waypoint cell (entered it, unless `cell_entry` is off,
     or came within the capture radius of the waypoint), or its last decision is older than
     the timeout (a waypoint the airframe could not reach must not hold it forever)."""
-    pos = np.ascontiguousarray(pos_enu_m, dtype=np.float64).reshape(-1, 2)
+    pos = _as_rows(pos_enu_m, np.float64, (-1, 2))
     b = pos.shape[0]
     out = np.empty(b, np.bool_)
-    _due_kernel(pos, np.ascontiguousarray(cell_xy, np.int64).reshape(b, 2),
-                np.ascontiguousarray(np.broadcast_to(waypoint_enu_m, (b, 2)), np.float64),
-                np.ascontiguousarray(np.broadcast_to(waypoint_cell_xy, (b, 2)), np.int64),
-                np.ascontiguousarray(np.broadcast_to(since_decision_s, (b,)), np.float64),
+    _due_kernel(pos, _as_rows(cell_xy, np.int64, (b, 2)),
+                _as_rows(waypoint_enu_m, np.float64, (b, 2)),
+                _as_rows(waypoint_cell_xy, np.int64, (b, 2)),
+                _as_rows(since_decision_s, np.float64, (b,)),
                 float(capture_m), float(timeout_s), bool(cell_entry), out)
     return out
+
+
+def _as_rows(a: np.ndarray, dtype: type, shape: tuple[int, ...]) -> np.ndarray:
+    """`a` as a C-contiguous array of `dtype` and `shape` (-1 first: any number of rows),
+    broadcast if need be; no copy when it is one already (the batch's every-step case)."""
+    if (isinstance(a, np.ndarray) and a.dtype == dtype and a.flags.c_contiguous
+            and a.ndim == len(shape)
+            and all(n == m for n, m in zip(a.shape, shape, strict=True) if m != -1)):
+        return a
+    arr = np.asarray(a, dtype=dtype)
+    if shape[0] == -1:
+        return np.ascontiguousarray(arr.reshape(shape))
+    return np.ascontiguousarray(np.broadcast_to(arr, shape))
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _due_kernel(pos, cell, waypoint, wp_cell, since_s, capture_m, timeout_s, cell_entry,
                 out) -> None:
     for b in range(pos.shape[0]):
-        out[b] = due_row(pos[b, 0], pos[b, 1], cell[b], waypoint[b], wp_cell[b], since_s[b],
-                         capture_m, timeout_s, cell_entry)
+        out[b] = due_row(pos[b, 0], pos[b, 1], cell[b, 0], cell[b, 1], waypoint[b, 0],
+                         waypoint[b, 1], wp_cell[b, 0], wp_cell[b, 1], since_s[b], capture_m,
+                         timeout_s, cell_entry)
 
 
-@numba.njit(cache=True, boundscheck=False, nogil=True)
-def due_row(x_m, y_m, cell, waypoint, wp_cell, since_s, capture_m, timeout_s,
-            cell_entry) -> bool:
-    """`decision_due` of one UAV at (x_m, y_m)."""
-    dx, dy = waypoint[0] - x_m, waypoint[1] - y_m
+@numba.njit(cache=True, nogil=True, inline="always")
+def due_row(x_m, y_m, cell_x, cell_y, wp_x_m, wp_y_m, wp_cell_x, wp_cell_y, since_s,
+            capture_m, timeout_s, cell_entry) -> bool:
+    """`decision_due` of one UAV at (x_m, y_m) in cell (cell_x, cell_y)."""
+    dx, dy = wp_x_m - x_m, wp_y_m - y_m
     if dx * dx + dy * dy <= capture_m * capture_m or since_s >= timeout_s:
         return True
-    return cell_entry and cell[0] == wp_cell[0] and cell[1] == wp_cell[1]
+    return cell_entry and cell_x == wp_cell_x and cell_y == wp_cell_y
 
 
 def decide_all_headings(rules: DecisionRules, obs: Observation) -> Decision:

@@ -99,34 +99,42 @@ def _step_kernel(stack: np.ndarray, a: np.float32, k: np.float32, flush: np.floa
     # needs eight array passes and runs 2.6x slower.
     # Per cell: v = p + k*rowsum(above) + k*rowsum(here) + k*rowsum(below), summed in that
     # order, then ((v + flush) - flush) * a; flush is 0 or 2**-56.
-    # Two passes per map, each a plain loop over whole rows that LLVM vectorises: all row
-    # sums first (into a map-sized scratch that stays in L1), then the update. A single
-    # pass with three rotating row buffers computes the same values but does not vectorise
-    # and ran 1.5x slower.
+    # Two passes per map, each one loop over the rows 1..H-2 taken as one flat run of cells:
+    # the row sums first (into a map-sized scratch that stays in L1), then the update. The
+    # border columns inside that run get values too, which is harmless: the border is
+    # scratch, zeroed before the next step reads it. Loops over single rows of 60 cells,
+    # or one pass with three rotating row buffers, give the same values but vectorise
+    # worse and ran 1.2-1.7x slower; the slices keep every index non-negative, which is what
+    # lets LLVM vectorise the loops.
     n_maps, height, width = stack.shape
-    row_sums = np.zeros((height, width), np.float32)  # rows 0 and height-1 stay 0
+    n = height * width
+    inner = n - 2 * width  # cells of rows 1..H-2
+    row_sums = np.zeros(n, np.float32)  # rows 0 and H-1 stay 0
+    sums = row_sums[width:n - width]
+    sums_above = row_sums[0:inner]
+    sums_below = row_sums[2 * width:n]
     for m in range(n_maps):
-        p = stack[m]
+        grid_map = stack[m]
         for x in range(width):
-            p[0, x] = 0.0
-            p[height - 1, x] = 0.0
+            grid_map[0, x] = 0.0
+            grid_map[height - 1, x] = 0.0
         for y in range(height):
-            p[y, 0] = 0.0
-            p[y, width - 1] = 0.0
-        for y in range(1, height - 1):
-            src, dst = p[y], row_sums[y]
-            for x in range(1, width - 1):
-                dst[x] = (src[x - 1] + src[x] + src[x + 1]) * k
-        for y in range(1, height - 1):
-            row, above, here, below = p[y], row_sums[y - 1], row_sums[y], row_sums[y + 1]
-            if flush == 0.0:
-                # (v + 0) - 0 is v for every v >= 0: the same values, two operations fewer.
-                for x in range(1, width - 1):
-                    row[x] = (((row[x] + above[x]) + here[x]) + below[x]) * a
-            else:
-                for x in range(1, width - 1):
-                    v = ((row[x] + above[x]) + here[x]) + below[x]
-                    row[x] = ((v + flush) - flush) * a
+            grid_map[y, 0] = 0.0
+            grid_map[y, width - 1] = 0.0
+        cells = grid_map.reshape(n)
+        west = cells[width - 1:n - width - 1]
+        here = cells[width:n - width]
+        east = cells[width + 1:n - width + 1]
+        for i in range(inner):
+            sums[i] = (west[i] + here[i] + east[i]) * k
+        if flush == 0.0:
+            # (v + 0) - 0 is v for every v >= 0: the same values, two operations fewer.
+            for i in range(inner):
+                here[i] = (((here[i] + sums_above[i]) + sums[i]) + sums_below[i]) * a
+        else:
+            for i in range(inner):
+                v = ((here[i] + sums_above[i]) + sums[i]) + sums_below[i]
+                here[i] = ((v + flush) - flush) * a
 
 
 def step_and_scan(
@@ -188,7 +196,7 @@ def _deposit_kernel(stack: np.ndarray, map_index: np.ndarray, cells: np.ndarray,
         deposit_at(stack, map_index[i], cells[i, 0], cells[i, 1], nx, ny)
 
 
-@numba.njit(cache=True, boundscheck=False, nogil=True)
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
 def deposit_at(stack: np.ndarray, m: int, x: int, y: int, nx: int, ny: int) -> None:
     """The deposit of one UAV scanning cell (x, y) into map m of a bordered stack. Clamped
     onto the border ring, as _flat_index does: an index never leaves its map."""
@@ -214,7 +222,7 @@ def look_ahead(
     return out
 
 
-@numba.njit(cache=True, boundscheck=False, nogil=True)
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
 def look_ahead_at(grid_map: np.ndarray, x: int, y: int, nx: int, ny: int,
                   outside: float) -> float:
     """P' (eq. 6) at cell (x, y) of one bordered map. The sum runs in a fixed order (rows
