@@ -47,10 +47,15 @@ class AirframeParams:
     def bank_limit_rad(self) -> float:
         return math.radians(self.bank_limit_deg)
 
+    @property
+    def turn_accel_limit_m_s2(self) -> float:
+        """Largest lateral acceleration of a coordinated turn, g tan(bank_max)."""
+        return G_M_S2 * math.tan(self.bank_limit_rad)
+
     def min_turn_radius_m(self, airspeed_m_s: np.ndarray | float) -> np.ndarray:
         """Tightest coordinated-turn radius V^2 / (g tan(bank_max))."""
         v = np.asarray(airspeed_m_s, dtype=np.float64)
-        return v * v / (G_M_S2 * math.tan(self.bank_limit_rad))
+        return v * v / self.turn_accel_limit_m_s2
 
 
 @dataclass(frozen=True)
@@ -149,11 +154,18 @@ class VehicleCommand:
 
 
 def step(
-    state: VehicleState, command: VehicleCommand, dt_s: float, params: AirframeParams
+    state: VehicleState, command: VehicleCommand, dt_s: float, params: AirframeParams,
+    out: VehicleState | None = None,
 ) -> VehicleState:
-    """Advance every vehicle by dt_s seconds."""
+    """Advance every vehicle by dt_s seconds. The new state goes into fresh arrays, or into
+    `out`'s (C-contiguous float64, as `initial_state` makes them), which may be `state`'s
+    own: each vehicle's new values are computed from its old ones before they are stored."""
     n = state.n
-    out = [np.empty((n, 2))] + [np.empty(n) for _ in range(5)]
+    if out is None:
+        out = VehicleState(np.empty((n, 2)), *(np.empty(n) for _ in range(5)))
+    elif not all(getattr(out, f).dtype == np.float64 and getattr(out, f).flags.c_contiguous
+                 and getattr(out, f).flags.writeable for f in _FIELDS):
+        raise ValueError("dynamics.step: out needs writeable C-contiguous float64 arrays")
     # Exact discretisation of the lag: stable for any dt.
     blend = 1.0 - math.exp(-dt_s / params.bank_time_constant_s)
     _step_kernel(
@@ -164,8 +176,9 @@ def step(
         float(dt_s), params.bank_limit_rad, blend, params.airspeed_rate_m_s2 * dt_s,
         params.airspeed_min_m_s, params.airspeed_max_m_s, params.altitude_time_constant_s,
         params.sink_rate_max_m_s, params.climb_rate_max_m_s,
-        float(params.wind_enu_m_s[0]), float(params.wind_enu_m_s[1]), *out)
-    return VehicleState(*out)
+        float(params.wind_enu_m_s[0]), float(params.wind_enu_m_s[1]),
+        *(getattr(out, f) for f in _FIELDS))
+    return out
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)

@@ -48,7 +48,10 @@ def _dot(u: np.ndarray, w: np.ndarray) -> np.ndarray:
 def bank_from_accel(lat_accel_m_s2: np.ndarray, airframe: AirframeParams) -> np.ndarray:
     """Coordinated-turn bank for a lateral acceleration, within the bank limit."""
     lim = airframe.bank_limit_rad
-    return np.clip(np.arctan(np.asarray(lat_accel_m_s2) / G_M_S2), -lim, lim)
+    bank = np.arctan(np.asarray(lat_accel_m_s2) / G_M_S2)
+    # np.minimum/np.maximum in place: what np.clip gives, without its per-call overhead
+    # (the batch calls this every physics step).
+    return np.maximum(np.minimum(bank, lim, out=bank), -lim, out=bank)
 
 
 def _vel(state: VehicleState, airframe: AirframeParams, vel: np.ndarray | None) -> np.ndarray:
@@ -139,8 +142,23 @@ def effective_loiter_radius_m(
     radius_m: np.ndarray | float, airspeed_m_s: np.ndarray, airframe: AirframeParams
 ) -> np.ndarray:
     """Requested loiter radius, raised to the minimum turn radius at that speed."""
-    requested = np.asarray(radius_m, dtype=np.float64)
-    return np.maximum(requested, airframe.min_turn_radius_m(airspeed_m_s))
+    v = np.ascontiguousarray(airspeed_m_s, dtype=np.float64)
+    out = np.empty(v.shape)
+    _effective_radius_kernel(_rows(radius_m, v.size).reshape(-1), v.reshape(-1),
+                             airframe.turn_accel_limit_m_s2, out.reshape(-1))
+    return out
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _effective_radius_kernel(radius, airspeed, turn_accel, out) -> None:
+    for i in range(airspeed.shape[0]):
+        out[i] = effective_radius_one(radius[i], airspeed[i], turn_accel)
+
+
+@numba.njit(cache=True, nogil=True)
+def effective_radius_one(radius_m: float, airspeed_m_s: float, turn_accel_m_s2: float) -> float:
+    """One vehicle's loiter radius: never below its minimum turn radius V^2 / (g tan(bank))."""
+    return max(radius_m, airspeed_m_s * airspeed_m_s / turn_accel_m_s2)
 
 
 def loiter_accel(
@@ -149,16 +167,17 @@ def loiter_accel(
     ground_velocity_m_s: np.ndarray | None = None,
 ) -> np.ndarray:
     """Lateral acceleration (B,) to capture and hold a circle; direction +1 clockwise, -1 not.
+    `radius_m` is raised to the minimum turn radius (`effective_loiter_radius_m`).
     `ground_velocity_m_s` may pass the state's ground velocity when the caller has it."""
     n = state.n
-    radius = np.ascontiguousarray(
-        effective_loiter_radius_m(_rows(radius_m, n), state.airspeed_m_s, airframe))
     omega = 2.0 * math.pi / params.l1_period_s
     out = np.empty(n)
     _loiter_kernel(np.ascontiguousarray(state.pos_enu_m, dtype=np.float64),
                    np.ascontiguousarray(state.heading_rad, dtype=np.float64),
                    _vel(state, airframe, ground_velocity_m_s), _rows(center_enu_m, n, 2),
-                   radius, _rows(direction, n), params.l1_damping * params.l1_period_s / math.pi,
+                   _rows(radius_m, n), _rows(state.airspeed_m_s, n),
+                   airframe.turn_accel_limit_m_s2, _rows(direction, n),
+                   params.l1_damping * params.l1_period_s / math.pi,
                    omega * omega, 2.0 * params.l1_damping * omega, 4.0 * params.l1_damping**2,
                    out)
     return out
@@ -166,11 +185,13 @@ def loiter_accel(
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _loiter_kernel(pos: np.ndarray, heading: np.ndarray, vel: np.ndarray, center: np.ndarray,
-                   radius: np.ndarray, direction: np.ndarray, l1_per_speed: float,
-                   k_cross: float, k_vel: float, k_l1: float, out: np.ndarray) -> None:
+                   radius_req: np.ndarray, airspeed: np.ndarray, turn_accel: float,
+                   direction: np.ndarray, l1_per_speed: float, k_cross: float, k_vel: float,
+                   k_l1: float, out: np.ndarray) -> None:
     # ArduPilot's update_loiter, one vehicle at a time: L1 capture toward the centre from
     # outside, or PD on the circle plus the centripetal term, whichever turns less.
     for i in range(pos.shape[0]):
+        radius = effective_radius_one(radius_req[i], airspeed[i], turn_accel)
         vx, vy, speed = _ground(vel, heading, i)
         l1 = max(l1_per_speed * speed, 1.0)
         d = direction[i]
@@ -182,14 +203,13 @@ def _loiter_kernel(pos: np.ndarray, heading: np.ndarray, vel: np.ndarray, center
             rx, ry = vx / speed, vy / speed  # on the centre: along the velocity, as ArduPilot
         nu_cap = min(max(_angle_to(vx, vy, -rx, -ry), -_HALF_PI), _HALF_PI)
         accel_capture = k_l1 * speed * speed / l1 * math.sin(nu_cap)
-        radial_error = dist - radius[i]
+        radial_error = dist - radius
         radial_speed = vx * rx + vy * ry
         tangent_speed = (vx * ry - vy * rx) * d
         pd = radial_error * k_cross + radial_speed * k_vel
         if radial_speed > 0.0 and tangent_speed < 0.0:
             pd = max(pd, 0.0)  # flying out the wrong way round: never turn further wrong
-        centripetal = tangent_speed * tangent_speed / max(0.5 * radius[i],
-                                                          radius[i] + radial_error)
+        centripetal = tangent_speed * tangent_speed / max(0.5 * radius, radius + radial_error)
         accel_circle = d * (pd + centripetal)
         if radial_error > 0.0 and d * accel_capture < d * accel_circle:
             out[i] = accel_capture

@@ -296,7 +296,8 @@ class World:
             airspeed_m_s=self.airspeed_cmd,
             alt_m=self.alt_cmd,
         )
-        self.vehicles = dynamics.step(self.vehicles, command, dt_s, sc.airframe)
+        # In place: nothing holds the old state (the trace keeps copies).
+        dynamics.step(self.vehicles, command, dt_s, sc.airframe, out=self.vehicles)
         self._refresh_motion()
         self._count_entries(self.agents.move(self.vehicles.pos_enu_m), t_end_s)
 

@@ -19,7 +19,7 @@ import numba
 import numpy as np
 
 from . import draws, pheromone, rossler
-from .collision import authors_escape_waypoints, escape_waypoints, velocity_enu_m_s
+from .collision import authors_escape_waypoints, escape_waypoints, velocity_one
 from .grid import N_CANDIDATES, cell_center_m, cell_index, cell_of, in_grid
 from .mobility import (
     Cacoc2Model,
@@ -257,14 +257,13 @@ class Agents:
         which = (np.arange(len(rows), dtype=np.int64) if which is None
                  else np.ascontiguousarray(which, dtype=np.int64))
         ok = np.zeros(len(rows), dtype=np.bool_)
-        # What a hello carries is course and speed; the table keeps the velocity they give.
-        vel = velocity_enu_m_s(hellos.course_deg, hellos.speed_m_s)
         _store_hellos(rows, which, np.ascontiguousarray(hellos.uav_id, dtype=np.int64),
                       np.ascontiguousarray(hellos.seq, dtype=np.int64),
                       np.ascontiguousarray(hellos.t_s, dtype=np.float64),
                       np.ascontiguousarray(hellos.pos_enu_m, dtype=np.float64),
                       np.ascontiguousarray(hellos.next_wp_enu_m, dtype=np.float64),
-                      np.ascontiguousarray(hellos.course_deg, dtype=np.float64), vel,
+                      np.ascontiguousarray(hellos.course_deg, dtype=np.float64),
+                      np.ascontiguousarray(hellos.speed_m_s, dtype=np.float64),
                       self.uav_id, self.nbr_stamp, self.nbr_seq, self.nbr_pos, self.nbr_wp,
                       self.nbr_heading, self.nbr_vel, ok)
         idx = np.nonzero(ok if merge is None else ok & merge)[0]
@@ -440,7 +439,7 @@ def _cap_decide_kernel(idx, pos, course_deg, stack, hop, nx, ny, cell_m, off_map
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
-def _store_hellos(rows, which, sender, seq, t_s, pos, wp, course, vel, own_id,
+def _store_hellos(rows, which, sender, seq, t_s, pos, wp, course, speed, own_id,
                   stamp, stored_seq, nbr_pos, nbr_wp, nbr_heading, nbr_vel, ok) -> None:
     # One delivery at a time, so that a hello is compared with whatever an earlier one of
     # the same call stored (duplicates in a batch of received datagrams).
@@ -458,7 +457,8 @@ def _store_hellos(rows, which, sender, seq, t_s, pos, wp, course, vel, own_id,
         nbr_pos[r, j, 0], nbr_pos[r, j, 1] = pos[h, 0], pos[h, 1]
         nbr_wp[r, j, 0], nbr_wp[r, j, 1] = wp[h, 0], wp[h, 1]
         nbr_heading[r, j] = course[h]
-        nbr_vel[r, j, 0], nbr_vel[r, j, 1] = vel[h, 0], vel[h, 1]
+        # What a hello carries is course and speed; the table keeps the velocity they give.
+        nbr_vel[r, j, 0], nbr_vel[r, j, 1] = velocity_one(course[h], speed[h])
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)

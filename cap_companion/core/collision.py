@@ -14,6 +14,7 @@ order; we weight all conflicts so the order of the table never matters.)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
@@ -51,9 +52,25 @@ class CollisionParams:
 
 def velocity_enu_m_s(heading_deg: np.ndarray, speed_m_s: np.ndarray) -> np.ndarray:
     """(..., 2) ENU velocity from compass heading and speed."""
-    h = np.radians(np.asarray(heading_deg, dtype=np.float64))
-    s = np.asarray(speed_m_s, dtype=np.float64)
-    return np.stack([s * np.sin(h), s * np.cos(h)], axis=-1)
+    h, s = np.broadcast_arrays(np.asarray(heading_deg, dtype=np.float64),
+                               np.asarray(speed_m_s, dtype=np.float64))
+    out = np.empty((*h.shape, 2))
+    _velocity_kernel(np.ascontiguousarray(h).reshape(-1), np.ascontiguousarray(s).reshape(-1),
+                     out.reshape(-1, 2))
+    return out
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _velocity_kernel(heading_deg: np.ndarray, speed_m_s: np.ndarray, out: np.ndarray) -> None:
+    for i in range(heading_deg.shape[0]):
+        out[i, 0], out[i, 1] = velocity_one(heading_deg[i], speed_m_s[i])
+
+
+@numba.njit(cache=True, nogil=True)
+def velocity_one(heading_deg: float, speed_m_s: float) -> tuple[float, float]:
+    """East and north velocity of one UAV from its compass heading and speed."""
+    h = math.radians(heading_deg)
+    return speed_m_s * math.sin(h), speed_m_s * math.cos(h)
 
 
 def escape_waypoints(
