@@ -319,7 +319,7 @@ class World:
                     self._hello(senders[ids == j], t)
             elif senders.size:
                 self._hello(senders, t)
-        self.agents.decide(t, pos, self.course_deg, self.vel)
+        self.agents.decide(t, pos, self.course_deg, self.vel, record=False)
         if k % self.per_sample == 0:
             self._sample_metrics()
         if self.trace_every and k % self.trace_every == 0:

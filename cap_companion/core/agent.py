@@ -35,6 +35,7 @@ from .mobility import (
     decide,
     decide_all_headings,
     decision_due,
+    due_row,
 )
 from .params import SwarmParams
 
@@ -144,6 +145,14 @@ class Agents:
         # last looked: the authors' vehicle faces those at once (`airspace` and state 1 reset
         # its turn countdown; a model's own decision does not).
         self.face_now = np.zeros(b, dtype=bool)
+        self._no_skip = np.zeros(b, dtype=bool)
+        # Outputs of the compiled CAP / repel decision, one row per deciding UAV: rows,
+        # base cell, heading bin, candidate cells, valid, P', K, alpha, W, choice.
+        k = N_CANDIDATES
+        self._cap_buffers = (
+            np.empty(b, np.int64), np.empty((b, 2), np.int64), np.empty(b, np.int64),
+            np.empty((b, k, 2), np.int64), np.empty((b, k), np.bool_),
+            *(np.empty((b, k)) for _ in range(4)), np.empty(b, np.int64))
         if isinstance(model, Cacoc2Model):
             u = draws.uniform(self.key, draws.STREAM_ROSSLER_START, self.uav_id, 0)
             self.chaos_index = (u * rossler.SEQUENCE_LENGTH).astype(np.int64)
@@ -278,11 +287,13 @@ class Agents:
 
     def decide(
         self, t_s: float, pos_enu_m: np.ndarray, course_deg: np.ndarray,
-        vel_enu_m_s: np.ndarray | None = None,
+        vel_enu_m_s: np.ndarray | None = None, record: bool = True,
     ) -> tuple[np.ndarray, Decision | None]:
-        """Decisions of the UAVs that are due; returns (rows, decision for those rows).
-        `vel_enu_m_s` is needed only for `timing.predict_s` > 0."""
+        """Decisions of the UAVs that are due; returns (rows, decision for those rows), the
+        decision None when no row decided or `record` is off (the batch needs only the new
+        waypoints). `vel_enu_m_s` is needed only for `timing.predict_s` > 0."""
         pos_enu_m = _finite("pos_enu_m", pos_enu_m)
+        course_deg = np.ascontiguousarray(course_deg, dtype=np.float64)
         sw = self.swarm
         tm = sw.timing
         probe = pos_enu_m
@@ -290,17 +301,14 @@ class Agents:
             if vel_enu_m_s is None:
                 raise ValueError("timing.predict_s > 0 needs the UAVs' velocities")
             probe = pos_enu_m + np.asarray(vel_enu_m_s) * tm.predict_s
-        due = decision_due(
-            probe, self.cell, self.waypoint, self.wp_cell, t_s - self.t_decided,
-            self.reach_m, self.timeout_s, tm.cell_entry_trigger,
-        )
+        # Rows that may not take a model decision now: those pending the all-headings rule,
+        # and (authors' collision rule) those given an escape waypoint at this tick.
         pending = self.heading_pending
-        if pending.any() or sw.border.rule != "none":
-            due &= ~pending
+        skip = pending if pending.any() or sw.border.rule != "none" else None
         if sw.collision.rule == "authors":
-            due &= ~self.escaped_now
+            skip = self.escaped_now if skip is None else skip | self.escaped_now
             self.escaped_now = np.zeros(self.B, dtype=bool)
-        rows_h = np.nonzero(pending)[0]
+        rows_h = np.nonzero(pending)[0] if skip is not None else self.rows[:0]
         if sw.border.rule == "all_headings":
             # Flagged now, decided at the next step (the authors' state 1).
             grid, m = sw.grid, sw.border.buffer_m
@@ -309,31 +317,44 @@ class Agents:
             self.heading_pending = near & ~pending
         elif rows_h.size:
             self.heading_pending = np.zeros(self.B, dtype=bool)
-        idx = np.nonzero(due)[0]
+        if isinstance(self.model, CapModel | RepelModel):
+            idx, dec = self._decide_due_cap_or_repel(t_s, probe, pos_enu_m, course_deg, skip,
+                                                     record)
+        else:
+            due = decision_due(probe, self.cell, self.waypoint, self.wp_cell,
+                               t_s - self.t_decided, self.reach_m, self.timeout_s,
+                               tm.cell_entry_trigger)
+            if skip is not None:
+                due &= ~skip
+            idx = np.nonzero(due)[0]
+            dec = self._decide_rows(t_s, idx, pos_enu_m, course_deg)
+        # Pending rows are never due (skip holds them), so the two sets never overlap and
+        # neither decision sees the other's.
         dec_h = self._decide_rows(t_s, rows_h, pos_enu_m, course_deg, all_headings=True)
-        dec = self._decide_rows(t_s, idx, pos_enu_m, course_deg)
-        if dec_h is None:
+        if rows_h.size == 0:
             return idx, dec
-        if dec is None:
+        if idx.size == 0:
             return rows_h, dec_h
-        return np.concatenate([rows_h, idx]), _concat_decisions(dec_h, dec)
+        both = None if dec is None else _concat_decisions(dec_h, dec)
+        return np.concatenate([rows_h, idx]), both
 
     def _decide_rows(self, t_s: float, idx: np.ndarray, pos_enu_m: np.ndarray,
                      course_deg: np.ndarray, all_headings: bool = False) -> Decision | None:
+        """Decisions of rows `idx` by the all-headings rule or the model (mobility.decide),
+        stored as the rows' new waypoints."""
         if idx.size == 0:
             return None
+        obs = self._observe(t_s, idx, pos_enu_m, course_deg)
         if all_headings:
-            dec = decide_all_headings(self.rules, self._observe(t_s, idx, pos_enu_m, course_deg))
+            dec = decide_all_headings(self.rules, obs)
             self.face_now[idx] = True
-        elif isinstance(self.model, CapModel | RepelModel):
-            dec = self._decide_cap_or_repel(t_s, idx, pos_enu_m, course_deg)
         else:
-            dec = decide(self.model, self.rules, self._observe(t_s, idx, pos_enu_m, course_deg))
-        self.waypoint[idx] = dec.next_wp_enu_m
-        self.wp_cell[idx] = dec.next_cell
-        self.origin[idx] = pos_enu_m[idx]
-        self.t_decided[idx] = t_s
-        self.decisions[idx] += 1
+            dec = decide(self.model, self.rules, obs)
+        _store_decisions(np.ascontiguousarray(idx, np.int64),
+                         np.ascontiguousarray(dec.next_cell, np.int64),
+                         np.ascontiguousarray(dec.next_wp_enu_m, np.float64), pos_enu_m,
+                         float(t_s), self.waypoint, self.wp_cell, self.origin, self.t_decided,
+                         self.decisions)
         self.chaos_index[idx] = dec.chaos_index
         return dec
 
@@ -344,33 +365,39 @@ class Agents:
                        self.key[idx], self.uav_id[idx], self.decisions[idx],
                        self.chaos_index[idx])
 
-    def _decide_cap_or_repel(self, t_s: float, idx: np.ndarray, pos_enu_m: np.ndarray,
-                             course_deg: np.ndarray) -> Decision:
-        """What `decide(model, rules, self._observe(...))` gives for CAP and the repel model,
-        in one compiled pass over the rows that reads the agents' own tables: the same
-        row functions (candidates_row, cap_row, uniform_one, entry_valid) as that path."""
-        rules, grid = self.rules, self.swarm.grid
-        idx = np.ascontiguousarray(idx, dtype=np.int64)
-        n = idx.shape[0]
-        base, cells = np.empty((n, 2), np.int64), np.empty((n, N_CANDIDATES, 2), np.int64)
-        bins, choice = np.empty(n, np.int64), np.empty(n, np.int64)
-        valid = np.empty((n, N_CANDIDATES), np.bool_)
-        look, degree, alpha, weight = (np.empty((n, N_CANDIDATES)) for _ in range(4))
+    def _decide_due_cap_or_repel(
+        self, t_s: float, probe_enu_m: np.ndarray, pos_enu_m: np.ndarray,
+        course_deg: np.ndarray, skip: np.ndarray | None, record: bool,
+    ) -> tuple[np.ndarray, Decision | None]:
+        """The due rows (decision_due at `probe_enu_m`, less `skip`) decided by CAP or the
+        repel model and stored, in one compiled pass over the agents' own tables. The same
+        row functions as decision_due, mobility.decide and _decide_rows (due_row,
+        candidates_row, cap_row, uniform_one, entry_valid, store_decision_row), so it gives
+        what those give for the same state."""
+        rules, grid, tm = self.rules, self.swarm.grid, self.swarm.timing
+        buf = self._cap_buffers
         beta = float(self.model.beta) if isinstance(self.model, CapModel) else 0.0
-        _cap_decide_kernel(
-            idx, pos_enu_m, np.ascontiguousarray(course_deg, dtype=np.float64),
+        n = _cap_decide_kernel(
+            np.ascontiguousarray(probe_enu_m, dtype=np.float64), pos_enu_m, course_deg,
+            self.cell, self.wp_cell, float(t_s), self.reach_m, self.timeout_s,
+            tm.cell_entry_trigger, self._no_skip if skip is None else skip,
             pheromone.map_stack(self.maps), rules.hop_cells, grid.n_cells_x, grid.n_cells_y,
             grid.cell_size_m, rules.candidates_off_map, float(rules.outside_pheromone),
             rules.outside_pheromone > 1.0, float(rules.tx_m), beta, self.nbr_wp,
             self.nbr_stamp, t_s - self.swarm.hello.neighbor_timeout_s, self.uav_id, self.key,
-            self.decisions, np.uint64(draws.STREAM_TIE_BREAK), base, bins, cells, valid, look,
-            degree, alpha, weight, choice)
+            np.uint64(draws.STREAM_TIE_BREAK), self.waypoint, self.origin, self.t_decided,
+            self.decisions, *buf)
+        rows = buf[0][:n].copy()
+        if not (record and n):
+            return rows, None
+        _, base, bins, cells, valid, look, degree, alpha, weight, choice = (
+            a[:n].copy() for a in buf)
         next_cell = cells[np.arange(n), choice]
-        return Decision(
+        return rows, Decision(
             base_cell=base, heading_bin=bins, candidate_cells=cells, valid=valid,
             look_ahead=look, degree=degree, alpha=alpha, weight=weight, choice=choice,
             next_cell=next_cell, next_wp_enu_m=cell_center_m(next_cell, grid),
-            chaos_index=self.chaos_index[idx], rho=np.full(n, np.nan),
+            chaos_index=self.chaos_index[rows], rho=np.full(n, np.nan),
         )
 
     def move(self, pos_enu_m: np.ndarray, force: bool = False) -> np.ndarray:
@@ -420,22 +447,58 @@ def _neighbor_valid_kernel(rows, stamp, fresh_after_s, own_id, out) -> None:
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
-def _cap_decide_kernel(idx, pos, course_deg, stack, hop, nx, ny, cell_m, off_map, outside,
+def _cap_decide_kernel(probe, pos, course_deg, cell, wp_cell, t_s, reach_m, timeout_s,
+                       cell_entry, skip, stack, hop, nx, ny, cell_m, off_map, outside,
                        clip_seen, tx_m, beta, nbr_wp, nbr_stamp, fresh_after_s, uav_id, key,
-                       decisions, stream, base, bins, cells, valid, look, degree, alpha,
-                       weight, choice) -> None:
-    # Row r = idx[n] decides on its own map (map index r) and table; outputs are per n.
+                       stream, waypoint, origin, t_decided, decisions, rows, base, bins,
+                       cells, valid, look, degree, alpha, weight, choice) -> int:
+    # Every row that is due decides on its own map (map index = row) and table, in row
+    # order; outputs are per decision n. Returns how many decided.
     nbr_valid = np.empty(nbr_stamp.shape[1], np.bool_)
-    for n in range(idx.shape[0]):
-        r = idx[n]
+    n = 0
+    for r in range(pos.shape[0]):
+        if skip[r] or not due_row(probe[r, 0], probe[r, 1], cell[r, 0], cell[r, 1],
+                                  waypoint[r, 0], waypoint[r, 1], wp_cell[r, 0],
+                                  wp_cell[r, 1], t_s - t_decided[r], reach_m, timeout_s,
+                                  cell_entry):
+            continue
         for j in range(nbr_stamp.shape[1]):
             nbr_valid[j] = entry_valid(nbr_stamp[r, j], fresh_after_s, uav_id[r], j)
         bins[n] = candidates_row(pos[r, 0], pos[r, 1], course_deg[r], hop, nx, ny, cell_m,
                                  off_map, base[n], cells[n], valid[n])
         draw = draws.uniform_one(key[r], stream, np.uint64(uav_id[r]), np.uint64(decisions[r]))
-        choice[n] = cap_row(stack[r], cells[n], valid[n], nx, ny, cell_m, outside, clip_seen,
-                            nbr_wp[r], nbr_valid, tx_m, beta, draw, look[n], degree[n],
-                            alpha[n], weight[n])
+        c = cap_row(stack[r], cells[n], valid[n], nx, ny, cell_m, outside, clip_seen,
+                    nbr_wp[r], nbr_valid, tx_m, beta, draw, look[n], degree[n], alpha[n],
+                    weight[n])
+        choice[n] = c
+        x, y = cells[n, c, 0], cells[n, c, 1]
+        store_decision_row(r, x, y, (x + 0.5) * cell_m, (y + 0.5) * cell_m, pos[r, 0],
+                           pos[r, 1], t_s, waypoint, wp_cell, origin, t_decided, decisions)
+        rows[n] = r
+        n += 1
+    return n
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _store_decisions(idx, next_cell, next_wp, pos, t_s, waypoint, wp_cell, origin, t_decided,
+                     decisions) -> None:
+    for n in range(idx.shape[0]):
+        r = idx[n]
+        store_decision_row(r, next_cell[n, 0], next_cell[n, 1], next_wp[n, 0], next_wp[n, 1],
+                           pos[r, 0], pos[r, 1], t_s, waypoint, wp_cell, origin, t_decided,
+                           decisions)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def store_decision_row(r, cell_x, cell_y, wp_x_m, wp_y_m, x_m, y_m, t_s, waypoint, wp_cell,
+                       origin, t_decided, decisions) -> None:
+    """Row r decided at (x_m, y_m) and time t_s: it flies to (wp_x_m, wp_y_m) in cell
+    (cell_x, cell_y) from there, and has made one decision more."""
+    waypoint[r, 0], waypoint[r, 1] = wp_x_m, wp_y_m
+    wp_cell[r, 0], wp_cell[r, 1] = cell_x, cell_y
+    origin[r, 0], origin[r, 1] = x_m, y_m
+    t_decided[r] = t_s
+    decisions[r] += 1
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
