@@ -75,11 +75,15 @@ class VehicleState:
 
     def ground_velocity_m_s(self, params: AirframeParams) -> np.ndarray:
         """(B, 2) east/north ground velocity: air velocity plus wind."""
-        out = np.empty((self.n, 2))
+        return self.ground_motion(params)[0]
+
+    def ground_motion(self, params: AirframeParams) -> tuple[np.ndarray, np.ndarray]:
+        """((B, 2) ground velocity, (B,) ground speed), in one pass."""
+        vel, speed = np.empty((self.n, 2)), np.empty(self.n)
         _ground_velocity_kernel(_f64(self.airspeed_m_s), _f64(self.heading_rad),
                                 float(params.wind_enu_m_s[0]), float(params.wind_enu_m_s[1]),
-                                out)
-        return out
+                                vel, speed)
+        return vel, speed
 
     def course_rad(self, params: AirframeParams) -> np.ndarray:
         """(B,) compass course over ground."""
@@ -105,10 +109,11 @@ def _f64(a: np.ndarray) -> np.ndarray:
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _ground_velocity_kernel(airspeed: np.ndarray, heading: np.ndarray, wind_e: float,
-                            wind_n: float, out: np.ndarray) -> None:
+                            wind_n: float, out: np.ndarray, speed: np.ndarray) -> None:
     for i in range(airspeed.shape[0]):
         out[i, 0] = airspeed[i] * math.sin(heading[i]) + wind_e
         out[i, 1] = airspeed[i] * math.cos(heading[i]) + wind_n
+        speed[i] = math.hypot(out[i, 0], out[i, 1])
 
 
 def _per_vehicle(a: np.ndarray | float, n: int) -> np.ndarray:

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cap_companion.core.collision import velocity_enu_m_s
+
 
 @dataclass(frozen=True)
 class PointMassParams:
@@ -39,8 +41,12 @@ class PointMassState:
     alt_m: np.ndarray  # (B,) unused, kept 0
 
     def ground_velocity_m_s(self, _airframe: object = None) -> np.ndarray:
-        h = np.radians(self.heading_deg)
-        return self.speed_m_s[:, None] * np.stack([np.sin(h), np.cos(h)], axis=-1)
+        return velocity_enu_m_s(self.heading_deg, self.speed_m_s)
+
+    def ground_motion(self, _airframe: object = None) -> tuple[np.ndarray, np.ndarray]:
+        """((B, 2) ground velocity, (B,) ground speed), as VehicleState.ground_motion."""
+        vel = self.ground_velocity_m_s()
+        return vel, np.hypot(vel[:, 0], vel[:, 1])
 
 
 def initial_state(pos_enu_m: np.ndarray, heading_deg: float, speed_m_s: float) -> PointMassState:

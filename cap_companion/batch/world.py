@@ -199,14 +199,13 @@ class World:
 
     def _refresh_motion(self) -> None:
         """Ground velocity, speed and course of every vehicle, once per physics step."""
-        self.vel = self.vehicles.ground_velocity_m_s(self.sc.airframe)
-        self.ground_speed = np.hypot(self.vel[:, 0], self.vel[:, 1])
+        self.vel, self.ground_speed = self.vehicles.ground_motion(self.sc.airframe)
         self.course_deg = heading_deg_of(self.vel)
 
     def _count_entries(self, rows: np.ndarray, t_s: float) -> None:
         """Ground truth of cells scanned: per-run entry counts, coverage and Tc."""
         if rows.size:
-            self.coverage.enter(self.run_of[rows], self.agents.cell[rows], t_s)
+            self.coverage.enter_rows(rows, self.run_of, self.agents.cell, t_s)
 
     # Views of the ground truth, by their old names (tests and tools read them).
     @property

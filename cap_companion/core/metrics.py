@@ -74,11 +74,17 @@ class CoverageCounter:
         count it once)."""
         runs = np.ascontiguousarray(runs, np.int64).reshape(-1)
         cells = np.ascontiguousarray(cells_xy, np.int64).reshape(-1, 2)
+        return self.enter_rows(np.arange(runs.shape[0]), runs, cells, t_s)
+
+    def enter_rows(self, rows: np.ndarray, run_of_row: np.ndarray, cell_of_row: np.ndarray,
+                   t_s: float) -> np.ndarray:
+        """`enter` for the UAVs `rows` of tables run_of_row (B,) and cell_of_row (B, 2), without
+        gathering them first (the batch world's every-step case)."""
         fresh = np.zeros(len(self.covered), np.int64)
-        _enter_kernel(self.counts, runs, cells, fresh)
-        self.covered += fresh
-        reached = (self.covered >= TC_COVERAGE_FRACTION * self.n_cells) & np.isnan(self.tc_s)
-        self.tc_s[reached] = t_s
+        _enter_kernel(self.counts, np.ascontiguousarray(rows, np.int64),
+                      np.ascontiguousarray(run_of_row, np.int64),
+                      np.ascontiguousarray(cell_of_row, np.int64), fresh, self.covered,
+                      self.tc_s, TC_COVERAGE_FRACTION * self.n_cells, float(t_s))
         return fresh
 
     @property
@@ -88,14 +94,21 @@ class CoverageCounter:
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
-def _enter_kernel(counts: np.ndarray, runs: np.ndarray, cells: np.ndarray,
-                  fresh: np.ndarray) -> None:
+def _enter_kernel(counts: np.ndarray, rows: np.ndarray, run_of: np.ndarray, cells: np.ndarray,
+                  fresh: np.ndarray, covered: np.ndarray, tc_s: np.ndarray,
+                  tc_cells: float, t_s: float) -> None:
     # One entry at a time: a second UAV of a run entering a cell the first just covered
-    # finds it counted, so a fresh cell is counted once.
+    # finds it counted, so a fresh cell is counted once. Tc is the first time a run's
+    # covered cells reach tc_cells.
     _, ny, nx = counts.shape
-    for i in range(runs.shape[0]):
-        x, y, r = cells[i, 0], cells[i, 1], runs[i]
+    for i in range(rows.shape[0]):
+        b = rows[i]
+        x, y, r = cells[b, 0], cells[b, 1], run_of[b]
         if 0 <= x < nx and 0 <= y < ny:
             if counts[r, y, x] == 0:
                 fresh[r] += 1
             counts[r, y, x] += 1
+    for r in range(covered.shape[0]):
+        covered[r] += fresh[r]
+        if covered[r] >= tc_cells and math.isnan(tc_s[r]):
+            tc_s[r] = t_s
