@@ -246,7 +246,7 @@ class World:
         if global_channel:
             d = pos[senders[s_idx]] - pos[receivers]
             merge = np.einsum("ij,ij->i", d, d) <= sc.swarm.tx_m * sc.swarm.tx_m
-        self.agents.receive(receivers, hellos, s_idx, merge=merge)
+        self.agents.receive(receivers, hellos, s_idx, merge=merge, checked=True)
 
     def _sample_metrics(self) -> None:
         pos = self.vehicles.pos_enu_m.reshape(self.R, self.N, 2)

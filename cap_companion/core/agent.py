@@ -20,7 +20,7 @@ import numpy as np
 
 from . import draws, pheromone, rossler
 from .collision import authors_escape_waypoints, escape_waypoints, velocity_one
-from .grid import N_CANDIDATES, cell_center_m, cell_index, cell_of, in_grid
+from .grid import N_CANDIDATES, cell_center_m, cell_index, cell_of
 from .mobility import (
     Cacoc2Model,
     CapModel,
@@ -198,9 +198,8 @@ class Agents:
         waypoint (the harness commands them)."""
         sw = self.swarm
         if self.tick_index > 0:
-            inside = np.nonzero(in_grid(self.cell, sw.grid))[0]
-            pheromone.step_and_scan(self.maps, sw.pheromone, self.tick_index, inside,
-                                    self.cell[inside], sw.grid)
+            pheromone.step_and_scan(self.maps, sw.pheromone, self.tick_index, self.cell,
+                                    sw.grid)
         self.tick_index += 1
         if not sw.collision.enabled:
             return np.zeros(0, np.int64)
@@ -251,17 +250,21 @@ class Agents:
 
     def receive(
         self, rows: np.ndarray, hellos: HelloBatch, which: np.ndarray | None = None,
-        merge: np.ndarray | None = None,
+        merge: np.ndarray | None = None, checked: bool = False,
     ) -> np.ndarray:
         """Row rows[i] received hello which[i] of `hellos` (default: hello i). Newer hellos
         (by sender time, then seq) from other UAVs of the swarm are merged and stored;
         returns which deliveries were accepted. `merge` (bool per delivery, default all):
         which of them also carry the pheromone patch (hello.channel "global" delivers the
-        table entry to every UAV but the patch only within range)."""
-        # All checks before anything is stored: a refused batch changes nothing.
-        for name in ("t_s", "pos_enu_m", "next_wp_enu_m", "course_deg", "speed_m_s"):
-            _finite(f"hello {name}", getattr(hellos, name))
-        pheromone.check_pheromone(np.asarray(hellos.patch), "hello patch")
+        table entry to every UAV but the patch only within range). Hellos with a value that
+        is not finite, or a patch value outside [0, 1], are refused whole (ValueError),
+        unless `checked`: the caller composed them itself from its own agents (the batch
+        world), so they hold nothing else."""
+        if not checked:
+            # All checks before anything is stored: a refused batch changes nothing.
+            for name in ("t_s", "pos_enu_m", "next_wp_enu_m", "course_deg", "speed_m_s"):
+                _finite(f"hello {name}", getattr(hellos, name))
+            pheromone.check_pheromone(np.asarray(hellos.patch), "hello patch")
         rows = np.ascontiguousarray(rows, dtype=np.int64)
         which = (np.arange(len(rows), dtype=np.int64) if which is None
                  else np.ascontiguousarray(which, dtype=np.int64))

@@ -121,7 +121,19 @@ def keep_on_map_m(pos_enu_m: np.ndarray, grid: GridSpec) -> np.ndarray:
     """Positions (..., 2) moved, where needed, to at least half a cell inside the search area:
     a waypoint computed off the grid (an escape, a CACOC2 step) is commanded there instead."""
     half = 0.5 * grid.cell_size_m
-    return np.clip(pos_enu_m, half, [grid.width_m - half, grid.height_m - half])
+    pos = np.ascontiguousarray(pos_enu_m, dtype=np.float64)
+    out = np.empty(pos.shape)
+    _keep_on_map_kernel(pos.reshape(-1, 2), half, grid.width_m - half, grid.height_m - half,
+                        out.reshape(-1, 2))
+    return out
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _keep_on_map_kernel(pos, low_m, east_max_m, north_max_m, out) -> None:
+    # np.clip's rule, min(max(v, low), high), without its per-call overhead.
+    for i in range(pos.shape[0]):
+        out[i, 0] = min(max(pos[i, 0], low_m), east_max_m)
+        out[i, 1] = min(max(pos[i, 1], low_m), north_max_m)
 
 
 def in_grid(cell_xy: np.ndarray, grid: GridSpec) -> np.ndarray:

@@ -138,14 +138,25 @@ def _step_kernel(stack: np.ndarray, a: np.float32, k: np.float32, flush: np.floa
 
 
 def step_and_scan(
-    maps: np.ndarray, params: PheromoneParams, step_index: int, map_index: np.ndarray,
-    cell_xy: np.ndarray, grid: GridSpec,
+    maps: np.ndarray, params: PheromoneParams, step_index: int, cell_xy: np.ndarray,
+    grid: GridSpec,
 ) -> None:
     """The once-per-step map update every harness applies: eqs. 2-3 on all maps, then each
-    UAV's sensor marks the cell it is in again (map_index, cell_xy: the UAVs on the grid), so
-    the cell a UAV occupies reads 1 whenever it decides or sends a hello."""
+    map's UAV marks the cell it is in again (cell_xy (M, 2): the cell of map m's UAV; one off
+    the grid marks nothing), so the cell a UAV occupies reads 1 whenever it decides or sends
+    a hello."""
     evaporate_diffuse(maps, params, step_index)
-    deposit(maps, map_index, cell_xy, grid)
+    stack = _as_stack(maps)
+    cells = np.ascontiguousarray(cell_xy, dtype=np.int64).reshape(stack.shape[0], 2)
+    _scan_kernel(stack, cells, grid.n_cells_x, grid.n_cells_y)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _scan_kernel(stack: np.ndarray, cells: np.ndarray, nx: int, ny: int) -> None:
+    for m in range(cells.shape[0]):
+        x, y = cells[m, 0], cells[m, 1]
+        if 0 <= x < nx and 0 <= y < ny:
+            deposit_at(stack, m, x, y, nx, ny)
 
 
 def _flat_index(
