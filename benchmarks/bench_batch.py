@@ -2,7 +2,9 @@
 its own pheromone map, on local worker processes (the same path as `cap-batch run`).
 
 Prints the figures and, last, one JSON line. Options: --runs, --uavs, --duration-s,
---workers, --model/--param.
+--workers, --beta, --no-host-probe. The host probe (host_probe.py, before and after the
+timed sweep) says how much a second worker gave on this host at the time: the VM's two
+vCPUs have given anywhere from 1.0x to 2.0x one within a session.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import sys
 import tempfile
 import time
 
+import host_probe
+
 from cap_companion.batch import sweep
 
 
@@ -26,7 +30,9 @@ def main() -> int:
     ap.add_argument("--speed-m-s", type=float, default=20.0)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--beta", type=float, default=2.0)
+    ap.add_argument("--no-host-probe", action="store_true")
     args = ap.parse_args()
+    probes = [] if args.no_host_probe else [host_probe.pair_speedup()]
     cfg = sweep.load_batch_config({"experiment": {
         "runs": args.runs, "seed": 1, "duration_s": args.duration_s, "n_uavs": [args.uavs],
         "speeds_m_s": [args.speed_m_s], "models": [{"name": "cap", "beta": args.beta}]}})
@@ -40,6 +46,8 @@ def main() -> int:
         out = sweep.run_sweep(cfg, os.path.join(tmp, "bench"), workers=args.workers)
         wall = time.perf_counter() - t0
         rows = sweep.read_results(out / "summary.csv")
+    if probes:
+        probes.append(host_probe.pair_speedup())
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
     peak_rss_mb = max(children.ru_maxrss, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) / 1024
     result = {
@@ -51,10 +59,14 @@ def main() -> int:
         "peak_worker_rss_mb": round(peak_rss_mb, 1),
         "tc_s_mean": rows[0]["tc_s_mean"], "ncc_mean": rows[0]["ncc_mean"],
         "anc_mean": rows[0]["anc_mean"],
+        "host_pair_speedup": [p["pair_speedup"] for p in probes],
     }
     print(f"{args.runs} runs x {args.uavs} UAVs x {args.duration_s:g} s on {args.workers} "
           f"workers: {wall:.1f} s wall, {result['runs_per_s']} runs/s, peak worker RSS "
           f"{peak_rss_mb:.0f} MB")
+    if probes:
+        print("a second worker gave " + " and ".join(f"{p['pair_speedup']:.2f}x" for p in probes)
+              + " one on this host (host probe before and after)")
     print(json.dumps(result))
     return 0
 
