@@ -278,45 +278,111 @@ def _cacoc2_choice(
     valid: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(chaotic slot, P_d per slot, rho, unit flight direction V) of CACOC2."""
-    batch = np.arange(len(valid))
-    rho = rossler.rho_at(obs.chaos_index, model.rossler)
-    tau = pheromone.read_cells(obs.maps, obs.map_index[:, None], cells, rules.grid)
-    lar_valid = valid[:, CACOC_SLOTS]
-    tau_lar = np.where(lar_valid, tau[:, CACOC_SLOTS].astype(np.float64), 0.0)
-    n_open = lar_valid.sum(axis=-1, keepdims=True)
-    total = tau_lar.sum(axis=-1, keepdims=True)
+    b = valid.shape[0]
+    slot, rho = np.empty(b, np.int64), np.empty(b)
+    weight, direction = np.zeros(valid.shape), np.empty((b, 2))
+    grid = rules.grid
+    _cacoc2_kernel(pheromone.map_stack(obs.maps), np.ascontiguousarray(obs.map_index, np.int64),
+                   cells, valid, grid.n_cells_x, grid.n_cells_y, grid.cell_size_m,
+                   rossler.chaotic_sequence(model.rossler),
+                   np.ascontiguousarray(obs.chaos_index, np.int64),
+                   np.ascontiguousarray(obs.pos_enu_m, np.float64), float(model.flock_weight),
+                   model.flock_force == "heading", np.ascontiguousarray(obs.nbr_valid, np.bool_),
+                   np.ascontiguousarray(obs.nbr_heading_deg, np.float64),
+                   np.ascontiguousarray(obs.nbr_pos_enu_m, np.float64), slot, weight, rho,
+                   direction)
+    return slot, weight, rho, direction
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _cacoc2_kernel(stack, map_index, cells, valid, nx, ny, cell_m, sequence, chaos_index, pos,
+                   flock_weight, flock_heading, nbr_valid, nbr_heading_deg, nbr_pos, slot,
+                   weight, rho, direction) -> None:
+    for b in range(cells.shape[0]):
+        r = sequence[chaos_index[b] % sequence.shape[0]]
+        rho[b] = r
+        slot[b], direction[b, 0], direction[b, 1] = cacoc2_row(
+            stack[map_index[b]], cells[b], valid[b], nx, ny, cell_m, r, pos[b, 0], pos[b, 1],
+            flock_weight, flock_heading, nbr_valid[b], nbr_heading_deg[b], nbr_pos[b],
+            weight[b])
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _unit(x: float, y: float) -> tuple[float, float]:
+    # A unit vector along (x, y); a zero vector stays zero.
+    norm = math.hypot(x, y)
+    if norm > 1e-12:
+        return x / norm, y / norm
+    return 0.0, 0.0
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def cacoc2_row(grid_map, cells, valid, nx, ny, cell_m, rho, x_m, y_m, flock_weight,
+               flock_heading, nbr_valid, nbr_heading_deg, nbr_pos, weight
+               ) -> tuple[int, float, float]:
+    """CACOC2's decision of one UAV at (x_m, y_m) with chaotic number rho: fills P_d into
+    weight's CACOC slots (the others stay as they are), returns (the chaotic slot, the unit
+    flight direction V)."""
     # Kuiper's P_d = (tau_tot - tau_d) / (2 tau_tot) over three open cells, generalised to k
     # open cells as (tau_tot - tau_d) / ((k - 1) tau_tot); uniform when tau_tot = 0.
-    prob = np.where(
-        total > 0,
-        (total - tau_lar) / (np.maximum(n_open - 1, 1) * np.where(total > 0, total, 1.0)),
-        1.0 / np.maximum(n_open, 1),
-    )
-    prob = np.where(n_open == 1, 1.0, prob)
-    prob = np.where(lar_valid, prob, 0.0)
-    # rho in [0, P_L) -> left, [P_L, P_L + P_A) -> ahead, the rest -> right.
-    lar = np.minimum((rho[:, None] >= np.cumsum(prob, axis=-1)).sum(axis=-1), 2)
-    # Rounding may put rho past the last open interval: take the most probable open one.
-    lar = np.where(lar_valid[batch, lar], lar, np.argmax(prob, axis=-1))
-    slot = np.where(lar_valid.any(axis=-1), CACOC_SLOTS[lar], np.argmax(valid, axis=-1))
-
-    here = obs.pos_enu_m
-    force = _unit_rows(cell_center_m(cells[batch, slot], rules.grid) - here)
-    if model.flock_weight > 0:
-        nbr = np.asarray(obs.nbr_valid, dtype=bool)
-        if model.flock_force == "heading":
-            h = np.radians(np.asarray(obs.nbr_heading_deg, dtype=np.float64))
-            vectors = np.stack([np.sin(h), np.cos(h)], axis=-1)
+    tau = np.zeros(3)
+    n_open, total = 0, 0.0
+    for d in range(3):
+        i = CACOC_SLOTS[d]
+        if valid[i]:
+            x, y = cells[i, 0], cells[i, 1]
+            if 0 <= x < nx and 0 <= y < ny:
+                tau[d] = float(grid_map[y + pheromone.BORDER, x + pheromone.BORDER])
+            n_open += 1
+        total += tau[d]
+    best, cumulative, lar = 0, 0.0, 0
+    for d in range(3):
+        i = CACOC_SLOTS[d]
+        if not valid[i]:
+            p = 0.0
+        elif n_open == 1:
+            p = 1.0
+        elif total > 0:
+            p = (total - tau[d]) / (max(n_open - 1, 1) * total)
         else:
-            vectors = _unit_rows(np.asarray(obs.nbr_pos_enu_m) - here[:, None, :])
-        flock = _unit_rows(np.where(nbr[..., None], vectors, 0.0).sum(axis=1))
-        combined = force + model.flock_weight * flock
+            p = 1.0 / max(n_open, 1)
+        weight[i] = p
+        # rho in [0, P_L) -> left, [P_L, P_L + P_A) -> ahead, the rest -> right.
+        cumulative += p
+        if rho >= cumulative:
+            lar += 1
+        if p > weight[CACOC_SLOTS[best]]:
+            best = d
+    lar = min(lar, 2)
+    if n_open == 0:
+        chosen = 0
+        for i in range(valid.shape[0]):
+            if valid[i]:
+                chosen = i
+                break
+    else:
+        # Rounding may put rho past the last open interval: take the most probable open one.
+        chosen = CACOC_SLOTS[lar] if valid[CACOC_SLOTS[lar]] else CACOC_SLOTS[best]
+    fx, fy = _unit((cells[chosen, 0] + 0.5) * cell_m - x_m, (cells[chosen, 1] + 0.5) * cell_m - y_m)
+    if flock_weight > 0:
+        # The mean direction of the valid neighbours, summed in table order with the
+        # others adding 0 (as numpy's masked sum).
+        sx, sy = 0.0, 0.0
+        for j in range(nbr_valid.shape[0]):
+            vx, vy = 0.0, 0.0
+            if nbr_valid[j] and flock_heading:
+                h = math.radians(nbr_heading_deg[j])
+                vx, vy = math.sin(h), math.cos(h)
+            elif nbr_valid[j]:
+                vx, vy = _unit(nbr_pos[j, 0] - x_m, nbr_pos[j, 1] - y_m)
+            sx += vx
+            sy += vy
+        gx, gy = _unit(sx, sy)
+        cx, cy = fx + flock_weight * gx, fy + flock_weight * gy
         # Exactly opposite forces cancel: keep the chaotic direction then.
-        keep = np.hypot(combined[:, 0], combined[:, 1]) < 1e-9
-        force = np.where(keep[:, None], force, _unit_rows(combined))
-    weight = np.zeros(valid.shape)
-    weight[:, CACOC_SLOTS] = prob
-    return slot, weight, rho, force
+        if not math.hypot(cx, cy) < 1e-9:
+            fx, fy = _unit(cx, cy)
+    return chosen, fx, fy
 
 
 def _decide_cap_or_repel(model: CapModel | RepelModel, rules: DecisionRules,
