@@ -251,9 +251,11 @@ def test_flocking_turns_the_flight_toward_the_neighbours_heading_more_with_large
     assert offsets == sorted(offsets, reverse=True) and offsets[-1] < offsets[0]
 
 
-@pytest.mark.parametrize("model", [CapModel(2.0), RepelModel()], ids=["cap", "repel"])
+@pytest.mark.parametrize("model", [CapModel(2.0), RepelModel(), Cacoc2Model(0.6),
+                                   Cacoc2Model(0.6, flock_force="centroid"), Cacoc2Model(0.0)],
+                         ids=["cap", "repel", "cacoc2", "cacoc2-centroid", "cacoc"])
 def test_agents_compiled_decision_is_mobility_decide_of_the_same_observation(model):
-    # Agents decides CAP and repel in one compiled pass over its own tables; replay decides
+    # Agents decides CAP, repel and CACOC2 in one compiled pass over its own tables; replay decides
     # through mobility.decide on a logged Observation. Both must give the same decision, to
     # the last bit, on a state with mixed fresh, stale and own table entries.
     from cap_companion.core import draws, pheromone
@@ -268,6 +270,8 @@ def test_agents_compiled_decision_is_mobility_decide_of_the_same_observation(mod
     pheromone.interior(ag.maps)[:] = rng.random(pheromone.interior(ag.maps).shape)
     pheromone.interior(ag.maps)[:, ::7, ::5] = 0.25  # exact ties for the draw to break
     ag.nbr_wp[:] = pos[:, None, :] + rng.normal(0.0, 300.0, size=(b, n_slots, 2))
+    ag.nbr_pos[:] = pos[:, None, :] + rng.normal(0.0, 300.0, size=(b, n_slots, 2))
+    ag.nbr_heading[:] = rng.uniform(0.0, 360.0, size=(b, n_slots))
     ag.nbr_stamp[:] = rng.choice([t_s - 1.0, t_s - 50.0, -np.inf], size=(b, n_slots))
     ag.decisions[:] = rng.integers(0, 40, size=b)
     ag.t_decided[:] = -1e9  # every UAV is due
@@ -279,4 +283,6 @@ def test_agents_compiled_decision_is_mobility_decide_of_the_same_observation(mod
     for name in Decision.__dataclass_fields__:
         np.testing.assert_array_equal(getattr(got, name), getattr(expected, name), name)
     assert ag.waypoint.tolist() == expected.next_wp_enu_m.tolist()
+    assert ag.wp_cell.tolist() == expected.next_cell.tolist()
+    assert ag.chaos_index.tolist() == expected.chaos_index.tolist()
     assert (ag.decisions == before + 1).all()

@@ -29,6 +29,7 @@ from .mobility import (
     Model,
     Observation,
     RepelModel,
+    cacoc2_row,
     candidates_row,
     cap_row,
     circled_radius_m,
@@ -153,6 +154,8 @@ class Agents:
             np.empty(b, np.int64), np.empty((b, 2), np.int64), np.empty(b, np.int64),
             np.empty((b, k, 2), np.int64), np.empty((b, k), np.bool_),
             *(np.empty((b, k)) for _ in range(4)), np.empty(b, np.int64))
+        # and CACOC2's: next cell, next waypoint, rho.
+        self._cacoc2_buffers = (np.empty((b, 2), np.int64), np.empty((b, 2)), np.empty(b))
         if isinstance(model, Cacoc2Model):
             u = draws.uniform(self.key, draws.STREAM_ROSSLER_START, self.uav_id, 0)
             self.chaos_index = (u * rossler.SEQUENCE_LENGTH).astype(np.int64)
@@ -323,6 +326,8 @@ class Agents:
         if isinstance(self.model, CapModel | RepelModel):
             idx, dec = self._decide_due_cap_or_repel(t_s, probe, pos_enu_m, course_deg, skip,
                                                      record)
+        elif isinstance(self.model, Cacoc2Model):
+            idx, dec = self._decide_due_cacoc2(t_s, probe, pos_enu_m, course_deg, skip, record)
         else:
             due = decision_due(probe, self.cell, self.waypoint, self.wp_cell,
                                t_s - self.t_decided, self.reach_m, self.timeout_s,
@@ -403,6 +408,40 @@ class Agents:
             chaos_index=self.chaos_index[rows], rho=np.full(n, np.nan),
         )
 
+    def _decide_due_cacoc2(
+        self, t_s: float, probe_enu_m: np.ndarray, pos_enu_m: np.ndarray,
+        course_deg: np.ndarray, skip: np.ndarray | None, record: bool,
+    ) -> tuple[np.ndarray, Decision | None]:
+        """`_decide_due_cap_or_repel` for CACOC2: the same due rows, decided by cacoc2_row
+        (what mobility.decide runs) and stored, in one compiled pass."""
+        model, rules, grid, tm = self.model, self.rules, self.swarm.grid, self.swarm.timing
+        rows, base, bins, cells, valid, look, _, _, weight, choice = self._cap_buffers
+        next_cell, next_wp, rho = self._cacoc2_buffers
+        half = 0.5 * grid.cell_size_m
+        n = _cacoc2_decide_kernel(
+            np.ascontiguousarray(probe_enu_m, dtype=np.float64), pos_enu_m, course_deg,
+            self.cell, self.wp_cell, float(t_s), self.reach_m, self.timeout_s,
+            tm.cell_entry_trigger, self._no_skip if skip is None else skip,
+            pheromone.map_stack(self.maps), rules.hop_cells, grid.n_cells_x, grid.n_cells_y,
+            grid.cell_size_m, rules.candidates_off_map, float(rules.outside_pheromone),
+            rossler.chaotic_sequence(model.rossler), float(model.flock_weight),
+            model.flock_force == "heading", self.nbr_stamp,
+            t_s - self.swarm.hello.neighbor_timeout_s, self.uav_id, self.nbr_heading,
+            self.nbr_pos, half, grid.width_m - half, grid.height_m - half, self.waypoint,
+            self.origin, self.t_decided, self.decisions, self.chaos_index, rows, base, bins,
+            cells, valid, look, weight, choice, next_cell, next_wp, rho)
+        decided = rows[:n].copy()
+        if not (record and n):
+            return decided, None
+        nan = np.full((n, N_CANDIDATES), np.nan)
+        return decided, Decision(
+            base_cell=base[:n].copy(), heading_bin=bins[:n].copy(),
+            candidate_cells=cells[:n].copy(), valid=valid[:n].copy(), look_ahead=look[:n].copy(),
+            degree=nan, alpha=nan.copy(), weight=weight[:n].copy(), choice=choice[:n].copy(),
+            next_cell=next_cell[:n].copy(), next_wp_enu_m=next_wp[:n].copy(),
+            chaos_index=self.chaos_index[decided], rho=rho[:n].copy(),
+        )
+
     def move(self, pos_enu_m: np.ndarray, force: bool = False) -> np.ndarray:
         """New positions of all B UAVs. Those that entered a cell on the map (or all, with
         `force`) scan it: deposit 1 and count an entry. Returns those rows."""
@@ -477,6 +516,53 @@ def _cap_decide_kernel(probe, pos, course_deg, cell, wp_cell, t_s, reach_m, time
         x, y = cells[n, c, 0], cells[n, c, 1]
         store_decision_row(r, x, y, (x + 0.5) * cell_m, (y + 0.5) * cell_m, pos[r, 0],
                            pos[r, 1], t_s, waypoint, wp_cell, origin, t_decided, decisions)
+        rows[n] = r
+        n += 1
+    return n
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _cacoc2_decide_kernel(probe, pos, course_deg, cell, wp_cell, t_s, reach_m, timeout_s,
+                          cell_entry, skip, stack, hop, nx, ny, cell_m, off_map, outside,
+                          sequence, flock_weight, flock_heading, nbr_stamp, fresh_after_s,
+                          uav_id, nbr_heading, nbr_pos, low_m, east_max_m, north_max_m,
+                          waypoint, origin, t_decided, decisions, chaos_index, rows, base,
+                          bins, cells, valid, look, weight, choice, next_cell, next_wp,
+                          rho) -> int:
+    # As _cap_decide_kernel, with CACOC2's row: the waypoint is one hop along the flight
+    # direction, kept on the map, and the UAV moves on along its chaotic sequence.
+    nbr_valid = np.empty(nbr_stamp.shape[1], np.bool_)
+    n = 0
+    for r in range(pos.shape[0]):
+        if skip[r] or not due_row(probe[r, 0], probe[r, 1], cell[r, 0], cell[r, 1],
+                                  waypoint[r, 0], waypoint[r, 1], wp_cell[r, 0],
+                                  wp_cell[r, 1], t_s - t_decided[r], reach_m, timeout_s,
+                                  cell_entry):
+            continue
+        for j in range(nbr_stamp.shape[1]):
+            nbr_valid[j] = entry_valid(nbr_stamp[r, j], fresh_after_s, uav_id[r], j)
+        bins[n] = candidates_row(pos[r, 0], pos[r, 1], course_deg[r], hop, nx, ny, cell_m,
+                                 off_map, base[n], cells[n], valid[n])
+        grid_map = stack[r]
+        for i in range(cells.shape[1]):
+            weight[n, i] = 0.0
+            look[n, i] = (pheromone.look_ahead_at(grid_map, cells[n, i, 0], cells[n, i, 1], nx,
+                                                  ny, outside) if valid[n, i] else np.nan)
+        r_n = sequence[chaos_index[r] % sequence.shape[0]]
+        c, fx, fy = cacoc2_row(grid_map, cells[n], valid[n], nx, ny, cell_m, r_n, pos[r, 0],
+                               pos[r, 1], flock_weight, flock_heading, nbr_valid,
+                               nbr_heading[r], nbr_pos[r], weight[n])
+        for i in range(cells.shape[1]):
+            if not valid[n, i]:
+                weight[n, i] = np.nan
+        wx = min(max(pos[r, 0] + fx * hop * cell_m, low_m), east_max_m)
+        wy = min(max(pos[r, 1] + fy * hop * cell_m, low_m), north_max_m)
+        cx, cy = cell_index(wx, cell_m), cell_index(wy, cell_m)
+        choice[n], rho[n] = c, r_n
+        next_cell[n, 0], next_cell[n, 1], next_wp[n, 0], next_wp[n, 1] = cx, cy, wx, wy
+        store_decision_row(r, cx, cy, wx, wy, pos[r, 0], pos[r, 1], t_s, waypoint, wp_cell,
+                           origin, t_decided, decisions)
+        chaos_index[r] += 1
         rows[n] = r
         n += 1
     return n
