@@ -244,8 +244,7 @@ class World:
         self.hellos_delivered += np.bincount(run[s_idx], minlength=self.R)
         merge = None
         if global_channel:
-            d = pos[senders[s_idx]] - pos[receivers]
-            merge = np.einsum("ij,ij->i", d, d) <= sc.swarm.tx_m * sc.swarm.tx_m
+            merge = radio.in_range_rows(pos[senders[s_idx]], pos[receivers], sc.swarm.tx_m)
         self.agents.receive(receivers, hellos, s_idx, merge=merge, checked=True)
 
     def _sample_metrics(self) -> None:

@@ -7,6 +7,8 @@ import math
 import numba
 import numpy as np
 
+from .radio import within
+
 
 def gamma(distance_m: np.ndarray, tx_m: float) -> np.ndarray:
     """Distance-weighted connectivity gamma_uv (eq. 7) of distances (any shape); see
@@ -71,14 +73,28 @@ def degree_at(
 
 
 def adjacency(pos_enu_m: np.ndarray, tx_m: float) -> np.ndarray:
-    """Links (..., N, N) between UAVs no further apart than Tx; no self-links."""
+    """Links (..., N, N) between UAVs no further apart than Tx (radio's range rule: squared
+    distances, inclusive); no self-links."""
     pos = np.asarray(pos_enu_m, dtype=np.float64)
-    diff = pos[..., :, None, :] - pos[..., None, :, :]
-    dist2 = np.einsum("...k,...k->...", diff, diff)
-    links = dist2 <= tx_m * tx_m
     n = pos.shape[-2]
-    links[..., np.arange(n), np.arange(n)] = False
-    return links
+    flat = np.ascontiguousarray(pos).reshape(-1, n, 2)
+    links = np.empty((flat.shape[0], n, n), np.bool_)
+    _adjacency_kernel(flat, float(tx_m), links)
+    return links.reshape(*pos.shape[:-2], n, n)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _adjacency_kernel(pos: np.ndarray, tx_m: float, links: np.ndarray) -> None:
+    # Every sample of the batch's metrics (each run's N x N graph): a loop instead of an
+    # (R, N, N, 2) difference array.
+    n = pos.shape[1]
+    for g in range(pos.shape[0]):
+        for u in range(n):
+            links[g, u, u] = False
+            for v in range(u + 1, n):
+                linked = within(pos[g, u, 0] - pos[g, v, 0], pos[g, u, 1] - pos[g, v, 1], tx_m)
+                links[g, u, v] = linked
+                links[g, v, u] = linked
 
 
 def component_labels(links: np.ndarray) -> np.ndarray:

@@ -12,16 +12,32 @@ from . import draws
 
 
 @numba.njit(cache=True, nogil=True)
-def _within(dx_m: float, dy_m: float, tx_m: float) -> bool:
-    # The range rule itself: squared distances, inclusive.
+def within(dx_m: float, dy_m: float, tx_m: float) -> bool:
+    """The range rule itself, for compiled code: two points (dx_m, dy_m) apart are linked
+    when no further apart than Tx, on squared distances, inclusive."""
     return dx_m * dx_m + dy_m * dy_m <= tx_m * tx_m
 
 
 def in_range(a_enu_m: tuple[float, float] | np.ndarray, b_enu_m: tuple[float, float] | np.ndarray,
              tx_m: float) -> bool:
     """True when points a and b (east, north) are no further apart than Tx."""
-    return bool(_within(float(a_enu_m[0]) - float(b_enu_m[0]),
+    return bool(within(float(a_enu_m[0]) - float(b_enu_m[0]),
                         float(a_enu_m[1]) - float(b_enu_m[1]), float(tx_m)))
+
+
+def in_range_rows(a_enu_m: np.ndarray, b_enu_m: np.ndarray, tx_m: float) -> np.ndarray:
+    """(K,) row k of points a (K, 2) is no further than Tx from row k of points b (K, 2)."""
+    a = np.ascontiguousarray(a_enu_m, dtype=np.float64).reshape(-1, 2)
+    b = np.ascontiguousarray(b_enu_m, dtype=np.float64).reshape(-1, 2)
+    out = np.empty(a.shape[0], np.bool_)
+    _in_range_kernel(a, b, float(tx_m), out)
+    return out
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _in_range_kernel(a: np.ndarray, b: np.ndarray, tx_m: float, out: np.ndarray) -> None:
+    for k in range(a.shape[0]):
+        out[k] = within(a[k, 0] - b[k, 0], a[k, 1] - b[k, 1], tx_m)
 
 
 def links(pos_enu_m: np.ndarray, senders: np.ndarray, n_uavs: int, tx_m: float
@@ -44,7 +60,7 @@ def _links_kernel(pos, senders, n_uavs, tx_m, out_sender, out_receiver) -> int:
         s = senders[i]
         first = (s // n_uavs) * n_uavs
         for r in range(first, first + n_uavs):
-            if r != s and _within(pos[s, 0] - pos[r, 0], pos[s, 1] - pos[r, 1], tx_m):
+            if r != s and within(pos[s, 0] - pos[r, 0], pos[s, 1] - pos[r, 1], tx_m):
                 out_sender[count] = i
                 out_receiver[count] = r
                 count += 1
