@@ -85,56 +85,66 @@ def evaporate_diffuse(maps: np.ndarray, params: PheromoneParams, step_index: int
     halve the speed; 1 - P' is exactly 1 in float64 for any P' below 1e-16, so no CAP or
     repel decision can see the difference.
     """
-    stack = _as_stack(maps)
-    keep = 1.0 - params.evaporation
-    a = MAP_DTYPE(keep * (1.0 - 9.0 * params.diffusion / 8.0))
-    k = MAP_DTYPE(params.diffusion / (8.0 - 9.0 * params.diffusion))
-    flush = _FLUSH if step_index % _FLUSH_EVERY == 0 else MAP_DTYPE(0.0)
-    _step_kernel(stack, a, k, flush)
+    _step_kernel(_as_stack(maps), *_step_constants(params, step_index))
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _step_kernel(stack: np.ndarray, a: np.float32, k: np.float32, flush: np.float32) -> None:
+    row_sums = np.zeros(stack.shape[1] * stack.shape[2], np.float32)  # rows 0, H-1 stay 0
+    for m in range(stack.shape[0]):
+        _step_map(stack[m], row_sums, a, k, flush)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def _step_map(grid_map: np.ndarray, row_sums: np.ndarray, a: np.float32, k: np.float32,
+              flush: np.float32) -> None:
     # The hottest loop of the batch simulator, hence numba: the same arithmetic in numpy
     # needs eight array passes and runs 2.6x slower.
     # Per cell: v = p + k*rowsum(above) + k*rowsum(here) + k*rowsum(below), summed in that
     # order, then ((v + flush) - flush) * a; flush is 0 or 2**-56.
-    # Two passes per map, each one loop over the rows 1..H-2 taken as one flat run of cells:
-    # the row sums first (into a map-sized scratch that stays in L1), then the update. The
+    # Two passes, each one loop over the rows 1..H-2 taken as one flat run of cells: the
+    # row sums first (into a map-sized scratch that stays in L1), then the update. The
     # border columns inside that run get values too, which is harmless: the border is
     # scratch, zeroed before the next step reads it. Loops over single rows of 60 cells,
     # or one pass with three rotating row buffers, give the same values but vectorise
     # worse and ran 1.2-1.7x slower; the slices keep every index non-negative, which is what
     # lets LLVM vectorise the loops.
-    n_maps, height, width = stack.shape
+    height, width = grid_map.shape
     n = height * width
     inner = n - 2 * width  # cells of rows 1..H-2
-    row_sums = np.zeros(n, np.float32)  # rows 0 and H-1 stay 0
+    for x in range(width):
+        grid_map[0, x] = 0.0
+        grid_map[height - 1, x] = 0.0
+    for y in range(height):
+        grid_map[y, 0] = 0.0
+        grid_map[y, width - 1] = 0.0
+    cells = grid_map.reshape(n)
+    west = cells[width - 1:n - width - 1]
+    here = cells[width:n - width]
+    east = cells[width + 1:n - width + 1]
     sums = row_sums[width:n - width]
     sums_above = row_sums[0:inner]
     sums_below = row_sums[2 * width:n]
-    for m in range(n_maps):
-        grid_map = stack[m]
-        for x in range(width):
-            grid_map[0, x] = 0.0
-            grid_map[height - 1, x] = 0.0
-        for y in range(height):
-            grid_map[y, 0] = 0.0
-            grid_map[y, width - 1] = 0.0
-        cells = grid_map.reshape(n)
-        west = cells[width - 1:n - width - 1]
-        here = cells[width:n - width]
-        east = cells[width + 1:n - width + 1]
+    for i in range(inner):
+        sums[i] = (west[i] + here[i] + east[i]) * k
+    if flush == 0.0:
+        # (v + 0) - 0 is v for every v >= 0: the same values, two operations fewer.
         for i in range(inner):
-            sums[i] = (west[i] + here[i] + east[i]) * k
-        if flush == 0.0:
-            # (v + 0) - 0 is v for every v >= 0: the same values, two operations fewer.
-            for i in range(inner):
-                here[i] = (((here[i] + sums_above[i]) + sums[i]) + sums_below[i]) * a
-        else:
-            for i in range(inner):
-                v = ((here[i] + sums_above[i]) + sums[i]) + sums_below[i]
-                here[i] = ((v + flush) - flush) * a
+            here[i] = (((here[i] + sums_above[i]) + sums[i]) + sums_below[i]) * a
+    else:
+        for i in range(inner):
+            v = ((here[i] + sums_above[i]) + sums[i]) + sums_below[i]
+            here[i] = ((v + flush) - flush) * a
+
+
+def _step_constants(params: PheromoneParams, step_index: int
+                    ) -> tuple[np.float32, np.float32, np.float32]:
+    """(a, k, flush) of `evaporate_diffuse` for step `step_index`."""
+    keep = 1.0 - params.evaporation
+    a = MAP_DTYPE(keep * (1.0 - 9.0 * params.diffusion / 8.0))
+    k = MAP_DTYPE(params.diffusion / (8.0 - 9.0 * params.diffusion))
+    flush = _FLUSH if step_index % _FLUSH_EVERY == 0 else MAP_DTYPE(0.0)
+    return a, k, flush
 
 
 def step_and_scan(
@@ -144,16 +154,19 @@ def step_and_scan(
     """The once-per-step map update every harness applies: eqs. 2-3 on all maps, then each
     map's UAV marks the cell it is in again (cell_xy (M, 2): the cell of map m's UAV; one off
     the grid marks nothing), so the cell a UAV occupies reads 1 whenever it decides or sends
-    a hello."""
-    evaporate_diffuse(maps, params, step_index)
+    a hello. Each map is re-scanned right after its own step, while it is in cache."""
     stack = _as_stack(maps)
     cells = np.ascontiguousarray(cell_xy, dtype=np.int64).reshape(stack.shape[0], 2)
-    _scan_kernel(stack, cells, grid.n_cells_x, grid.n_cells_y)
+    _step_scan_kernel(stack, *_step_constants(params, step_index), cells, grid.n_cells_x,
+                      grid.n_cells_y)
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
-def _scan_kernel(stack: np.ndarray, cells: np.ndarray, nx: int, ny: int) -> None:
-    for m in range(cells.shape[0]):
+def _step_scan_kernel(stack: np.ndarray, a: np.float32, k: np.float32, flush: np.float32,
+                      cells: np.ndarray, nx: int, ny: int) -> None:
+    row_sums = np.zeros(stack.shape[1] * stack.shape[2], np.float32)
+    for m in range(stack.shape[0]):
+        _step_map(stack[m], row_sums, a, k, flush)
         x, y = cells[m, 0], cells[m, 1]
         if 0 <= x < nx and 0 <= y < ny:
             deposit_at(stack, m, x, y, nx, ny)
