@@ -2,6 +2,10 @@
 
 Each simulator gets a random free instance number (ports 5760+10*I...) so tests running in
 parallel do not collide; its log goes to a file (never a pipe a test might not drain).
+
+Under pytest-xdist every worker draws instance numbers, UDP ports and multicast groups from
+its own slice of each range (`worker_slice`), so two workers can never pick the same one
+between one's check that it is free and its child binding it.
 """
 
 from __future__ import annotations
@@ -28,6 +32,87 @@ ROOT = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 30.0
 
 
+# UDP ports that tests hand to their children: below the kernel's ephemeral range
+# (32768-60999 on Linux), so no socket bound to port 0 anywhere on the host lands there.
+TEST_UDP_PORTS = (20000, 32768)
+MAX_INSTANCE = 254  # system id = instance + vehicle + 1 must stay <= 254
+
+
+def worker_slice(lo: int, hi: int) -> tuple[int, int]:
+    """The part of [lo, hi) this process may draw from: all of it, or under pytest-xdist
+    (PYTEST_XDIST_WORKER=gwK, PYTEST_XDIST_WORKER_COUNT=N) the K-th of N equal parts."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if not worker.startswith("gw") or count <= 1:
+        return lo, hi
+    k = int(worker.removeprefix("gw"))
+    width = (hi - lo) // count
+    return lo + k * width, lo + (k + 1) * width
+
+
+def udp_ports_free(ports: range) -> bool:
+    """Whether every port of `ports` can be bound for UDP on all addresses right now (a
+    multicast receiver binds the wildcard, a unicast one 127.0.0.1: this checks both)."""
+    socks = []
+    try:
+        for port in ports:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(s)
+            s.bind(("", port))
+        return True
+    except OSError:
+        return False
+    finally:
+        for s in socks:
+            s.close()
+
+
+def free_udp_ports(count: int = 1, consecutive: bool = False, tries: int = 200) -> list[int]:
+    """`count` distinct UDP ports, free now, from this worker's slice of TEST_UDP_PORTS;
+    with `consecutive`, a block port, port+1, ... (unicast peers numbered from one port)."""
+    lo, hi = worker_slice(*TEST_UDP_PORTS)
+    out: list[int] = []
+    for _ in range(tries):
+        if consecutive:
+            start = random.randrange(lo, hi - count)
+            if udp_ports_free(range(start, start + count)):
+                return list(range(start, start + count))
+            continue
+        port = random.randrange(lo, hi)
+        if port not in out and udp_ports_free(range(port, port + 1)):
+            out.append(port)
+            if len(out) == count:
+                return out
+    raise RuntimeError(f"no {count} free UDP ports in {lo}-{hi - 1}")
+
+
+def free_udp_port() -> int:
+    """One UDP port that is free now, from this worker's slice (see free_udp_ports)."""
+    return free_udp_ports(1)[0]
+
+
+def free_tcp_port(tries: int = 200) -> int:
+    """A TCP port on 127.0.0.1, free now, from this worker's slice of TEST_UDP_PORTS (the
+    same numbers: below the ephemeral range, and a slice no other worker draws from)."""
+    lo, hi = worker_slice(*TEST_UDP_PORTS)
+    for _ in range(tries):
+        port = random.randrange(lo, hi)
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    raise RuntimeError(f"no free TCP port in {lo}-{hi - 1}")
+
+
+def multicast_group() -> str:
+    """A random administratively scoped group 239.255.X.Y, X from this worker's slice:
+    tests in parallel never share a group."""
+    lo, hi = worker_slice(1, 251)
+    return f"239.255.{random.randrange(lo, hi)}.{random.randrange(1, 255)}"
+
+
 def ports_free(instance: int, count: int) -> bool:
     """Whether the TCP ports (SERIAL0..2) of `count` vehicles from `instance` on can be bound
     now, as sim-vehicle binds them (SO_REUSEADDR: a port whose last connection is in
@@ -49,9 +134,13 @@ def ports_free(instance: int, count: int) -> bool:
 
 
 def free_instance(count: int, tries: int = 200) -> int:
-    """A random --instance whose ports are free and whose system ids stay <= 254."""
+    """A random --instance whose ports are free and whose system ids stay <= 254, with all
+    `count` vehicles inside this worker's slice of instance numbers."""
+    lo, hi = worker_slice(0, MAX_INSTANCE)
+    if hi - lo < count:
+        raise RuntimeError(f"{count} vehicles do not fit in instances {lo}-{hi - 1}")
     for _ in range(tries):
-        instance = random.randrange(0, 254 - count + 1)
+        instance = random.randrange(lo, hi - count + 1)
         if ports_free(instance, count):
             return instance
     raise RuntimeError(f"no free port range for {count} vehicles")

@@ -31,6 +31,8 @@ from typing import Any
 import psutil
 from pymavlink import mavutil
 
+from sim_vehicle.testing import free_udp_ports  # re-exported: one definition
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 STOP_TIMEOUT_S = 15.0
@@ -65,20 +67,6 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = STOP_TIMEOUT_S) -> i
         with contextlib.suppress(psutil.Error):
             child.kill()
     return proc.returncode
-
-
-def free_udp_ports(count: int) -> list[int]:
-    """`count` distinct UDP ports on 127.0.0.1 that are free right now."""
-    socks = []
-    try:
-        for _ in range(count):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 def wait_until(predicate: Callable[[], bool], timeout_s: float, what: str,

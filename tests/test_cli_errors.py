@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from mavlink_vocab.ports import serial_tcp_port
-from sim_vehicle.testing import free_instance
+from sim_vehicle.testing import free_instance, free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 MODULES = {"cap-swarm": "cap_companion.swarm", "cap-companion": "cap_companion.cli",
@@ -28,14 +28,8 @@ def _run(tool: str, *args: str) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=HANG_S)
 
 
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _closed_dask_address() -> str:
-    return f"tcp://127.0.0.1:{_free_tcp_port()}"  # nobody listens: refused at once
+    return f"tcp://127.0.0.1:{free_tcp_port()}"  # nobody listens: refused at once
 
 
 SWARM = ("cap-swarm", "run", "configs/demo.yaml")

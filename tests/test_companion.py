@@ -10,6 +10,7 @@ from cap_companion.core import draws
 from cap_companion.core.mobility import CapModel
 from cap_companion.core.params import SwarmParams
 from cap_companion.radio import RadioModel
+from sim_vehicle.testing import free_udp_port
 
 MISSION = MissionParams(start_s=100.0, duration_s=50.0, command_retry_s=10.0)
 
@@ -220,7 +221,6 @@ def test_the_runtime_flies_any_vehicle_behind_the_vehicle_interface(tmp_path):
     the whole flight flow, decisions, a heartbeat per vehicle second, every command logged
     with its outcome, and a finished MCAP file."""
     import json
-    import random
 
     from mcap.reader import make_reader
 
@@ -230,7 +230,7 @@ def test_the_runtime_flies_any_vehicle_behind_the_vehicle_interface(tmp_path):
 
     cfg = load_live_config({
         "n_uavs": 1, "mission": {"start_s": 40, "duration_s": 200},
-        "hello_transport": {"mode": "multicast", "port": random.randrange(20000, 40000)}})
+        "hello_transport": {"mode": "multicast", "port": free_udp_port()}})
     fakes: list[FakeVehicle] = []
 
     def fake(on_frame, on_outcome, on_event):

@@ -27,6 +27,7 @@ from cap_companion.adapters.udp_hello import (
     parse_endpoint,
 )
 from cap_companion.hello import MAX_DATAGRAM_BYTES, Hello, HelloInbox, encode
+from sim_vehicle.testing import free_udp_port, multicast_group
 
 TESTS_DIR = Path(__file__).resolve().parent
 REPO_DIR = TESTS_DIR.parent
@@ -34,15 +35,8 @@ KEY = b"swarm test key, 32 bytes long!!!"
 DEADLINE_S = 25.0  # generous: a loaded 2-core machine may start a Python process slowly
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def multicast_config() -> HelloTransportConfig:
-    group = f"239.255.{random.randint(100, 250)}.{random.randint(1, 254)}"
-    return HelloTransportConfig(mode="multicast", group=group, port=free_udp_port())
+    return HelloTransportConfig(mode="multicast", group=multicast_group(), port=free_udp_port())
 
 
 def unicast_configs(n: int, extra_peers: tuple[str, ...] = ()) -> list[HelloTransportConfig]:

@@ -23,17 +23,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cap_companion import hello as wire
 from cap_companion.live_config import load_live_config
-from sim_vehicle.testing import Sim, wait_for
+from sim_vehicle.testing import Sim, free_udp_port, multicast_group, wait_for
 from swarm_shared.geo import GeoOrigin
 from tests.link_proxy import TcpRelay, UdpRelay
 
 SPEEDUP = 10.0
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _config(tmp: Path, instance: int, **over) -> Path:
@@ -42,8 +36,8 @@ def _config(tmp: Path, instance: int, **over) -> Path:
         "mission": {"start_s": 40, "duration_s": 2000},
         "mavlink_instance": instance,
         "swarm_id": random.randrange(1, 2**31),
-        "hello_transport": {"mode": "multicast", "port": _free_udp_port(),
-                            "group": "239.255.{}.{}".format(*random.sample(range(1, 250), 2))},
+        "hello_transport": {"mode": "multicast", "port": free_udp_port(),
+                            "group": multicast_group()},
     }
     data.update(over)
     path = tmp / "link.yaml"
@@ -127,7 +121,7 @@ def _read(path: Path) -> list[tuple[str, object]]:
 
 @pytest.mark.slow
 def test_udp_link_drop_keeps_heartbeats_and_hellos_and_the_search_resumes(tmp_path):
-    port = _free_udp_port()
+    port = free_udp_port()
     relay = UdpRelay(companion_port=port).start()
     # No GCS failsafe: the vehicle circles its last target while cut, as a real ArduPlane
     # does with FS_GCS_ENABL 0 (with it, the companion would find it in RTL and leave it).

@@ -25,7 +25,13 @@ from cap_companion import replay, swarm
 from cap_companion.hello_gate import epoch_of
 from cap_companion.live_config import load_live_config
 from mavlink_vocab.ports import tcp_port
-from sim_vehicle.testing import free_instance, wait_for
+from sim_vehicle.testing import (
+    free_instance,
+    free_udp_port,
+    free_udp_ports,
+    multicast_group,
+    wait_for,
+)
 
 BIN = Path(sys.executable).parent
 
@@ -45,8 +51,8 @@ def _config(tmp: Path, **over) -> Path:
         "sim": {"speedup": 20},
         "mavlink_instance": free_instance(6),
         "swarm_id": random.randrange(1, 2**31),
-        "hello_transport": {"mode": "multicast", "port": random.randrange(20000, 40000),
-                            "group": "239.255.{}.{}".format(*random.sample(range(1, 250), 2))},
+        "hello_transport": {"mode": "multicast", "port": free_udp_port(),
+                            "group": multicast_group()},
     }
     data.update(over)
     path = tmp / "live.yaml"
@@ -245,7 +251,7 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
 
 @pytest.mark.slow
 def test_cap_swarm_runs_over_unicast_and_leaves_no_process_behind(tmp_path):
-    port = random.randrange(20000, 40000)
+    port = free_udp_ports(3, consecutive=True)[0]
     cfg_path = _config(tmp_path, n_uavs=3, mission={"start_s": 30, "duration_s": 120},
                        hello_transport={"mode": "unicast",
                                         "peers": [f"127.0.0.1:{port + k}" for k in range(3)]})

@@ -5,13 +5,13 @@ nothing stamped before the vehicle clock is known."""
 from __future__ import annotations
 
 import json
-import random
 import time
 
 from mcap.reader import make_reader
 
 from cap_companion.live_config import load_live_config
 from cap_companion.runtime import CompanionRuntime
+from sim_vehicle.testing import free_udp_port
 from swarm_shared import timebase
 from tests.fake_vehicle import FakeVehicle, fly_runtime_to_end
 
@@ -19,7 +19,7 @@ from tests.fake_vehicle import FakeVehicle, fly_runtime_to_end
 def _fly(tmp_path, anchor_ns, start_t_s):
     cfg = load_live_config({
         "n_uavs": 1, "mission": {"start_s": start_t_s + 20, "duration_s": 40},
-        "hello_transport": {"mode": "multicast", "port": random.randrange(20000, 40000)}})
+        "hello_transport": {"mode": "multicast", "port": free_udp_port()}})
     fakes: list[FakeVehicle] = []
 
     def fake(on_frame, on_outcome, on_event):

@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cap_companion.adapters.mavlink_transport import Transport
 from cap_companion.adapters.mavlink_url import MavlinkUrl, parse_mavlink_url
+from sim_vehicle.testing import free_tcp_port
 
 VALID = [
     # url, parsed
@@ -125,11 +126,8 @@ def test_a_parsed_serial_url_opens_a_real_pty_through_the_companions_transport()
 def test_tcpin_serves_one_autopilot_at_a_time_and_the_next_after_it_leaves() -> None:
     """tcpin: the companion listens; an autopilot (or router) connects, goes away, and the
     next connection is served, all on real loopback sockets."""
-    import socket
 
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_tcp_port()
     got: list[bytes] = []
 
     async def main() -> None:

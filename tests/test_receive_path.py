@@ -19,6 +19,7 @@ from cap_companion import hello as wire
 from cap_companion.companion import Telemetry, VehicleStatus
 from cap_companion.live_config import load_live_config, write_hello_keys
 from cap_companion.runtime import CompanionRuntime
+from sim_vehicle.testing import free_udp_port, multicast_group
 from tests.fake_vehicle import FakeVehicle
 
 # Values that broke something once, or sit on a boundary: 1.8e10 s is 1.8e19 ns, past u64.
@@ -33,7 +34,7 @@ def runtime_in_search(tmp_path, *, signed: bool = False,
     datagrams are handed to the receive path directly). With `signed`, the swarm has per-UAV
     Ed25519 keys (tmp_path/keys) and `rt.peer_keys[k]` signs as UAV k."""
     data = {"n_uavs": 4, "mission": {"start_s": 10, "duration_s": 1000},
-            "hello_transport": {"mode": "multicast", "port": random.randrange(20000, 40000)},
+            "hello_transport": {"mode": "multicast", "port": free_udp_port()},
             **cfg_over}
     cfg = load_live_config(data)
     if signed:
@@ -182,8 +183,7 @@ def test_kernel_drops_are_logged_and_reported(tmp_path, capsys):
 
     if not sys.platform.startswith("linux"):
         pytest.skip("SO_RXQ_OVFL is Linux's")
-    group = f"239.255.{random.randint(100, 250)}.{random.randint(1, 254)}"
-    port = random.randrange(20000, 40000)
+    group, port = multicast_group(), free_udp_port()
     rt, _tel = runtime_in_search(tmp_path, hello_transport={
         "mode": "multicast", "group": group, "port": port, "recv_buffer_bytes": 4096})
 

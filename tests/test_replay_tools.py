@@ -14,6 +14,7 @@ from mcap.reader import make_reader
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cap_companion import replay
+from sim_vehicle.testing import free_tcp_port
 from swarm_shared import timebase
 from tests.test_live_swarm import _config, _exe
 
@@ -32,16 +33,13 @@ LIVE_VIEW: dict = {}  # what a WebSocket client saw of the live run's --foxglove
 @pytest.fixture(scope="module")
 def live_run(tmp_path_factory) -> Path:
     import asyncio
-    import socket
     import threading
     import time
 
     tmp = tmp_path_factory.mktemp("replay")
     cfg_path = _config(tmp, n_uavs=N_UAVS, mission={"start_s": 30, "duration_s": 150})
     out = tmp / "run"
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_tcp_port()
     proc = subprocess.Popen([*_exe("cap-swarm"), "run", str(cfg_path), "--out", str(out),
                              "--quiet", "--foxglove", f"127.0.0.1:{port}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

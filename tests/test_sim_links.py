@@ -10,7 +10,7 @@ import time
 from pymavlink import mavutil
 
 from mavlink_vocab.ports import px4_onboard_ports, serial_tcp_port, serial_tcp_ports, tcp_port
-from sim_vehicle.testing import Sim, command, connect, recv, sim_span
+from sim_vehicle.testing import Sim, command, connect, free_udp_port, recv, sim_span
 
 mav = mavutil.mavlink
 HOME_ARGS = ("--home", "-35.3632621,149.1652374,584")
@@ -90,16 +90,9 @@ def _udp_messages(sock: socket.socket, want: str, timeout_s: float = 10.0) -> tu
     raise AssertionError(f"no {want} on UDP port {sock.getsockname()[1]}")
 
 
-def _free_udp_port() -> int:
-    s = _udp_socket()
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def test_out_url_forms_udpout_and_udpin() -> None:
     target = _udp_socket()
-    listen_port = _free_udp_port()
+    listen_port = free_udp_port()
     args = (*HOME_ARGS, "--out", f"udpout:127.0.0.1:{target.getsockname()[1]}",
             "--out", f"udpin:127.0.0.1:{listen_port}")
     with Sim(speedup=10, args=args) as sim:

@@ -19,14 +19,14 @@ import yaml
 
 from cap_companion import replay
 from cap_companion.supervisor import mcap_is_finished
-from sim_vehicle.testing import free_instance, wait_for
+from sim_vehicle.testing import free_instance, free_udp_ports, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 START_WAIT_S = 240  # wall seconds for companions and simulator to come up on a loaded host
 
 
 def _config(tmp: Path, n_uavs: int = 3, duration_s: float = 150) -> Path:
-    port = random.randrange(20000, 40000)
+    port = free_udp_ports(n_uavs, consecutive=True)[0]
     data = {
         "n_uavs": n_uavs, "speed_m_s": 20, "model": {"name": "cap", "beta": 2}, "seed": 3,
         "swarm": {"tx_m": 600},
