@@ -136,10 +136,12 @@ class TcpRelay(_Relay):
         self._pairs: dict[socket.socket, socket.socket] = {}
         self._sel.register(self.listener, selectors.EVENT_READ, self._accept)
         self.accepted = 0
+        self.refused = 0  # connections turned away while cut: the client is trying again
 
     def _accept(self, sock: socket.socket) -> None:
         client, _ = sock.accept()
         if self._cut.is_set():
+            self.refused += 1
             client.close()
             return
         try:

@@ -187,7 +187,9 @@ def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
             _wait_vehicle_s(relay, 160.0)
             relay.delay_s = 0.0
             relay.cut()
-            time.sleep(2.0)  # the companion sees the link go and keeps trying
+            # The companion sees the link go and keeps trying (twice: not a single attempt
+            # that happened to be under way).
+            wait_for(lambda: relay.refused >= 2, 30, "the companion retrying the cut link")
             relay.restore()
             wait_for(lambda: relay.accepted >= 2, 30, "the companion reconnecting")
             before = comp.poll()["decisions"]
@@ -197,7 +199,8 @@ def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
             relay.cut()
             sim.proc.kill()
             sim.proc.wait()
-            time.sleep(1.0)
+            refused = relay.refused
+            wait_for(lambda: relay.refused > refused, 30, "the companion retrying a dead link")
             t0 = time.monotonic()
             comp.proc.send_signal(signal.SIGTERM)
             comp.proc.wait(timeout=10)
