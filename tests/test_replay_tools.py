@@ -20,7 +20,9 @@ from tests.test_live_swarm import _config, _exe
 
 BIN = Path(sys.executable).parent
 N_UAVS = 3
-pytestmark = pytest.mark.slow  # one live run (a few minutes on a busy 2-core machine)
+# One live run (a few minutes on a busy 2-core machine), shared by every test here: under
+# pytest-xdist (--dist loadgroup) they all go to one worker, which flies it once.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("replay_live_run")]
 
 
 # /uav1/pheromone: a client picks UAV 1's own map by subscribing to its topic (every UAV's is
