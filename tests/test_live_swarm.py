@@ -114,11 +114,15 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
     for lat, lon, alt in homes:
         sim_cmd += ["--home", f"{lat:.8f},{lon:.8f},{alt:.1f}"]
     sim_log = open(tmp_path / "sim.log", "w")  # noqa: SIM115
-    sim = subprocess.Popen(sim_cmd, stdout=sim_log, stderr=subprocess.STDOUT)
-    comps: list[Companion] = []
+    # Companions first, as cap-swarm starts them: five processes loading at once take
+    # seconds on a busy host, and a simulator already running at 20x would fly that much of
+    # the mission (start 30 s, end 290 s) without them. They retry the link until it listens.
+    comps = [Companion(cfg_path, k, tmp_path, run_id) for k in range(5)]
+    sim = None
     try:
+        wait_for(lambda: all(c.poll_lines() for c in comps), 60, "all five companions running")
+        sim = subprocess.Popen(sim_cmd, stdout=sim_log, stderr=subprocess.STDOUT)
         swarm._wait_port(tcp_port(cfg.mavlink_instance), 30, sim)
-        comps = [Companion(cfg_path, k, tmp_path, run_id) for k in range(5)]
         wait_for(lambda: all(c.poll_lines().get("phase") == "SEARCH" for c in comps), 60,
               "all five companions searching")
 
@@ -172,8 +176,9 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
                 c.proc.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 c.proc.kill()
-        sim.send_signal(signal.SIGTERM)
-        sim.wait(timeout=20)
+        if sim is not None:
+            sim.send_signal(signal.SIGTERM)
+            sim.wait(timeout=20)
     assert all(c.proc.returncode == 0 for c in comps), [c.proc.returncode for c in comps]
     assert sim.returncode == 0
 
