@@ -25,7 +25,13 @@ from cap_companion import replay, swarm
 from cap_companion.hello_gate import epoch_of
 from cap_companion.live_config import load_live_config
 from mavlink_vocab.ports import tcp_port
-from sim_vehicle.testing import free_instance, wait_for
+from sim_vehicle.testing import (
+    free_instance,
+    free_udp_port,
+    free_udp_ports,
+    multicast_group,
+    wait_for,
+)
 
 BIN = Path(sys.executable).parent
 
@@ -45,8 +51,8 @@ def _config(tmp: Path, **over) -> Path:
         "sim": {"speedup": 20},
         "mavlink_instance": free_instance(6),
         "swarm_id": random.randrange(1, 2**31),
-        "hello_transport": {"mode": "multicast", "port": random.randrange(20000, 40000),
-                            "group": "239.255.{}.{}".format(*random.sample(range(1, 250), 2))},
+        "hello_transport": {"mode": "multicast", "port": free_udp_port(),
+                            "group": multicast_group()},
     }
     data.update(over)
     path = tmp / "live.yaml"
@@ -108,11 +114,15 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
     for lat, lon, alt in homes:
         sim_cmd += ["--home", f"{lat:.8f},{lon:.8f},{alt:.1f}"]
     sim_log = open(tmp_path / "sim.log", "w")  # noqa: SIM115
-    sim = subprocess.Popen(sim_cmd, stdout=sim_log, stderr=subprocess.STDOUT)
-    comps: list[Companion] = []
+    # Companions first, as cap-swarm starts them: five processes loading at once take
+    # seconds on a busy host, and a simulator already running at 20x would fly that much of
+    # the mission (start 30 s, end 290 s) without them. They retry the link until it listens.
+    comps = [Companion(cfg_path, k, tmp_path, run_id) for k in range(5)]
+    sim = None
     try:
+        wait_for(lambda: all(c.poll_lines() for c in comps), 60, "all five companions running")
+        sim = subprocess.Popen(sim_cmd, stdout=sim_log, stderr=subprocess.STDOUT)
         swarm._wait_port(tcp_port(cfg.mavlink_instance), 30, sim)
-        comps = [Companion(cfg_path, k, tmp_path, run_id) for k in range(5)]
         wait_for(lambda: all(c.poll_lines().get("phase") == "SEARCH" for c in comps), 60,
               "all five companions searching")
 
@@ -166,8 +176,9 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
                 c.proc.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 c.proc.kill()
-        sim.send_signal(signal.SIGTERM)
-        sim.wait(timeout=20)
+        if sim is not None:
+            sim.send_signal(signal.SIGTERM)
+            sim.wait(timeout=20)
     assert all(c.proc.returncode == 0 for c in comps), [c.proc.returncode for c in comps]
     assert sim.returncode == 0
 
@@ -245,7 +256,7 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
 
 @pytest.mark.slow
 def test_cap_swarm_runs_over_unicast_and_leaves_no_process_behind(tmp_path):
-    port = random.randrange(20000, 40000)
+    port = free_udp_ports(3, consecutive=True)[0]
     cfg_path = _config(tmp_path, n_uavs=3, mission={"start_s": 30, "duration_s": 120},
                        hello_transport={"mode": "unicast",
                                         "peers": [f"127.0.0.1:{port + k}" for k in range(3)]})
