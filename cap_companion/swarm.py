@@ -273,7 +273,7 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
     Ends at the mission's end (every live companion in RTL or DONE), on SIGINT/SIGTERM, when
     the simulator dies (result["failed"] says so) or when no companion is left."""
     check_ports_free(cfg)
-    warm_s = warm_compiled_core()
+    warm_s = warm_compiled_core(cfg.model)
     if warm_s > 5.0 and not quiet:
         print(f"cap-swarm: compiled the core's loops in {warm_s:.0f} s (a cold numba cache); "
               "the companions load them", file=sys.stderr, flush=True)

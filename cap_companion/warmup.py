@@ -9,15 +9,21 @@ compiling for a minute, miss the launcher's start deadline. A tiny batch run her
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .core.mobility import Model
 
 
-def warm_compiled_core() -> float:
-    """Wall seconds it took: well under a second when the cache is warm."""
+def warm_compiled_core(model: Model | None = None) -> float:
+    """Wall seconds it took: well under a second when the cache is warm. `model` (default
+    CAP): the model the processes will fly, whose decision loop is compiled too."""
     t0 = time.monotonic()
     # Imported here: the launcher needs none of this unless it warms.
     from .batch import world
     from .core.mobility import CapModel
 
     # Two UAVs for 20 s: every tick, hello, decision and flight loop runs at least once.
-    world.simulate(world.Scenario(model=CapModel(2.0), n_uavs=2, duration_s=20.0), [1])
+    world.simulate(world.Scenario(model=model or CapModel(2.0), n_uavs=2, duration_s=20.0),
+                   [1])
     return time.monotonic() - t0
