@@ -111,9 +111,17 @@ def _f64(a: np.ndarray) -> np.ndarray:
 def _ground_velocity_kernel(airspeed: np.ndarray, heading: np.ndarray, wind_e: float,
                             wind_n: float, out: np.ndarray, speed: np.ndarray) -> None:
     for i in range(airspeed.shape[0]):
-        out[i, 0] = airspeed[i] * math.sin(heading[i]) + wind_e
-        out[i, 1] = airspeed[i] * math.cos(heading[i]) + wind_n
-        speed[i] = math.hypot(out[i, 0], out[i, 1])
+        out[i, 0], out[i, 1], speed[i] = ground_motion_one(airspeed[i], heading[i], wind_e,
+                                                           wind_n)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def ground_motion_one(airspeed_m_s: float, heading_rad: float, wind_e_m_s: float,
+                      wind_n_m_s: float) -> tuple[float, float, float]:
+    """(east, north ground velocity, ground speed) of one vehicle: air velocity plus wind."""
+    vx = airspeed_m_s * math.sin(heading_rad) + wind_e_m_s
+    vy = airspeed_m_s * math.cos(heading_rad) + wind_n_m_s
+    return vx, vy, math.hypot(vx, vy)
 
 
 def _per_vehicle(a: np.ndarray | float, n: int) -> np.ndarray:
@@ -161,16 +169,22 @@ class VehicleCommand:
 def step(
     state: VehicleState, command: VehicleCommand, dt_s: float, params: AirframeParams,
     out: VehicleState | None = None,
+    motion: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> VehicleState:
     """Advance every vehicle by dt_s seconds. The new state goes into fresh arrays, or into
     `out`'s (C-contiguous float64, as `initial_state` makes them), which may be `state`'s
-    own: each vehicle's new values are computed from its old ones before they are stored."""
+    own: each vehicle's new values are computed from its old ones before they are stored.
+    `motion`: (B, 2) and (B,) arrays that also receive the new state's ground velocity and
+    ground speed (`VehicleState.ground_motion`), from the same pass."""
     n = state.n
     if out is None:
         out = VehicleState(np.empty((n, 2)), *(np.empty(n) for _ in range(5)))
-    elif not all(getattr(out, f).dtype == np.float64 and getattr(out, f).flags.c_contiguous
-                 and getattr(out, f).flags.writeable for f in _FIELDS):
-        raise ValueError("dynamics.step: out needs writeable C-contiguous float64 arrays")
+    if motion is None:
+        motion = (np.empty((n, 2)), np.empty(n))
+    if not all(a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
+               for a in (*(getattr(out, f) for f in _FIELDS), *motion)):
+        raise ValueError("dynamics.step: out and motion need writeable C-contiguous float64 "
+                         "arrays")
     # Exact discretisation of the lag: stable for any dt.
     blend = 1.0 - math.exp(-dt_s / params.bank_time_constant_s)
     _step_kernel(
@@ -182,14 +196,15 @@ def step(
         params.airspeed_min_m_s, params.airspeed_max_m_s, params.altitude_time_constant_s,
         params.sink_rate_max_m_s, params.climb_rate_max_m_s,
         float(params.wind_enu_m_s[0]), float(params.wind_enu_m_s[1]),
-        *(getattr(out, f) for f in _FIELDS))
+        *(getattr(out, f) for f in _FIELDS), *motion)
     return out
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _step_kernel(pos, alt, heading, airspeed, bank, climb, cmd_bank, cmd_airspeed, cmd_alt,
                  dt, bank_lim, blend, dv_max, v_min, v_max, alt_tau, sink_max, climb_max,
-                 wind_e, wind_n, o_pos, o_alt, o_heading, o_airspeed, o_bank, o_climb) -> None:
+                 wind_e, wind_n, o_pos, o_alt, o_heading, o_airspeed, o_bank, o_climb,
+                 o_vel, o_speed) -> None:
     # One vehicle per iteration: the turn uses the mean bank and speed over the step, and
     # the arc is integrated exactly (chord of the turn along the mean heading).
     two_pi = 2.0 * math.pi
@@ -215,6 +230,8 @@ def _step_kernel(pos, alt, heading, airspeed, bank, climb, cmd_bank, cmd_airspee
         o_climb[i] = dz / dt if dt > 0 else 0.0
         o_airspeed[i] = v
         o_bank[i] = b
+        o_vel[i, 0], o_vel[i, 1], o_speed[i] = ground_motion_one(v, o_heading[i], wind_e,
+                                                                 wind_n)
 
 
 def with_wind(params: AirframeParams, wind_enu_m_s: tuple[float, float]) -> AirframeParams:

@@ -294,9 +294,10 @@ class World:
             airspeed_m_s=self.airspeed_cmd,
             alt_m=self.alt_cmd,
         )
-        # In place: nothing holds the old state (the trace keeps copies).
-        dynamics.step(self.vehicles, command, dt_s, sc.airframe, out=self.vehicles)
-        self._refresh_motion()
+        # In place: nothing holds the old state (the trace keeps copies), nor the old motion.
+        dynamics.step(self.vehicles, command, dt_s, sc.airframe, out=self.vehicles,
+                      motion=(self.vel, self.ground_speed))
+        self.course_deg = heading_deg_of(self.vel)
         self._count_entries(self.agents.move(self.vehicles.pos_enu_m), t_end_s)
 
     # --- main loop ----------------------------------------------------------------------
