@@ -1,7 +1,9 @@
 """Memory bandwidth of this machine (STREAM-style copy and triad on arrays far larger than
 the caches, one thread) against what the batch simulator's pheromone step achieves (eqs. 2-3
 over runs x UAVs maps of 62 x 62 float32 cells, in place: one read and one write of every
-cell per step). The ratio says how far the map step is from the memory limit.
+cell per step). The ratio says how far the map step is from the memory limit. The same step
+on 20 maps (0.3 MB, inside one core's L2) says how much of its time is memory at all: when
+the two take about as long per map, the step is bound by its arithmetic, not by memory.
 
     .venv/bin/python benchmarks/bench_memory.py [--maps 600] [--repeat 5]
 Prints the figures and, last, one JSON line.
@@ -83,17 +85,28 @@ def main() -> int:
     step_s = best_s(steps, args.repeat) / args.steps
     step_gb_s = 2 * maps.nbytes / step_s / 1e9  # each cell read once and written once
     cells_per_s = maps.size / step_s
+    l2_maps = maps[:20].copy()
+
+    def l2_steps() -> None:
+        for k in range(args.steps * 20):
+            pheromone.evaporate_diffuse(l2_maps, sw.pheromone, k + 1)
+
+    l2_map_us = best_s(l2_steps, args.repeat) / (args.steps * 20) / 20 * 1e6
+    map_us = step_s / args.maps * 1e6
     print(f"STREAM copy (numba, 1 thread) {copy_gb_s:.1f} GB/s, numpy copy "
           f"{numpy_copy_gb_s:.1f} GB/s, triad {triad_gb_s:.1f} GB/s")
     print(f"map step: {args.maps} maps of {maps.shape[1]}x{maps.shape[2]} float32 "
           f"({maps.nbytes / 1e6:.1f} MB) in {step_s * 1e3:.2f} ms: {step_gb_s:.1f} GB/s, "
           f"{cells_per_s / 1e9:.2f} G cells/s = {step_gb_s / copy_gb_s:.0%} of copy bandwidth")
+    print(f"per map: {map_us:.2f} us with {args.maps} maps, {l2_map_us:.2f} us with 20 maps "
+          "in L2")
     print(json.dumps({
         "stream_copy_gb_s": round(copy_gb_s, 2), "stream_triad_gb_s": round(triad_gb_s, 2),
         "numpy_copy_gb_s": round(numpy_copy_gb_s, 2), "maps": args.maps,
         "maps_mb": round(maps.nbytes / 1e6, 2), "map_step_ms": round(step_s * 1e3, 3),
         "map_step_gb_s": round(step_gb_s, 2), "map_step_cells_per_s": round(cells_per_s),
-        "map_step_fraction_of_copy": round(step_gb_s / copy_gb_s, 3)}))
+        "map_step_fraction_of_copy": round(step_gb_s / copy_gb_s, 3),
+        "map_step_us_per_map": round(map_us, 3), "l2_map_step_us_per_map": round(l2_map_us, 3)}))
     return 0
 
 

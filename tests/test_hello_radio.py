@@ -100,3 +100,21 @@ def test_delay_line_releases_in_arrival_order():
 def test_bad_parameters_name_the_field(kw, match):
     with pytest.raises(ValueError, match=match):
         RadioModel(**kw)
+
+
+def test_batch_links_are_every_pair_in_range_receiver_by_receiver_and_refuse_unsorted_senders():
+    from cap_companion.core import radio as core_radio
+
+    rng = np.random.default_rng(5)
+    n, runs, tx = 7, 3, 1000.0
+    pos = rng.uniform(0.0, 1800.0, size=(runs * n, 2))
+    senders = np.array([0, 2, 3, 8, 13, 15, 19, 20])
+    s_idx, receivers = core_radio.links(pos, senders, n, tx)
+    pairs = list(zip(senders[s_idx].tolist(), receivers.tolist(), strict=True))
+    expected = sorted(
+        ((int(s), r) for s in senders for r in range((s // n) * n, (s // n + 1) * n)
+         if r != s and np.sum((pos[s] - pos[r]) ** 2) <= tx * tx),
+        key=lambda p: (p[1] // n, p[1], p[0]))
+    assert pairs == expected and len(pairs) > 10
+    with pytest.raises(ValueError, match="ascending"):
+        core_radio.links(pos, senders[::-1], n, tx)

@@ -157,16 +157,27 @@ class Task:
         return len(self.seeds) * sc.n_uavs * sc.duration_s
 
 
+# UAVs (each with its own map) one batch world holds at most. Big batches spread the loop's
+# per-step overhead over many runs, but past a few hundred maps the map step no longer fits
+# in cache: per run, 30 runs of 40 UAVs in one world cost 1.5x what 10 runs do (measured
+# on the project's machine: 0.221 s against 0.147 s per 1000 simulated s; 30 UAVs 0.133
+# against 0.113 s; 20 UAVs best at 30 runs, 600 maps).
+MAX_UAVS_PER_CHUNK = 600
+
+
 def make_tasks(cfg: BatchConfig, workers: int) -> list[Task]:
     """Chunks of seeds per scenario, largest first: few big batches keep the vectorised loop
-    efficient, and at least one chunk per worker keeps every worker busy."""
+    efficient, at least one chunk per worker keeps every worker busy, and no chunk holds
+    more than MAX_UAVS_PER_CHUNK UAVs. Chunks only decide where a run is computed, never
+    its result."""
     scenarios = cfg.scenarios()
     seeds = cfg.seeds()
-    chunks = max(1, math.ceil(workers / len(scenarios)))
-    size = math.ceil(len(seeds) / chunks)
-    tasks = [
-        Task(sc, tuple(seeds[i : i + size])) for sc in scenarios for i in range(0, len(seeds), size)
-    ]
+    tasks = []
+    for sc in scenarios:
+        chunks = max(1, math.ceil(workers / len(scenarios)),
+                     math.ceil(len(seeds) * sc.n_uavs / MAX_UAVS_PER_CHUNK))
+        size = math.ceil(len(seeds) / chunks)
+        tasks += [Task(sc, tuple(seeds[i : i + size])) for i in range(0, len(seeds), size)]
     return sorted(tasks, key=lambda t: -t.cost)
 
 

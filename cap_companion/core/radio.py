@@ -43,10 +43,15 @@ def _in_range_kernel(a: np.ndarray, b: np.ndarray, tx_m: float, out: np.ndarray)
 def links(pos_enu_m: np.ndarray, senders: np.ndarray, n_uavs: int, tx_m: float
           ) -> tuple[np.ndarray, np.ndarray]:
     """Every (sender, receiver) pair within Tx, among swarms of `n_uavs` consecutive rows of
-    `pos_enu_m` (B, 2): (index into `senders`, receiver row), ordered by sender then receiver.
-    A UAV never receives its own hello."""
+    `pos_enu_m` (B, 2): (index into `senders`, receiver row). `senders` must be in ascending
+    row order. Pairs come swarm by swarm, receiver by receiver, then by sender: what a
+    receiver merges arrives together, while its map and table are in cache (the merge and
+    the table update give the same result in any order). A UAV never receives its own
+    hello."""
     pos = np.ascontiguousarray(pos_enu_m, dtype=np.float64)
     senders = np.ascontiguousarray(senders, dtype=np.int64)
+    if senders.size > 1 and not (np.diff(senders) > 0).all():
+        raise ValueError("radio.links: senders must be in ascending row order")
     out_sender = np.empty(len(senders) * n_uavs, np.int64)
     out_receiver = np.empty(len(senders) * n_uavs, np.int64)
     count = _links_kernel(pos, senders, int(n_uavs), float(tx_m), out_sender, out_receiver)
@@ -56,14 +61,21 @@ def links(pos_enu_m: np.ndarray, senders: np.ndarray, n_uavs: int, tx_m: float
 @numba.njit(cache=True, nogil=True)
 def _links_kernel(pos, senders, n_uavs, tx_m, out_sender, out_receiver) -> int:
     count = 0
-    for i in range(senders.shape[0]):
-        s = senders[i]
-        first = (s // n_uavs) * n_uavs
+    first_sender = 0
+    while first_sender < senders.shape[0]:
+        # The senders of one swarm are consecutive: [first_sender, end).
+        first = (senders[first_sender] // n_uavs) * n_uavs
+        end = first_sender
+        while end < senders.shape[0] and senders[end] < first + n_uavs:
+            end += 1
         for r in range(first, first + n_uavs):
-            if r != s and within(pos[s, 0] - pos[r, 0], pos[s, 1] - pos[r, 1], tx_m):
-                out_sender[count] = i
-                out_receiver[count] = r
-                count += 1
+            for i in range(first_sender, end):
+                s = senders[i]
+                if r != s and within(pos[s, 0] - pos[r, 0], pos[s, 1] - pos[r, 1], tx_m):
+                    out_sender[count] = i
+                    out_receiver[count] = r
+                    count += 1
+        first_sender = end
     return count
 
 
