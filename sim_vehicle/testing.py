@@ -50,21 +50,29 @@ def worker_slice(lo: int, hi: int) -> tuple[int, int]:
     return lo + k * width, lo + (k + 1) * width
 
 
-def udp_ports_free(ports: range) -> bool:
-    """Whether every port of `ports` can be bound for UDP on all addresses right now (a
-    multicast receiver binds the wildcard, a unicast one 127.0.0.1: this checks both)."""
+def _can_bind(addresses: list[tuple[str, int]], kind: int, reuse: bool = False) -> bool:
+    """Whether every (host, port) can be bound at once right now with sockets of `kind`
+    (SO_REUSEADDR with `reuse`); the sockets are closed again."""
     socks = []
     try:
-        for port in ports:
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for address in addresses:
+            s = socket.socket(socket.AF_INET, kind)
             socks.append(s)
-            s.bind(("", port))
+            if reuse:
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind(address)
         return True
     except OSError:
         return False
     finally:
         for s in socks:
             s.close()
+
+
+def udp_ports_free(ports: range) -> bool:
+    """Whether every port of `ports` can be bound for UDP on all addresses right now (a
+    multicast receiver binds the wildcard, a unicast one 127.0.0.1: this checks both)."""
+    return _can_bind([("", port) for port in ports], socket.SOCK_DGRAM)
 
 
 def free_udp_ports(count: int = 1, consecutive: bool = False, tries: int = 200) -> list[int]:
@@ -117,20 +125,8 @@ def ports_free(instance: int, count: int) -> bool:
     """Whether the TCP ports (SERIAL0..2) of `count` vehicles from `instance` on can be bound
     now, as sim-vehicle binds them (SO_REUSEADDR: a port whose last connection is in
     TIME_WAIT is free for it)."""
-    socks = []
-    try:
-        for i in range(count):
-            for port in serial_tcp_ports(instance, i):
-                s = socket.socket()
-                socks.append(s)
-                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        for s in socks:
-            s.close()
+    return _can_bind([("127.0.0.1", port) for i in range(count)
+                      for port in serial_tcp_ports(instance, i)], socket.SOCK_STREAM, reuse=True)
 
 
 def free_instance(count: int, tries: int = 200) -> int:
