@@ -558,16 +558,13 @@ def _cacoc2_decide_kernel(probe, pos, course_deg, cell, wp_cell, t_s, reach_m, t
             weight[n, i] = 0.0
             look[n, i] = (pheromone.look_ahead_at(grid_map, cells[n, i, 0], cells[n, i, 1], nx,
                                                   ny, outside) if valid[n, i] else np.nan)
-        r_n = sequence[chaos_index[r] % sequence.shape[0]]
-        c, fx, fy = cacoc2_row(grid_map, cells[n], valid[n], nx, ny, cell_m, r_n, pos[r, 0],
-                               pos[r, 1], flock_weight, flock_heading, nbr_valid,
-                               nbr_heading[r], nbr_pos[r], weight[n])
+        c, r_n, wx, wy, cx, cy = cacoc2_row(
+            grid_map, cells[n], valid[n], nx, ny, cell_m, hop, low_m, east_max_m,
+            north_max_m, sequence, chaos_index[r], pos[r, 0], pos[r, 1], flock_weight,
+            flock_heading, nbr_valid, nbr_heading[r], nbr_pos[r], weight[n])
         for i in range(cells.shape[1]):
             if not valid[n, i]:
                 weight[n, i] = np.nan
-        wx = min(max(pos[r, 0] + fx * hop * cell_m, low_m), east_max_m)
-        wy = min(max(pos[r, 1] + fy * hop * cell_m, low_m), north_max_m)
-        cx, cy = cell_index(wx, cell_m), cell_index(wy, cell_m)
         choice[n], rho[n] = c, r_n
         next_cell[n, 0], next_cell[n, 1], next_wp[n, 0], next_wp[n, 1] = cx, cy, wx, wy
         store_decision_row(r, cx, cy, wx, wy, pos[r, 0], pos[r, 1], t_s, waypoint, wp_cell,

@@ -130,10 +130,17 @@ def keep_on_map_m(pos_enu_m: np.ndarray, grid: GridSpec) -> np.ndarray:
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _keep_on_map_kernel(pos, low_m, east_max_m, north_max_m, out) -> None:
-    # np.clip's rule, min(max(v, low), high), without its per-call overhead.
     for i in range(pos.shape[0]):
-        out[i, 0] = min(max(pos[i, 0], low_m), east_max_m)
-        out[i, 1] = min(max(pos[i, 1], low_m), north_max_m)
+        out[i, 0], out[i, 1] = keep_on_map_one(pos[i, 0], pos[i, 1], low_m, east_max_m,
+                                               north_max_m)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def keep_on_map_one(x_m: float, y_m: float, low_m: float, east_max_m: float,
+                    north_max_m: float) -> tuple[float, float]:
+    """`keep_on_map_m` of one point, for compiled code (bounds: half a cell in from each
+    edge). np.clip's rule, min(max(v, low), high), without its per-call overhead."""
+    return min(max(x_m, low_m), east_max_m), min(max(y_m, low_m), north_max_m)
 
 
 def in_grid(cell_xy: np.ndarray, grid: GridSpec) -> np.ndarray:

@@ -43,7 +43,7 @@ from .grid import (
     cell_index,
     cell_of,
     heading_bin,
-    keep_on_map_m,
+    keep_on_map_one,
 )
 
 # Candidate slots are ordered by turn: 0 = 90 deg left, 2 = ahead, 4 = 90 deg right.
@@ -276,35 +276,38 @@ def _tie_break_one(weight: np.ndarray, valid: np.ndarray, draw: float) -> int:
 def _cacoc2_choice(
     obs: Observation, rules: DecisionRules, model: Cacoc2Model, cells: np.ndarray,
     valid: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(chaotic slot, P_d per slot, rho, unit flight direction V) of CACOC2."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(chaotic slot, P_d per slot, rho, next waypoint, its cell) of CACOC2."""
     b = valid.shape[0]
     slot, rho = np.empty(b, np.int64), np.empty(b)
-    weight, direction = np.zeros(valid.shape), np.empty((b, 2))
+    weight, next_wp = np.zeros(valid.shape), np.empty((b, 2))
+    next_cell = np.empty((b, 2), np.int64)
     grid = rules.grid
+    half = 0.5 * grid.cell_size_m
     _cacoc2_kernel(pheromone.map_stack(obs.maps), np.ascontiguousarray(obs.map_index, np.int64),
                    cells, valid, grid.n_cells_x, grid.n_cells_y, grid.cell_size_m,
+                   rules.hop_cells, half, grid.width_m - half, grid.height_m - half,
                    rossler.chaotic_sequence(model.rossler),
                    np.ascontiguousarray(obs.chaos_index, np.int64),
                    np.ascontiguousarray(obs.pos_enu_m, np.float64), float(model.flock_weight),
                    model.flock_force == "heading", np.ascontiguousarray(obs.nbr_valid, np.bool_),
                    np.ascontiguousarray(obs.nbr_heading_deg, np.float64),
                    np.ascontiguousarray(obs.nbr_pos_enu_m, np.float64), slot, weight, rho,
-                   direction)
-    return slot, weight, rho, direction
+                   next_wp, next_cell)
+    return slot, weight, rho, next_wp, next_cell
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
-def _cacoc2_kernel(stack, map_index, cells, valid, nx, ny, cell_m, sequence, chaos_index, pos,
-                   flock_weight, flock_heading, nbr_valid, nbr_heading_deg, nbr_pos, slot,
-                   weight, rho, direction) -> None:
+def _cacoc2_kernel(stack, map_index, cells, valid, nx, ny, cell_m, hop, low_m, east_max_m,
+                   north_max_m, sequence, chaos_index, pos, flock_weight, flock_heading,
+                   nbr_valid, nbr_heading_deg, nbr_pos, slot, weight, rho, next_wp,
+                   next_cell) -> None:
     for b in range(cells.shape[0]):
-        r = sequence[chaos_index[b] % sequence.shape[0]]
-        rho[b] = r
-        slot[b], direction[b, 0], direction[b, 1] = cacoc2_row(
-            stack[map_index[b]], cells[b], valid[b], nx, ny, cell_m, r, pos[b, 0], pos[b, 1],
-            flock_weight, flock_heading, nbr_valid[b], nbr_heading_deg[b], nbr_pos[b],
-            weight[b])
+        (slot[b], rho[b], next_wp[b, 0], next_wp[b, 1], next_cell[b, 0],
+         next_cell[b, 1]) = cacoc2_row(
+            stack[map_index[b]], cells[b], valid[b], nx, ny, cell_m, hop, low_m, east_max_m,
+            north_max_m, sequence, chaos_index[b], pos[b, 0], pos[b, 1], flock_weight,
+            flock_heading, nbr_valid[b], nbr_heading_deg[b], nbr_pos[b], weight[b])
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -317,12 +320,14 @@ def _unit(x: float, y: float) -> tuple[float, float]:
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
-def cacoc2_row(grid_map, cells, valid, nx, ny, cell_m, rho, x_m, y_m, flock_weight,
-               flock_heading, nbr_valid, nbr_heading_deg, nbr_pos, weight
-               ) -> tuple[int, float, float]:
-    """CACOC2's decision of one UAV at (x_m, y_m) with chaotic number rho: fills P_d into
-    weight's CACOC slots (the others stay as they are), returns (the chaotic slot, the unit
-    flight direction V)."""
+def cacoc2_row(grid_map, cells, valid, nx, ny, cell_m, hop, low_m, east_max_m, north_max_m,
+               sequence, chaos_index, x_m, y_m, flock_weight, flock_heading, nbr_valid,
+               nbr_heading_deg, nbr_pos, weight) -> tuple[int, float, float, float, int, int]:
+    """CACOC2's decision of one UAV at (x_m, y_m) at position `chaos_index` of its chaotic
+    sequence: fills P_d into weight's CACOC slots (the others stay as they are), returns
+    (the chaotic slot, rho, the next waypoint, its cell). The waypoint is one hop along
+    the flight direction V, kept on the map (`keep_on_map_one` within the bounds given)."""
+    rho = sequence[chaos_index % sequence.shape[0]]
     # Kuiper's P_d = (tau_tot - tau_d) / (2 tau_tot) over three open cells, generalised to k
     # open cells as (tau_tot - tau_d) / ((k - 1) tau_tot); uniform when tau_tot = 0.
     tau = np.zeros(3)
@@ -382,7 +387,9 @@ def cacoc2_row(grid_map, cells, valid, nx, ny, cell_m, rho, x_m, y_m, flock_weig
         # Exactly opposite forces cancel: keep the chaotic direction then.
         if not math.hypot(cx, cy) < 1e-9:
             fx, fy = _unit(cx, cy)
-    return chosen, fx, fy
+    wx, wy = keep_on_map_one(x_m + fx * hop * cell_m, y_m + fy * hop * cell_m, low_m,
+                             east_max_m, north_max_m)
+    return chosen, rho, wx, wy, cell_index(wx, cell_m), cell_index(wy, cell_m)
 
 
 def _decide_cap_or_repel(model: CapModel | RepelModel, rules: DecisionRules,
@@ -473,17 +480,13 @@ def decide(model: Model, rules: DecisionRules, obs: Observation) -> Decision:
         choice = _argmax_tie_break(weight, valid, obs.tie_draw)
     elif isinstance(model, Cacoc2Model):
         degree, alpha = nan5, nan5
-        choice, weight, rho, direction = _cacoc2_choice(obs, rules, model, cells, valid)
+        choice, weight, rho, next_wp, next_cell = _cacoc2_choice(obs, rules, model, cells,
+                                                                 valid)
         chaos_index = chaos_index + 1
     else:
         raise TypeError(f"unknown mobility model {model!r}")
 
-    if isinstance(model, Cacoc2Model):
-        grid = rules.grid
-        next_wp = keep_on_map_m(obs.pos_enu_m + direction * rules.hop_cells * grid.cell_size_m,
-                                grid)
-        next_cell = cell_of(next_wp, grid)
-    else:
+    if not isinstance(model, Cacoc2Model):
         next_cell = cells[batch, choice]
         next_wp = cell_center_m(next_cell, rules.grid)
     return Decision(
