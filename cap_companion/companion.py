@@ -203,6 +203,7 @@ def warm_up(swarm: SwarmParams, model: Model, speed_m_s: float, n_uavs: int) -> 
     ag.receive(np.array([0]), dataclasses.replace(batch, uav_id=np.array([1])))
     ag.decide(2.0, pos, np.array([0.0]))
     ag.move(pos + 120.0)
+    heading_deg_of(vel)  # the course of every telemetry step
 
 
 class Companion:

@@ -185,19 +185,24 @@ def step(
                for a in (*(getattr(out, f) for f in _FIELDS), *motion)):
         raise ValueError("dynamics.step: out and motion need writeable C-contiguous float64 "
                          "arrays")
-    # Exact discretisation of the lag: stable for any dt.
-    blend = 1.0 - math.exp(-dt_s / params.bank_time_constant_s)
     _step_kernel(
         _f64(state.pos_enu_m), _f64(state.alt_m), _f64(state.heading_rad),
         _f64(state.airspeed_m_s), _f64(state.bank_rad), _f64(state.climb_m_s),
         _per_vehicle(command.bank_rad, n), _per_vehicle(command.airspeed_m_s, n),
-        _per_vehicle(command.alt_m, n),
-        float(dt_s), params.bank_limit_rad, blend, params.airspeed_rate_m_s2 * dt_s,
-        params.airspeed_min_m_s, params.airspeed_max_m_s, params.altitude_time_constant_s,
-        params.sink_rate_max_m_s, params.climb_rate_max_m_s,
-        float(params.wind_enu_m_s[0]), float(params.wind_enu_m_s[1]),
+        _per_vehicle(command.alt_m, n), *step_constants(dt_s, params),
         *(getattr(out, f) for f in _FIELDS), *motion)
     return out
+
+
+def step_constants(dt_s: float, params: AirframeParams) -> tuple[float, ...]:
+    """The scalars `step_row` takes after the commands: dt, bank limit, bank blend, airspeed
+    change limit, airspeed range, altitude loop, wind."""
+    # Exact discretisation of the lag: stable for any dt.
+    blend = 1.0 - math.exp(-dt_s / params.bank_time_constant_s)
+    return (float(dt_s), params.bank_limit_rad, blend, params.airspeed_rate_m_s2 * dt_s,
+            params.airspeed_min_m_s, params.airspeed_max_m_s, params.altitude_time_constant_s,
+            params.sink_rate_max_m_s, params.climb_rate_max_m_s,
+            float(params.wind_enu_m_s[0]), float(params.wind_enu_m_s[1]))
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
@@ -205,33 +210,44 @@ def _step_kernel(pos, alt, heading, airspeed, bank, climb, cmd_bank, cmd_airspee
                  dt, bank_lim, blend, dv_max, v_min, v_max, alt_tau, sink_max, climb_max,
                  wind_e, wind_n, o_pos, o_alt, o_heading, o_airspeed, o_bank, o_climb,
                  o_vel, o_speed) -> None:
-    # One vehicle per iteration: the turn uses the mean bank and speed over the step, and
-    # the arc is integrated exactly (chord of the turn along the mean heading).
-    two_pi = 2.0 * math.pi
     for i in range(alt.shape[0]):
-        b_cmd = min(max(cmd_bank[i], -bank_lim), bank_lim)
-        b = bank[i] + (b_cmd - bank[i]) * blend
-        v_cmd = min(max(cmd_airspeed[i], v_min), v_max)
-        v = airspeed[i] + min(max(v_cmd - airspeed[i], -dv_max), dv_max)
-        b_mid = 0.5 * (bank[i] + b)
-        v_mid = max(0.5 * (airspeed[i] + v), 0.1)  # no turn-rate blow-up at zero speed
-        dpsi = G_M_S2 * math.tan(b_mid) / v_mid * dt
-        half = 0.5 * dpsi
-        chord = v_mid * dt * (math.sin(half) / half if abs(half) > 1e-12 else 1.0)
-        psi_mid = heading[i] + half
-        o_pos[i, 0] = pos[i, 0] + chord * math.sin(psi_mid) + wind_e * dt
-        o_pos[i, 1] = pos[i, 1] + chord * math.cos(psi_mid) + wind_n * dt
-        o_heading[i] = (heading[i] + dpsi) % two_pi
-        # Altitude: a rate-limited first-order loop that never steps past its target.
-        err = cmd_alt[i] - alt[i]
-        rate = min(max(err / alt_tau, -sink_max), climb_max)
-        dz = err if abs(rate * dt) > abs(err) else rate * dt
-        o_alt[i] = alt[i] + dz
-        o_climb[i] = dz / dt if dt > 0 else 0.0
-        o_airspeed[i] = v
-        o_bank[i] = b
-        o_vel[i, 0], o_vel[i, 1], o_speed[i] = ground_motion_one(v, o_heading[i], wind_e,
-                                                                 wind_n)
+        step_row(i, pos, alt, heading, airspeed, bank, climb, cmd_bank[i], cmd_airspeed[i],
+                 cmd_alt[i], dt, bank_lim, blend, dv_max, v_min, v_max, alt_tau, sink_max,
+                 climb_max, wind_e, wind_n, o_pos, o_alt, o_heading, o_airspeed, o_bank,
+                 o_climb, o_vel, o_speed)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def step_row(i, pos, alt, heading, airspeed, bank, climb, bank_cmd_rad, airspeed_cmd_m_s,
+             alt_cmd_m, dt, bank_lim, blend, dv_max, v_min, v_max, alt_tau, sink_max,
+             climb_max, wind_e, wind_n, o_pos, o_alt, o_heading, o_airspeed, o_bank, o_climb,
+             o_vel, o_speed) -> None:
+    """Vehicle i advanced by dt from the state arrays into the o_ arrays (which may be the
+    same: every old value is read before its new one is stored). The turn uses the mean
+    bank and speed over the step, and the arc is integrated exactly (chord of the turn
+    along the mean heading)."""
+    b_cmd = min(max(bank_cmd_rad, -bank_lim), bank_lim)
+    b = bank[i] + (b_cmd - bank[i]) * blend
+    v_cmd = min(max(airspeed_cmd_m_s, v_min), v_max)
+    v = airspeed[i] + min(max(v_cmd - airspeed[i], -dv_max), dv_max)
+    b_mid = 0.5 * (bank[i] + b)
+    v_mid = max(0.5 * (airspeed[i] + v), 0.1)  # no turn-rate blow-up at zero speed
+    dpsi = G_M_S2 * math.tan(b_mid) / v_mid * dt
+    half = 0.5 * dpsi
+    chord = v_mid * dt * (math.sin(half) / half if abs(half) > 1e-12 else 1.0)
+    psi_mid = heading[i] + half
+    o_pos[i, 0] = pos[i, 0] + chord * math.sin(psi_mid) + wind_e * dt
+    o_pos[i, 1] = pos[i, 1] + chord * math.cos(psi_mid) + wind_n * dt
+    o_heading[i] = (heading[i] + dpsi) % (2.0 * math.pi)
+    # Altitude: a rate-limited first-order loop that never steps past its target.
+    err = alt_cmd_m - alt[i]
+    rate = min(max(err / alt_tau, -sink_max), climb_max)
+    dz = err if abs(rate * dt) > abs(err) else rate * dt
+    o_alt[i] = alt[i] + dz
+    o_climb[i] = dz / dt if dt > 0 else 0.0
+    o_airspeed[i] = v
+    o_bank[i] = b
+    o_vel[i, 0], o_vel[i, 1], o_speed[i] = ground_motion_one(v, o_heading[i], wind_e, wind_n)
 
 
 def with_wind(params: AirframeParams, wind_enu_m_s: tuple[float, float]) -> AirframeParams:

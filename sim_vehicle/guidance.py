@@ -47,11 +47,23 @@ def _dot(u: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 def bank_from_accel(lat_accel_m_s2: np.ndarray, airframe: AirframeParams) -> np.ndarray:
     """Coordinated-turn bank for a lateral acceleration, within the bank limit."""
-    lim = airframe.bank_limit_rad
-    bank = np.arctan(np.asarray(lat_accel_m_s2) / G_M_S2)
-    # np.minimum/np.maximum in place: what np.clip gives, without its per-call overhead
-    # (the batch calls this every physics step).
-    return np.maximum(np.minimum(bank, lim, out=bank), -lim, out=bank)
+    accel = np.asarray(lat_accel_m_s2, dtype=np.float64)
+    out = np.empty(accel.shape)  # the input's shape, 0-d for a scalar, as before
+    _bank_kernel(np.ascontiguousarray(accel).reshape(-1), airframe.bank_limit_rad,
+                 out.reshape(-1))
+    return out
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _bank_kernel(accel: np.ndarray, bank_limit_rad: float, out: np.ndarray) -> None:
+    for i in range(accel.shape[0]):
+        out[i] = bank_one(accel[i], bank_limit_rad)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def bank_one(lat_accel_m_s2: float, bank_limit_rad: float) -> float:
+    """One vehicle's coordinated-turn bank for a lateral acceleration, within the limit."""
+    return max(min(math.atan(lat_accel_m_s2 / G_M_S2), bank_limit_rad), -bank_limit_rad)
 
 
 def _vel(state: VehicleState, airframe: AirframeParams, vel: np.ndarray | None) -> np.ndarray:
@@ -82,9 +94,13 @@ def waypoint_accel(
     _waypoint_kernel(np.ascontiguousarray(state.pos_enu_m, dtype=np.float64),
                      np.ascontiguousarray(state.heading_rad, dtype=np.float64),
                      _vel(state, airframe, ground_velocity_m_s), _rows(origin_enu_m, n, 2),
-                     _rows(target_enu_m, n, 2), params.l1_damping * params.l1_period_s / math.pi,
-                     4.0 * params.l1_damping**2, out)
+                     _rows(target_enu_m, n, 2), *waypoint_gains(params), out)
     return out
+
+
+def waypoint_gains(params: GuidanceParams) -> tuple[float, float]:
+    """(L1 distance per m/s of ground speed, lateral gain) of `waypoint_accel_row`."""
+    return params.l1_damping * params.l1_period_s / math.pi, 4.0 * params.l1_damping**2
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
@@ -109,35 +125,44 @@ def _angle_to(vx: float, vy: float, wx: float, wy: float) -> float:
 def _waypoint_kernel(pos: np.ndarray, heading: np.ndarray, vel: np.ndarray, origin: np.ndarray,
                      target: np.ndarray, l1_per_speed: float, k_l1: float,
                      out: np.ndarray) -> None:
-    # L1 line tracking, ArduPilot's update_waypoint, one vehicle at a time.
     for i in range(pos.shape[0]):
-        vx, vy, speed = _ground(vel, heading, i)
-        l1 = max(l1_per_speed * speed, 1.0)
-        sx, sy = target[i, 0] - origin[i, 0], target[i, 1] - origin[i, 1]
-        seg_len = math.sqrt(sx * sx + sy * sy)
-        if seg_len > 1e-6:
-            tx, ty = sx / seg_len, sy / seg_len
-        else:
-            # No segment: head for the target, or straight on when on top of it.
-            ax, ay = target[i, 0] - pos[i, 0], target[i, 1] - pos[i, 1]
-            a = math.sqrt(ax * ax + ay * ay)
-            tx, ty = (ax / a, ay / a) if a > 1e-6 else (vx / speed, vy / speed)
-        fx, fy = pos[i, 0] - origin[i, 0], pos[i, 1] - origin[i, 1]
-        origin_dist = math.sqrt(fx * fx + fy * fy)
-        along = fx * tx + fy * ty
-        if origin_dist > l1 and along < -_MAX_SIN_NU1 * max(origin_dist, 1.0):
-            # Far behind the origin: fly to the origin first.
-            nu = _angle_to(vx, vy, origin[i, 0] - pos[i, 0], origin[i, 1] - pos[i, 1])
-        elif along > seg_len + 3.0 * speed:
-            # Well past the target: turn back to it.
-            nu = _angle_to(vx, vy, target[i, 0] - pos[i, 0], target[i, 1] - pos[i, 1])
-        else:
-            # On the segment: track-angle error (nu2) plus cross-track capture (nu1).
-            nu2 = _angle_to(vx, vy, tx, ty)
-            sin_nu1 = min(max((fy * tx - fx * ty) / l1, -_MAX_SIN_NU1), _MAX_SIN_NU1)
-            nu = nu2 + math.asin(sin_nu1)
-        nu = min(max(nu, -_HALF_PI), _HALF_PI)
-        out[i] = k_l1 * speed * speed / l1 * math.sin(nu)
+        out[i] = waypoint_accel_row(i, pos, heading, vel, origin[i, 0], origin[i, 1],
+                                    target[i, 0], target[i, 1], l1_per_speed, k_l1)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def waypoint_accel_row(i: int, pos: np.ndarray, heading: np.ndarray, vel: np.ndarray,
+                       origin_x: float, origin_y: float, target_x: float, target_y: float,
+                       l1_per_speed: float, k_l1: float) -> float:
+    """Lateral acceleration of vehicle i tracking the line origin -> target: ArduPilot's
+    update_waypoint (L1)."""
+    vx, vy, speed = _ground(vel, heading, i)
+    l1 = max(l1_per_speed * speed, 1.0)
+    sx, sy = target_x - origin_x, target_y - origin_y
+    seg_len = math.sqrt(sx * sx + sy * sy)
+    if seg_len > 1e-6:
+        tx, ty = sx / seg_len, sy / seg_len
+    else:
+        # No segment: head for the target, or straight on when on top of it.
+        ax, ay = target_x - pos[i, 0], target_y - pos[i, 1]
+        a = math.sqrt(ax * ax + ay * ay)
+        tx, ty = (ax / a, ay / a) if a > 1e-6 else (vx / speed, vy / speed)
+    fx, fy = pos[i, 0] - origin_x, pos[i, 1] - origin_y
+    origin_dist = math.sqrt(fx * fx + fy * fy)
+    along = fx * tx + fy * ty
+    if origin_dist > l1 and along < -_MAX_SIN_NU1 * max(origin_dist, 1.0):
+        # Far behind the origin: fly to the origin first.
+        nu = _angle_to(vx, vy, origin_x - pos[i, 0], origin_y - pos[i, 1])
+    elif along > seg_len + 3.0 * speed:
+        # Well past the target: turn back to it.
+        nu = _angle_to(vx, vy, target_x - pos[i, 0], target_y - pos[i, 1])
+    else:
+        # On the segment: track-angle error (nu2) plus cross-track capture (nu1).
+        nu2 = _angle_to(vx, vy, tx, ty)
+        sin_nu1 = min(max((fy * tx - fx * ty) / l1, -_MAX_SIN_NU1), _MAX_SIN_NU1)
+        nu = nu2 + math.asin(sin_nu1)
+    nu = min(max(nu, -_HALF_PI), _HALF_PI)
+    return k_l1 * speed * speed / l1 * math.sin(nu)
 
 
 def effective_loiter_radius_m(
@@ -172,17 +197,22 @@ def loiter_accel(
     `radius_m` is raised to the minimum turn radius (`effective_loiter_radius_m`).
     `ground_velocity_m_s` may pass the state's ground velocity when the caller has it."""
     n = state.n
-    omega = 2.0 * math.pi / params.l1_period_s
     out = np.empty(n)
     _loiter_kernel(np.ascontiguousarray(state.pos_enu_m, dtype=np.float64),
                    np.ascontiguousarray(state.heading_rad, dtype=np.float64),
                    _vel(state, airframe, ground_velocity_m_s), _rows(center_enu_m, n, 2),
                    _rows(radius_m, n), _rows(state.airspeed_m_s, n),
-                   airframe.turn_accel_limit_m_s2, _rows(direction, n),
-                   params.l1_damping * params.l1_period_s / math.pi,
-                   omega * omega, 2.0 * params.l1_damping * omega, 4.0 * params.l1_damping**2,
+                   airframe.turn_accel_limit_m_s2, _rows(direction, n), *loiter_gains(params),
                    out)
     return out
+
+
+def loiter_gains(params: GuidanceParams) -> tuple[float, float, float, float]:
+    """(L1 distance per m/s of ground speed, cross-track, radial-speed and L1 gains) of
+    `loiter_accel_row`."""
+    omega = 2.0 * math.pi / params.l1_period_s
+    return (params.l1_damping * params.l1_period_s / math.pi, omega * omega,
+            2.0 * params.l1_damping * omega, 4.0 * params.l1_damping**2)
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
@@ -190,33 +220,42 @@ def _loiter_kernel(pos: np.ndarray, heading: np.ndarray, vel: np.ndarray, center
                    radius_req: np.ndarray, airspeed: np.ndarray, turn_accel: float,
                    direction: np.ndarray, l1_per_speed: float, k_cross: float, k_vel: float,
                    k_l1: float, out: np.ndarray) -> None:
-    # ArduPilot's update_loiter, one vehicle at a time: L1 capture toward the centre from
-    # outside, or PD on the circle plus the centripetal term, whichever turns less.
     for i in range(pos.shape[0]):
-        radius = effective_radius_one(radius_req[i], airspeed[i], turn_accel)
-        vx, vy, speed = _ground(vel, heading, i)
-        l1 = max(l1_per_speed * speed, 1.0)
-        d = direction[i]
-        ox, oy = pos[i, 0] - center[i, 0], pos[i, 1] - center[i, 1]
-        dist = math.sqrt(ox * ox + oy * oy)
-        if dist > 1e-6:
-            rx, ry = ox / dist, oy / dist
-        else:
-            rx, ry = vx / speed, vy / speed  # on the centre: along the velocity, as ArduPilot
-        nu_cap = min(max(_angle_to(vx, vy, -rx, -ry), -_HALF_PI), _HALF_PI)
-        accel_capture = k_l1 * speed * speed / l1 * math.sin(nu_cap)
-        radial_error = dist - radius
-        radial_speed = vx * rx + vy * ry
-        tangent_speed = (vx * ry - vy * rx) * d
-        pd = radial_error * k_cross + radial_speed * k_vel
-        if radial_speed > 0.0 and tangent_speed < 0.0:
-            pd = max(pd, 0.0)  # flying out the wrong way round: never turn further wrong
-        centripetal = tangent_speed * tangent_speed / max(0.5 * radius, radius + radial_error)
-        accel_circle = d * (pd + centripetal)
-        if radial_error > 0.0 and d * accel_capture < d * accel_circle:
-            out[i] = accel_capture
-        else:
-            out[i] = accel_circle
+        out[i] = loiter_accel_row(i, pos, heading, vel, center[i, 0], center[i, 1],
+                                  radius_req[i], airspeed[i], turn_accel, direction[i],
+                                  l1_per_speed, k_cross, k_vel, k_l1)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def loiter_accel_row(i: int, pos: np.ndarray, heading: np.ndarray, vel: np.ndarray,
+                     center_x: float, center_y: float, radius_req_m: float,
+                     airspeed_m_s: float, turn_accel: float, d: float, l1_per_speed: float,
+                     k_cross: float, k_vel: float, k_l1: float) -> float:
+    """Lateral acceleration of vehicle i capturing and holding a circle (d: +1 clockwise,
+    -1 not): ArduPilot's update_loiter, L1 capture toward the centre from outside, or PD on
+    the circle plus the centripetal term, whichever turns less."""
+    radius = effective_radius_one(radius_req_m, airspeed_m_s, turn_accel)
+    vx, vy, speed = _ground(vel, heading, i)
+    l1 = max(l1_per_speed * speed, 1.0)
+    ox, oy = pos[i, 0] - center_x, pos[i, 1] - center_y
+    dist = math.sqrt(ox * ox + oy * oy)
+    if dist > 1e-6:
+        rx, ry = ox / dist, oy / dist
+    else:
+        rx, ry = vx / speed, vy / speed  # on the centre: along the velocity, as ArduPilot
+    nu_cap = min(max(_angle_to(vx, vy, -rx, -ry), -_HALF_PI), _HALF_PI)
+    accel_capture = k_l1 * speed * speed / l1 * math.sin(nu_cap)
+    radial_error = dist - radius
+    radial_speed = vx * rx + vy * ry
+    tangent_speed = (vx * ry - vy * rx) * d
+    pd = radial_error * k_cross + radial_speed * k_vel
+    if radial_speed > 0.0 and tangent_speed < 0.0:
+        pd = max(pd, 0.0)  # flying out the wrong way round: never turn further wrong
+    centripetal = tangent_speed * tangent_speed / max(0.5 * radius, radius + radial_error)
+    accel_circle = d * (pd + centripetal)
+    if radial_error > 0.0 and d * accel_capture < d * accel_circle:
+        return accel_capture
+    return accel_circle
 
 
 def waypoint_reached(

@@ -66,6 +66,7 @@ def _warm_up_kernels() -> None:
     airframe, params = dynamics.AirframeParams(), guidance.GuidanceParams()
     guidance.waypoint_accel(state, np.zeros((1, 2)), np.ones((1, 2)), params, airframe)
     guidance.loiter_accel(state, np.ones((1, 2)), 60.0, 1.0, params, airframe)
+    guidance.bank_from_accel(np.zeros(1), airframe)
     dynamics.step(state, dynamics.VehicleCommand(np.zeros(1), np.full(1, 20.0),
                                                  np.full(1, 100.0)), 0.05, airframe)
 

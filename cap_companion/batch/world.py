@@ -32,6 +32,7 @@ from cap_companion.core.params import SwarmParams, start_positions_enu_m
 from sim_vehicle import dynamics, guidance
 
 from . import point_mass
+from .flight import Flight
 
 VEHICLE_GUIDANCE = ("guided", "track", "authors")
 
@@ -144,6 +145,8 @@ class World:
         self.alt_cmd = self.vehicles.alt_m.copy()
         self.airspeed_cmd = np.full(self.B, sc.speed_m_s)
         self._refresh_motion()
+        self.flight = Flight(sc.airframe, sc.guidance, sc.vehicle_guidance == "guided",
+                             sc.guidance.loiter_radius_m, sc.physics_dt_s)
 
         grid = sw.grid
         self.coverage = metrics.CoverageCounter(R, grid.n_cells_y, grid.n_cells_x)
@@ -280,24 +283,8 @@ class World:
             self._refresh_motion()
             self._count_entries(self.agents.move(self.vehicles.pos_enu_m), t_end_s)
             return
-        if sc.vehicle_guidance == "guided":
-            accel = guidance.loiter_accel(
-                self.vehicles, waypoint, sc.guidance.loiter_radius_m, 1.0,
-                sc.guidance, sc.airframe, self.vel,
-            )
-        else:
-            accel = guidance.waypoint_accel(
-                self.vehicles, origin, waypoint, sc.guidance, sc.airframe, self.vel,
-            )
-        command = dynamics.VehicleCommand(
-            bank_rad=guidance.bank_from_accel(accel, sc.airframe),
-            airspeed_m_s=self.airspeed_cmd,
-            alt_m=self.alt_cmd,
-        )
-        # In place: nothing holds the old state (the trace keeps copies), nor the old motion.
-        dynamics.step(self.vehicles, command, dt_s, sc.airframe, out=self.vehicles,
-                      motion=(self.vel, self.ground_speed))
-        self.course_deg = heading_deg_of(self.vel)
+        self.flight.step(self.vehicles, waypoint, origin, self.airspeed_cmd, self.alt_cmd,
+                         self.vel, self.ground_speed, self.course_deg)
         self._count_entries(self.agents.move(self.vehicles.pos_enu_m), t_end_s)
 
     # --- main loop ----------------------------------------------------------------------

@@ -13,6 +13,7 @@ Events, in the order a harness applies them within one instant:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
@@ -45,10 +46,19 @@ def _finite(what: str, values: np.ndarray) -> np.ndarray:
     """`values` as float64, or ValueError naming the first that is NaN or infinite: a
     position or time that is not finite would turn into an arbitrary cell index."""
     arr = np.asarray(values, dtype=np.float64)
-    if not np.isfinite(arr).all():
+    if not _all_finite(arr.reshape(-1)):
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise ValueError(f"{what}{list(map(int, bad))} is {arr[tuple(bad)]}, not finite")
     return arr
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _all_finite(values: np.ndarray) -> bool:
+    # One pass and no temporary: the batch checks its positions every physics step.
+    n_bad = 0
+    for v in values:
+        n_bad += not math.isfinite(v)
+    return n_bad == 0
 
 
 @dataclass(frozen=True)

@@ -676,7 +676,21 @@ def decide_all_headings(rules: DecisionRules, obs: Observation) -> Decision:
 
 
 def heading_deg_of(vel_enu_m_s: np.ndarray) -> np.ndarray:
-    """Compass course in degrees of (B, 2) ENU velocities."""
-    v = np.asarray(vel_enu_m_s, dtype=np.float64)
-    return np.mod(np.degrees(np.arctan2(v[..., 0], v[..., 1])), 360.0)
+    """Compass course in degrees of (..., 2) ENU velocities."""
+    v = np.ascontiguousarray(vel_enu_m_s, dtype=np.float64)
+    out = np.empty(v.shape[:-1])
+    _course_kernel(v.reshape(-1, 2), out.reshape(-1))
+    return out if out.ndim else out[()]
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _course_kernel(vel: np.ndarray, out: np.ndarray) -> None:
+    for i in range(vel.shape[0]):
+        out[i] = course_deg_one(vel[i, 0], vel[i, 1])
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def course_deg_one(east_m_s: float, north_m_s: float) -> float:
+    """Compass course in degrees, in [0, 360), of one ENU velocity (0 at rest)."""
+    return (math.atan2(east_m_s, north_m_s) * (180.0 / math.pi)) % 360.0
 

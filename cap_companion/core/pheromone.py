@@ -66,7 +66,9 @@ def map_stack(maps: np.ndarray) -> np.ndarray:
 def _as_stack(maps: np.ndarray) -> np.ndarray:
     """(M, H+2, W+2) view of maps with any leading shape; never a copy."""
     stack = maps.reshape(-1, maps.shape[-2], maps.shape[-1])
-    if not np.shares_memory(stack, maps):
+    # A C-contiguous array always reshapes to a view; only other layouts need the (slower)
+    # memory check.
+    if not maps.flags.c_contiguous and not np.shares_memory(stack, maps):
         raise ValueError("pheromone maps must be C-contiguous so they can be updated in place")
     return stack
 
