@@ -12,8 +12,10 @@ a metre). Wind and altitude are not modelled.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from cap_companion.core.collision import velocity_enu_m_s
@@ -60,24 +62,41 @@ def step(state: PointMassState, waypoint_enu_m: np.ndarray, dt_s: float,
          params: PointMassParams, face_now: np.ndarray | None = None) -> PointMassState:
     """Advance every point mass by dt toward its waypoint (B, 2). Rows of `face_now` face
     it at once, whatever their straight-flight countdown (an escape or border waypoint)."""
-    pos, heading, v = state.pos_enu_m, state.heading_deg, state.speed_m_s
-    d = np.asarray(waypoint_enu_m, dtype=np.float64) - pos
-    bearing = np.degrees(np.arctan2(d[:, 0], d[:, 1]))
-    delta = np.mod(bearing - heading + 180.0, 360.0) - 180.0
-    face = state.straight_steps <= 0
-    if face_now is not None:
-        face = face | face_now
-    max_turn_deg = params.turn_deg_per_m * v * dt_s
-    steps = np.where(delta == 0.0, 1.0, np.ceil(np.abs(delta) / max_turn_deg))
-    turn = np.where(face, delta / steps, 0.0)
-    straight = np.where(face, steps.astype(np.int64) - 1, state.straight_steps - 1)
-    # Exact arc of a constant-rate turn (compass heading: x = sin, y = cos).
-    h0 = np.radians(heading)
-    h1 = np.radians(heading + turn)
-    dist = v * dt_s
-    arc = np.abs(turn) > 1e-9
-    r = np.where(arc, dist / np.where(arc, h1 - h0, 1.0), 0.0)
-    dx = np.where(arc, r * (np.cos(h0) - np.cos(h1)), dist * np.sin(h0))
-    dy = np.where(arc, r * (np.sin(h1) - np.sin(h0)), dist * np.cos(h0))
-    new_pos = pos + np.stack([dx, dy], axis=-1)
-    return PointMassState(new_pos, np.mod(heading + turn, 360.0), v, straight, state.alt_m)
+    pos = np.ascontiguousarray(state.pos_enu_m, dtype=np.float64)
+    b = pos.shape[0]
+    face = (np.zeros(b, np.bool_) if face_now is None
+            else np.ascontiguousarray(face_now, dtype=np.bool_))
+    new_pos, heading, straight = np.empty((b, 2)), np.empty(b), np.empty(b, np.int64)
+    _step_kernel(pos, np.ascontiguousarray(state.heading_deg, dtype=np.float64),
+                 np.ascontiguousarray(state.speed_m_s, dtype=np.float64),
+                 np.ascontiguousarray(state.straight_steps, dtype=np.int64),
+                 np.ascontiguousarray(waypoint_enu_m, dtype=np.float64), float(dt_s),
+                 float(params.turn_deg_per_m), face, new_pos, heading, straight)
+    return PointMassState(new_pos, heading, state.speed_m_s, straight, state.alt_m)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _step_kernel(pos, heading, speed, straight_steps, waypoint, dt, turn_deg_per_m, face_now,
+                 out_pos, out_heading, out_straight) -> None:
+    # Compiled, with the C library's atan2, sin and cos: numpy's own SIMD versions of those
+    # differ between CPUs (AVX-512 or not), and with them the runs' results.
+    for i in range(pos.shape[0]):
+        h, v = heading[i], speed[i]
+        bearing = math.atan2(waypoint[i, 0] - pos[i, 0],
+                             waypoint[i, 1] - pos[i, 1]) * (180.0 / math.pi)
+        delta = (bearing - h + 180.0) % 360.0 - 180.0
+        face = straight_steps[i] <= 0 or face_now[i]
+        steps = 1.0 if delta == 0.0 else math.ceil(abs(delta) / (turn_deg_per_m * v * dt))
+        turn = delta / steps if face else 0.0
+        out_straight[i] = int(steps) - 1 if face else straight_steps[i] - 1
+        # Exact arc of a constant-rate turn (compass heading: x = sin, y = cos).
+        h0 = h * (math.pi / 180.0)
+        h1 = (h + turn) * (math.pi / 180.0)
+        dist = v * dt
+        if abs(turn) > 1e-9:
+            r = dist / (h1 - h0)
+            dx, dy = r * (math.cos(h0) - math.cos(h1)), r * (math.sin(h1) - math.sin(h0))
+        else:
+            dx, dy = dist * math.sin(h0), dist * math.cos(h0)
+        out_pos[i, 0], out_pos[i, 1] = pos[i, 0] + dx, pos[i, 1] + dy
+        out_heading[i] = (h + turn) % 360.0

@@ -50,9 +50,12 @@ def chaotic_sequence(params: RosslerParams = RosslerParams()) -> np.ndarray:
     per_orbit = SEQUENCE_LENGTH // _N_ORBITS
     wanted = per_orbit + _TRANSIENT_RETURNS
     # Start points on a ring around the attractor: the table depends on the parameters only.
+    # The C library's sin and cos (math), not numpy's: numpy's own SIMD versions differ
+    # between CPUs, and the table (with every CACOC2 run) would with them.
     phase = np.linspace(0.0, 2.0 * math.pi, _N_ORBITS, endpoint=False)
-    radius = 3.0 + 0.5 * np.sin(7.0 * phase)
-    s = np.stack([radius * np.cos(phase), radius * np.sin(phase), np.full(_N_ORBITS, 0.05)])
+    radius = np.array([3.0 + 0.5 * math.sin(7.0 * p) for p in phase])
+    s = np.stack([radius * np.array([math.cos(p) for p in phase]),
+                  radius * np.array([math.sin(p) for p in phase]), np.full(_N_ORBITS, 0.05)])
     x_fp = (params.c - math.sqrt(params.c**2 - 4.0 * params.a * params.b)) / 2.0
     y_fp = -x_fp / params.a
     returns = np.full((_N_ORBITS, wanted), np.nan)
