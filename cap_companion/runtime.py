@@ -111,6 +111,7 @@ class CompanionRuntime:
         self._last_heartbeat_s = -1.0
         self._tasks: set[asyncio.Task] = set()
         self._last_status_wall = 0.0
+        self._last_status_phase = ""
         self._last_tel: Telemetry | None = None
         # id(command) -> (command, vehicle time it was issued at), until its outcome.
         self._issued_at: dict[int, tuple[Command, float]] = {}
@@ -325,16 +326,21 @@ class CompanionRuntime:
             "monotonic_s": time.monotonic()})
 
     def _progress(self, force: bool = False) -> None:
+        """The status line for cap-swarm: once a second of wall time, and at once when the
+        phase changes (the launcher ends the run when every UAV has gone RTL; at speedup 20
+        a second's wait would fly 20 s past the mission's end)."""
         now = time.monotonic()
-        if not force and now - self._last_status_wall < 1.0:
-            return
-        self._last_status_wall = now
-        tel = self._last_tel
-        c = self.companion.counts
-        co = self.core
         phase = self.companion.phase
         if phase == "WAIT_VEHICLE" and self._last_tel is None and not self.link.status.connected:
             phase = "STARTING"
+        if not force and now - self._last_status_wall < 1.0 \
+                and phase == self._last_status_phase:
+            return
+        self._last_status_wall = now
+        self._last_status_phase = phase
+        tel = self._last_tel
+        c = self.companion.counts
+        co = self.core
         line = {"uav": self.uav_id, "t_s": round(self.t_s, 2), "phase": phase,
                 "pos": list(tel.pos_enu_m) if tel else None, "new_cells": co.new_cells,
                 "hello_tx": co.tx, "hello_rx": co.rx, "decisions": c["decisions"],

@@ -21,7 +21,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -166,6 +166,12 @@ def check_ports_free(cfg: LiveConfig) -> None:
                         f"mavlink_instance in the config") from None
 
 
+def _swarm_t_s(lines: Iterable[dict[str, Any]]) -> float:
+    """The swarm's vehicle time from the companions' latest status lines: the least of
+    theirs (0 before any reports)."""
+    return min((d["t_s"] for d in lines), default=0.0)
+
+
 class Progress:
     """Aggregates the companions' JSON status lines."""
 
@@ -178,6 +184,17 @@ class Progress:
         self.t0 = time.monotonic()
         self.last_tx = 0
         self.last_wall = self.t0
+        # Set when a companion reports a new phase: the launcher looks at once.
+        self.phase_changed = threading.Event()
+
+    def mission_over(self, end_s: float, n_alive: int) -> bool:
+        """Every live companion reports, past `end_s` of vehicle time, in RTL or DONE (a dead
+        one's UAV no longer counts)."""
+        with self.lock:
+            latest = list(self.latest.values())
+        return (len(latest) == n_alive and all(d.get("phase") in ("RTL", "DONE")
+                                               for d in latest)
+                and _swarm_t_s(latest) >= end_s)
 
     def feed(self, line: str) -> None:
         try:
@@ -186,6 +203,8 @@ class Progress:
         except (ValueError, KeyError, TypeError):
             return
         with self.lock:
+            if d.get("phase") != self.latest.get(uav, {}).get("phase"):
+                self.phase_changed.set()
             self.latest[uav] = d
             cells = d.get("new_cells") or []
             if cells:
@@ -209,7 +228,7 @@ class Progress:
         """The swarm's vehicle time: the least of the companions' (without touching the
         hello rate's count, which snapshot() advances)."""
         with self.lock:
-            return min((d["t_s"] for d in self.latest.values()), default=0.0)
+            return _swarm_t_s(self.latest.values())
 
     def security(self) -> dict[str, Any]:
         """Suspicious hello traffic the companions counted (their last status lines): by
@@ -249,7 +268,7 @@ class Progress:
         phases: dict[str, int] = {}
         for d in latest.values():
             phases[d.get("phase", "?")] = phases.get(d.get("phase", "?"), 0) + 1
-        t = min((d["t_s"] for d in latest.values()), default=0.0)
+        t = _swarm_t_s(latest.values())
         return {"t_s": t, "coverage": coverage, "ncc": ncc,
                 "anc": anc, "hellos_per_s": rate, "phases": phases, "reporting": len(latest),
                 "wall_s": now - self.t0}
@@ -366,7 +385,9 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
         end_s = cfg.mission.end_s
         last_print = 0.0
         while not stop.is_set():
-            time.sleep(0.25)
+            # Not a fixed sleep: a phase change (the last UAV going RTL) ends the run now.
+            progress.phase_changed.wait(0.25)
+            progress.phase_changed.clear()
             if sim.poll() is not None:
                 ended = failed = f"sim-vehicle died ({describe_exit(sim.returncode)})"
                 say(f"{failed} at t = {progress.t_s():.0f} s; stopping the "
@@ -385,16 +406,16 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
             if publisher is not None and time.monotonic() - last_view >= 1.0:
                 last_view = time.monotonic()
                 publisher.publish(*progress.frame())
-            snap = progress.snapshot() if time.monotonic() - last_print >= 2.0 else None
-            if snap is not None:
+            if progress.mission_over(end_s, len(alive)):
+                ended = "mission complete"
+                if not quiet:
+                    print(_progress_line(progress.snapshot(), cfg), flush=True)
+                break
+            if time.monotonic() - last_print >= 2.0:
                 last_print = time.monotonic()
+                snap = progress.snapshot()
                 if not quiet:
                     print(_progress_line(snap, cfg), flush=True)
-                # Every live companion must say so; a dead one's UAV no longer counts.
-                if snap["reporting"] == len(alive) and all(
-                        p in ("RTL", "DONE") for p in snap["phases"]) and snap["t_s"] >= end_s:
-                    ended = "mission complete"
-                    break
     finally:
         companions.stopping = True
         sigkilled = stop_swarm(companions.all_procs(), sim)
@@ -415,7 +436,10 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
         raise RuntimeError(f"{ended}, and no companion logged a position: no metrics "
                            "(see sim.log and uav<K>.log)")
     result = replay.compute_metrics(logs_cfg, logs)
+    # Vehicle time of the last position logged: how far past the mission's end it flew.
+    last_t_s = max(float(lg.t_s[-1]) for lg in logs if lg.t_s.size)
     result.update({"run_id": run_id, "ended": ended, "failed": failed,
+                   "last_t_s": round(last_t_s, 2),
                    "wall_s": round(progress.snapshot()["wall_s"], 1),
                    "speedup": cfg.sim.speedup,
                    "exit_codes": [p.returncode for p in

@@ -90,6 +90,12 @@ class Companion:
         return _status(self.lines)
 
 
+def _fly_on(comp: Companion, vehicle_s: float, what: str) -> None:
+    """Wait until `comp` reports `vehicle_s` more of vehicle time than now."""
+    t0 = comp.poll_lines()["t_s"]
+    wait_for(lambda: comp.poll_lines()["t_s"] >= t0 + vehicle_s, 60, what)
+
+
 def _read_all(path: Path):
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -151,8 +157,10 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
             junk.sendto(payload, (tc.group, tc.port))
         junk.close()
 
-        # The vehicle stops answering for a while (SIGSTOP), then comes back.
-        time.sleep(1.0)
+        # The vehicle stops answering for a while (SIGSTOP), then comes back. The outage is
+        # wall time (what a companion's link watches); every other wait here is vehicle
+        # time, so a slow host changes nothing the assertions count.
+        _fly_on(comps[0], 10.0, "10 s of search after the junk")
         sim.send_signal(signal.SIGSTOP)
         time.sleep(5.0)
         sim.send_signal(signal.SIGCONT)
@@ -162,7 +170,7 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
         comps[2].proc.kill()
         comps[2].proc.wait()
         killed_at = comps[0].poll_lines()["t_s"]
-        time.sleep(2.0)
+        _fly_on(comps[0], 20.0, "20 s of flight without UAV 2's companion")
         comps[2] = Companion(cfg_path, 2, tmp_path, run_id)
         wait_for(lambda: comps[2].poll_lines().get("phase") == "SEARCH", 60, "restarted companion")
         wait_for(lambda: all(c.poll_lines().get("phase") in ("RTL", "DONE") for c in comps), 120,
@@ -277,6 +285,11 @@ def test_cap_swarm_runs_over_unicast_and_leaves_no_process_behind(tmp_path):
     assert "coverage" in stdout and "mission complete" in stdout
     res = json.loads((out / "metrics.json").read_text())
     assert res["n_uavs"] == 3 and res["decisions"] > 20 and res["hellos_received"] > 50
+    # The run ends when the last UAV goes RTL, not at the launcher's next 2 s look: at
+    # speedup 20 that look flew up to 40 s (and a companion's 1 s status line 20 s more)
+    # past the mission's end.
+    end_s = 30 + 120
+    assert end_s <= res["last_t_s"] <= end_s + 15, res["last_t_s"]
     # Signed by default with per-run Ed25519 keys; the junk was counted and reported, and
     # nothing genuine was taken for an attack.
     assert res["hello_auth"] == "ed25519" and sorted(p.name for p in (out / "keys").iterdir()) \
