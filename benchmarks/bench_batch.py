@@ -1,10 +1,11 @@
 """Batch simulator throughput: 30 runs of 20 UAVs x 8000 s with CAP beta = 2, every UAV with
 its own pheromone map, on local worker processes (the same path as `cap-batch run`).
 
-Prints the figures and, last, one JSON line. Options: --runs, --uavs, --duration-s,
---workers, --beta, --no-host-probe. The host probe (host_probe.py, before and after the
-timed sweep) says how much a second worker gave on this host at the time: the VM's two
-vCPUs have given anywhere from 1.0x to 2.0x one within a session.
+Prints the figures and, last, one JSON line (with the sweep's CPU seconds, `cpu_s`, beside
+its wall time). Options: --runs, --uavs, --duration-s, --workers, --beta, --no-host-probe.
+The host probe (host_probe.py, before and after the timed sweep) says how much a second
+worker gave on this host at the time: the VM's two vCPUs have given anywhere from 1.0x to
+2.0x one within a session.
 """
 
 from __future__ import annotations
@@ -20,6 +21,12 @@ import time
 import host_probe
 
 from cap_companion.batch import sweep
+
+
+def _cpu_s() -> float:
+    """User CPU seconds of this process and of its reaped children (the sweep's workers)."""
+    return sum(resource.getrusage(who).ru_utime
+               for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
 
 
 def main() -> int:
@@ -42,9 +49,11 @@ def main() -> int:
         "models": [{"name": "cap", "beta": 2}]}})
     with tempfile.TemporaryDirectory() as tmp:
         sweep.run_sweep(warm, os.path.join(tmp, "warm"), workers=1)
+        cpu0 = _cpu_s()
         t0 = time.perf_counter()
         out = sweep.run_sweep(cfg, os.path.join(tmp, "bench"), workers=args.workers)
         wall = time.perf_counter() - t0
+        cpu_s = _cpu_s() - cpu0
         rows = sweep.read_results(out / "summary.csv")
     if probes:
         probes.append(host_probe.pair_speedup())
@@ -57,13 +66,16 @@ def main() -> int:
         "runs_per_s": round(args.runs / wall, 3),
         "uav_seconds_per_s": round(args.runs * args.uavs * args.duration_s / wall),
         "peak_worker_rss_mb": round(peak_rss_mb, 1),
+        # CPU time of the sweep (its worker processes, or this one with 1 worker): on a host
+        # whose second vCPU comes and goes it says more about the code than the wall time.
+        "cpu_s": round(cpu_s, 2),
         "tc_s_mean": rows[0]["tc_s_mean"], "ncc_mean": rows[0]["ncc_mean"],
         "anc_mean": rows[0]["anc_mean"],
         "host_pair_speedup": [p["pair_speedup"] for p in probes],
     }
     print(f"{args.runs} runs x {args.uavs} UAVs x {args.duration_s:g} s on {args.workers} "
-          f"workers: {wall:.1f} s wall, {result['runs_per_s']} runs/s, peak worker RSS "
-          f"{peak_rss_mb:.0f} MB")
+          f"workers: {wall:.1f} s wall, {result['runs_per_s']} runs/s, {cpu_s:.1f} s of CPU, "
+          f"peak worker RSS {peak_rss_mb:.0f} MB")
     if probes:
         print("a second worker gave " + " and ".join(f"{p['pair_speedup']:.2f}x" for p in probes)
               + " one on this host (host probe before and after)")
