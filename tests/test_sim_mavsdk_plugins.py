@@ -147,9 +147,22 @@ def test_mavsdk_mission_flies_every_waypoint_with_progress_and_finishes(flavour:
                 assert msg.time_boot_ms - first < 600_000, (
                     f"not finished in 600 sim s: reached {reached}, progress {progress[-3:]}, "
                     f"now {mission.mission_progress()}")
+            # MAVSDK (on SERIAL0) can see the end before this observer (on SERIAL1) has read
+            # the last MISSION_ITEM_REACHED: both links carry it at the same vehicle time,
+            # so it comes within a few simulated seconds.
+            start = 1 if flavour == "ardupilot" else 0
+            last = start + len(WAYPOINTS_NE_M)
+            finished_ms = recv(v.observer, "GLOBAL_POSITION_INT").time_boot_ms
+            while last not in reached:
+                msg = recv(v.observer, ["GLOBAL_POSITION_INT", "MISSION_ITEM_REACHED"],
+                           MISSION_WALL_S)
+                if msg.get_type() == "MISSION_ITEM_REACHED":
+                    reached.append(msg.seq)
+                else:
+                    assert msg.time_boot_ms - finished_ms < 5_000, (
+                        f"item {last} not reported 5 sim s after the end: {reached}")
             # Every waypoint was flown, the first one too.
             assert max(closest) < 60, closest
-            start = 1 if flavour == "ardupilot" else 0
             assert reached[:4] == list(range(start, start + 4))
             total = len(WAYPOINTS_NE_M) + 1 + start
             wait_for(lambda: progress and progress[-1] == (total, total), 10,
