@@ -310,6 +310,17 @@ def command(conn: mavutil.mavfile, cmd: int, *params: float, target: int | None 
     return ack.result
 
 
+def message_interval_us(conn: mavutil.mavfile, msg_id: int, timeout_s: float = 10.0) -> int:
+    """The interval the vehicle streams message `msg_id` at on this link (GET_MESSAGE_INTERVAL;
+    -1 off, 0 not sent). The vehicle handles a link's messages in order, so once this answer
+    is in, a REQUEST_DATA_STREAM sent before it has taken effect (that one has no reply)."""
+    conn.mav.command_long_send(conn.target_system, 0,
+                               mavutil.mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 0, msg_id,
+                               0, 0, 0, 0, 0, 0)
+    return recv(conn, "MESSAGE_INTERVAL", timeout_s,
+                lambda m: m.message_id == msg_id).interval_us
+
+
 def command_int(conn: mavutil.mavfile, cmd: int, frame: int, params: tuple[float, ...],
                 lat_deg: float, lon_deg: float, alt_m: float, timeout_s: float = 10.0) -> int:
     p = [*params, *([0.0] * (4 - len(params)))]

@@ -10,7 +10,15 @@ import time
 from pymavlink import mavutil
 
 from mavlink_vocab.ports import px4_onboard_ports, serial_tcp_port, serial_tcp_ports, tcp_port
-from sim_vehicle.testing import Sim, command, connect, free_udp_port, recv, sim_span
+from sim_vehicle.testing import (
+    Sim,
+    command,
+    connect,
+    free_udp_port,
+    message_interval_us,
+    recv,
+    sim_span,
+)
 
 mav = mavutil.mavlink
 HOME_ARGS = ("--home", "-35.3632621,149.1652374,584")
@@ -60,7 +68,8 @@ def test_stream_rates_are_per_link() -> None:
                     ).interval_us == 250_000
         # REQUEST_DATA_STREAM on the ground station's link leaves the companion alone.
         gcs.mav.request_data_stream_send(sim.sysid(), 1, mav.MAV_DATA_STREAM_EXTRA1, 1, 1)
-        time.sleep(0.3)
+        # In effect once the next reply is in (not after a wall-clock pause).
+        assert message_interval_us(gcs, mav.MAVLINK_MSG_ID_ATTITUDE) == 1_000_000
         assert 0.7 < _rate_hz(sim_span(gcs, 10.0, "ATTITUDE")) < 1.3
         assert 9.0 < _rate_hz(sim_span(companion, 5.0, "ATTITUDE")) < 11.0
         # A new client on SERIAL2 starts from the defaults.

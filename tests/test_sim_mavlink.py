@@ -18,6 +18,7 @@ from sim_vehicle.testing import (
     connect,
     distance_m,
     drain,
+    message_interval_us,
     messages,
     offset,
     position,
@@ -87,7 +88,9 @@ def test_identity_streams_and_services() -> None:
         assert command(conn, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
                        mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0) == 0
         conn.mav.request_data_stream_send(sim.sysid(), 1, mav.MAV_DATA_STREAM_POSITION, 2, 1)
-        time.sleep(0.3)
+        # In effect once the next reply is in (not after a wall-clock pause).
+        assert message_interval_us(conn, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT) == 500_000
+        drain(conn)
         stamps = [m.time_boot_ms for m in messages(conn, "GLOBAL_POSITION_INT", 1.0)]
         rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
         assert 1.5 < rate < 2.5
@@ -166,7 +169,7 @@ def test_parameter_protocol_list_read_set_and_range_checks() -> None:
         sim.wait_log("speedup now 20x")
         first = list(messages(conn, "SYSTEM_TIME", 0.3))[-1]  # the latest, not a stale one
         t0 = time.monotonic()
-        time.sleep(1.0)
+        time.sleep(2.0)  # long enough that a few tenths of a stalled host change little
         last = list(messages(conn, "SYSTEM_TIME", 0.3))[-1]
         rate = (last.time_boot_ms - first.time_boot_ms) / 1000 / (time.monotonic() - t0)
         assert 14 < rate < 22

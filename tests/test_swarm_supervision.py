@@ -10,7 +10,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import psutil
@@ -52,8 +51,12 @@ class SwarmRun:
              *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.stdout: list[str] = []
         self.stderr: list[str] = []
-        for stream, lines in ((self.proc.stdout, self.stdout), (self.proc.stderr, self.stderr)):
-            threading.Thread(target=self._collect, args=(stream, lines), daemon=True).start()
+        self._collectors = [
+            threading.Thread(target=self._collect, args=(stream, lines), daemon=True)
+            for stream, lines in ((self.proc.stdout, self.stdout),
+                                  (self.proc.stderr, self.stderr))]
+        for t in self._collectors:
+            t.start()
 
     @staticmethod
     def _collect(stream, lines: list[str]) -> None:
@@ -82,7 +85,8 @@ class SwarmRun:
 
     def finish(self, timeout_s: float = 300) -> int:
         code = self.proc.wait(timeout=timeout_s)
-        time.sleep(0.2)  # the collector threads read the last lines
+        for t in self._collectors:  # until they have read the last lines (the pipes' ends)
+            t.join(timeout=30)
         return code
 
     def metrics(self) -> dict:
