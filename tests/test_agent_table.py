@@ -1,13 +1,16 @@
 """The neighbour table of core.agent (the one table batch and live use): one slot per UAV
 id, expiry, stale and duplicate hellos, self, unknown ids, a restarted sender."""
 
+import dataclasses
+
 import numpy as np
+import pytest
 
 from cap_companion.companion import hello_batch
-from cap_companion.core import draws
+from cap_companion.core import draws, radio
 from cap_companion.core.agent import Agents
 from cap_companion.core.mobility import CapModel
-from cap_companion.core.params import SwarmParams
+from cap_companion.core.params import HelloParams, SwarmParams
 from cap_companion.hello import Hello
 
 
@@ -105,3 +108,54 @@ def test_the_core_refuses_what_no_real_uav_could_send_or_fly():
     with pytest.raises(ValueError, match="merge_whole"):
         pheromone.merge_whole(ag.maps, np.array([0]),
                               np.full((1, 60, 60), 2.0, np.float32))
+
+
+def _swarms(n_runs: int = 3, n: int = 6) -> Agents:
+    """n_runs swarms of n UAVs, clustered so that hellos reach some UAVs and not others,
+    some near the grid's corner (patches partly off the map)."""
+    rng = np.random.default_rng(5)
+    pos = np.concatenate([rng.uniform(0, 1500, (n, 2)) for _ in range(n_runs)])
+    keys = np.repeat([draws.run_key(s) for s in range(n_runs)], n)
+    return Agents(SwarmParams(), CapModel(2.0), 20.0, n, np.tile(np.arange(n), n_runs),
+                  keys, pos)
+
+
+def test_one_compiled_exchange_equals_compose_links_and_receive():
+    """Agents.exchange (the batch's hello round) leaves maps, tables and seqs exactly as
+    compose, radio.links and receive do one after the other, round after round; a sender
+    that receives in the same round sends its map as it was before."""
+    composed, fused = _swarms(), _swarms()
+    rng = np.random.default_rng(9)
+    b, n, tx_m = composed.B, composed.n_slots, 600.0
+    for ag in (composed, fused):  # different maps, so that merges change something
+        ag.maps[:] = rng.uniform(0, 1, ag.maps.shape).astype(np.float32) ** 4
+        rng = np.random.default_rng(9)
+    pos = rng.uniform(0, 1500, (b, 2))
+    course, speed = rng.uniform(0, 360, b), rng.uniform(15, 25, b)
+    for t_s in (2.0, 3.0, 4.0, 4.0):  # the last round repeats a time: duplicates by seq
+        senders = np.sort(rng.choice(b, b // 2, replace=False))
+        hellos = composed.compose(senders, t_s, pos[senders], course[senders], speed[senders])
+        s_idx, receivers = radio.links(pos, senders, n, tx_m)
+        composed.receive(receivers, hellos, s_idx, checked=True)
+        delivered = fused.exchange(senders, t_s, pos, course, speed, tx_m)
+        assert delivered.tolist() == np.bincount(s_idx, minlength=len(senders)).tolist()
+        assert delivered.sum() > 0 and (delivered == 0).any()  # some in range, some not
+        for name in ("maps", "hello_seq", "nbr_stamp", "nbr_seq", "nbr_pos", "nbr_wp",
+                     "nbr_heading", "nbr_vel"):
+            np.testing.assert_array_equal(getattr(fused, name), getattr(composed, name),
+                                          err_msg=name)
+        pos += rng.uniform(-100, 100, (b, 2))
+    assert (composed.nbr_stamp > -np.inf).any()
+
+
+def test_exchange_refuses_senders_out_of_order_and_a_whole_map_exchange():
+    ag = _swarms()
+    with pytest.raises(ValueError, match="ascending"):
+        ag.exchange(np.array([3, 1]), 1.0, np.zeros((ag.B, 2)), np.zeros(ag.B),
+                    np.zeros(ag.B), 600.0)
+    swarm = dataclasses.replace(SwarmParams(),
+                                hello=dataclasses.replace(HelloParams(), patch_cells=0))
+    whole = Agents(swarm, CapModel(2.0), 20.0, 2, np.arange(2),
+                   np.repeat(draws.run_key(1), 2), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="odd patch size"):
+        whole.exchange(np.array([0]), 1.0, np.zeros((2, 2)), np.zeros(2), np.zeros(2), 600.0)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from . import draws, pheromone, rossler
+from . import draws, pheromone, radio, rossler
 from .collision import authors_escape_waypoints, escape_waypoints, velocity_one
 from .grid import N_CANDIDATES, cell_center_m, cell_index, cell_of
 from .mobility import (
@@ -300,6 +300,33 @@ class Agents:
             pheromone.merge_patches(self.maps, rows[idx], hellos.patch_center, hellos.patch,
                                     self.swarm.grid, which[idx], checked=True)
         return ok
+
+    def exchange(self, senders: np.ndarray, t_s: float, pos_enu_m: np.ndarray,
+                 course_deg: np.ndarray, speed_m_s: np.ndarray, tx_m: float) -> np.ndarray:
+        """The hellos of `senders` (ascending rows), delivered by true range among swarms of
+        n_slots consecutive rows and received, in one compiled pass: the same as `compose`,
+        `radio.links` and `receive` one after the other (a lossless radio, patches merged
+        between UAVs in range), without their arrays. `pos_enu_m`, `course_deg` and
+        `speed_m_s` are every row's. Returns the deliveries of each sender's hello."""
+        size = self.swarm.hello.patch_cells
+        if size <= 0 or size % 2 == 0:
+            raise ValueError("Agents.exchange needs an odd patch size (patch_cells > 0)")
+        senders = np.ascontiguousarray(senders, dtype=np.int64)
+        if senders.size > 1 and not (np.diff(senders) > 0).all():
+            raise ValueError("Agents.exchange: senders must be in ascending row order")
+        grid = self.swarm.grid
+        delivered = np.zeros(len(senders), np.int64)
+        pair_room = len(senders) * self.n_slots
+        _exchange_kernel(
+            senders, float(t_s), np.ascontiguousarray(pos_enu_m, dtype=np.float64),
+            np.ascontiguousarray(course_deg, dtype=np.float64),
+            np.ascontiguousarray(speed_m_s, dtype=np.float64), self.n_slots, float(tx_m),
+            pheromone.map_stack(self.maps), self.cell, self.waypoint, self.hello_seq,
+            self.uav_id, grid.n_cells_x, grid.n_cells_y,
+            np.empty((len(senders), size, size), pheromone.MAP_DTYPE), self.nbr_stamp,
+            self.nbr_seq, self.nbr_pos, self.nbr_wp, self.nbr_heading, self.nbr_vel,
+            np.empty(pair_room, np.int64), np.empty(pair_room, np.int64), delivered)
+        return delivered
 
     def decide(
         self, t_s: float, pos_enu_m: np.ndarray, course_deg: np.ndarray,
@@ -612,22 +639,52 @@ def _store_hellos(rows, which, sender, seq, t_s, pos, wp, course, speed, own_id,
                   stamp, stored_seq, nbr_pos, nbr_wp, nbr_heading, nbr_vel, ok) -> None:
     # One delivery at a time, so that a hello is compared with whatever an earlier one of
     # the same call stored (duplicates in a batch of received datagrams).
-    n_slots = stamp.shape[1]
     for i in range(rows.shape[0]):
-        r, h = rows[i], which[i]
-        j = sender[h]
-        if j < 0 or j >= n_slots or j == own_id[r]:
-            continue
-        if not (t_s[h] > stamp[r, j] or (t_s[h] == stamp[r, j] and seq[h] > stored_seq[r, j])):
-            continue  # stale or duplicate
-        ok[i] = True
-        stamp[r, j] = t_s[h]
-        stored_seq[r, j] = seq[h]
-        nbr_pos[r, j, 0], nbr_pos[r, j, 1] = pos[h, 0], pos[h, 1]
-        nbr_wp[r, j, 0], nbr_wp[r, j, 1] = wp[h, 0], wp[h, 1]
-        nbr_heading[r, j] = course[h]
-        # What a hello carries is course and speed; the table keeps the velocity they give.
-        nbr_vel[r, j, 0], nbr_vel[r, j, 1] = velocity_one(course[h], speed[h])
+        h = which[i]
+        ok[i] = store_hello_one(rows[i], sender[h], seq[h], t_s[h], pos[h, 0], pos[h, 1],
+                                wp[h, 0], wp[h, 1], course[h], speed[h], own_id, stamp,
+                                stored_seq, nbr_pos, nbr_wp, nbr_heading, nbr_vel)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _exchange_kernel(senders, t_s, pos, course, speed, n_uavs, tx_m, stack, cell, waypoint,
+                     hello_seq, own_id, nx, ny, patches, stamp, stored_seq, nbr_pos, nbr_wp,
+                     nbr_heading, nbr_vel, pair_sender, pair_receiver, delivered) -> None:
+    # Every patch is read before any is merged, as compose does before receive: a sender
+    # that also receives this round sends its map as it was.
+    for i in range(senders.shape[0]):
+        s = senders[i]
+        pheromone.read_patch_one(stack[s], cell[s, 0], cell[s, 1], nx, ny, patches[i])
+    count = radio.links_into(pos, senders, n_uavs, tx_m, pair_sender, pair_receiver)
+    for d in range(count):
+        i, r = pair_sender[d], pair_receiver[d]
+        s = senders[i]
+        delivered[i] += 1
+        if store_hello_one(r, own_id[s], hello_seq[s], t_s, pos[s, 0], pos[s, 1],
+                           waypoint[s, 0], waypoint[s, 1], course[s], speed[s], own_id,
+                           stamp, stored_seq, nbr_pos, nbr_wp, nbr_heading, nbr_vel):
+            pheromone.merge_patch_one(stack[r], patches[i], cell[s, 0], cell[s, 1], nx, ny)
+    for i in range(senders.shape[0]):
+        hello_seq[senders[i]] += 1
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def store_hello_one(r, j, seq, t_s, x_m, y_m, wp_x_m, wp_y_m, course_deg, speed_m_s, own_id,
+                    stamp, stored_seq, nbr_pos, nbr_wp, nbr_heading, nbr_vel) -> bool:
+    """Row r heard hello `seq` of UAV j, sent at t_s: stored in r's table entry for j when it
+    is newer (by sender time, then seq) and not r's own; returns whether it was."""
+    if j < 0 or j >= stamp.shape[1] or j == own_id[r]:
+        return False
+    if not (t_s > stamp[r, j] or (t_s == stamp[r, j] and seq > stored_seq[r, j])):
+        return False  # stale or duplicate
+    stamp[r, j] = t_s
+    stored_seq[r, j] = seq
+    nbr_pos[r, j, 0], nbr_pos[r, j, 1] = x_m, y_m
+    nbr_wp[r, j, 0], nbr_wp[r, j, 1] = wp_x_m, wp_y_m
+    nbr_heading[r, j] = course_deg
+    # What a hello carries is course and speed; the table keeps the velocity they give.
+    nbr_vel[r, j, 0], nbr_vel[r, j, 1] = velocity_one(course_deg, speed_m_s)
+    return True
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)

@@ -293,17 +293,22 @@ def read_patch(
 def _read_patch_kernel(stack: np.ndarray, map_index: np.ndarray, center: np.ndarray,
                        nx: int, ny: int, out: np.ndarray) -> None:
     # Every hello sent reads one (half of the swarm each second): a loop, not index arrays.
-    size = out.shape[1]
-    r = size // 2
     for b in range(map_index.shape[0]):
-        grid_map = stack[map_index[b]]
-        cx, cy = center[b, 0], center[b, 1]
-        for dy in range(size):
-            y = cy + dy - r
-            for dx in range(size):
-                x = cx + dx - r
-                inside = 0 <= x < nx and 0 <= y < ny
-                out[b, dy, dx] = grid_map[y + BORDER, x + BORDER] if inside else 0.0
+        read_patch_one(stack[map_index[b]], center[b, 0], center[b, 1], nx, ny, out[b])
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def read_patch_one(grid_map: np.ndarray, cx: int, cy: int, nx: int, ny: int,
+                   out: np.ndarray) -> None:
+    """The (S, S) patch of one map around cell (cx, cy) into `out`; off-grid cells read 0."""
+    size = out.shape[0]
+    r = size // 2
+    for dy in range(size):
+        y = cy + dy - r
+        for dx in range(size):
+            x = cx + dx - r
+            inside = 0 <= x < nx and 0 <= y < ny
+            out[dy, dx] = grid_map[y + BORDER, x + BORDER] if inside else 0.0
 
 
 def check_pheromone(values: np.ndarray, what: str) -> None:
@@ -354,23 +359,29 @@ def _merge_kernel(stack: np.ndarray, map_index: np.ndarray, center: np.ndarray,
                   patches: np.ndarray, which: np.ndarray, nx: int, ny: int) -> None:
     # Every delivered hello of a batch lands here (tens of thousands per second of a large
     # swarm); a loop avoids building and scattering index arrays for each of them.
-    size = patches.shape[1]
-    r = size // 2
     for d in range(map_index.shape[0]):
         s = which[d]
-        grid_map = stack[map_index[d]]
-        cx, cy = center[s, 0], center[s, 1]
-        for dy in range(size):
-            y = cy + dy - r
-            if y < 0 or y >= ny:
+        merge_patch_one(stack[map_index[d]], patches[s], center[s, 0], center[s, 1], nx, ny)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def merge_patch_one(grid_map: np.ndarray, patch: np.ndarray, cx: int, cy: int, nx: int,
+                    ny: int) -> None:
+    """Element-wise max of one (S, S) patch centred at cell (cx, cy) into one map; cells of
+    the patch off the grid are ignored."""
+    size = patch.shape[0]
+    r = size // 2
+    for dy in range(size):
+        y = cy + dy - r
+        if y < 0 or y >= ny:
+            continue
+        for dx in range(size):
+            x = cx + dx - r
+            if x < 0 or x >= nx:
                 continue
-            for dx in range(size):
-                x = cx + dx - r
-                if x < 0 or x >= nx:
-                    continue
-                v = patches[s, dy, dx]
-                if v > grid_map[y + BORDER, x + BORDER]:
-                    grid_map[y + BORDER, x + BORDER] = v
+            v = patch[dy, dx]
+            if v > grid_map[y + BORDER, x + BORDER]:
+                grid_map[y + BORDER, x + BORDER] = v
 
 
 def merge_whole(

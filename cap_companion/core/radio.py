@@ -54,12 +54,14 @@ def links(pos_enu_m: np.ndarray, senders: np.ndarray, n_uavs: int, tx_m: float
         raise ValueError("radio.links: senders must be in ascending row order")
     out_sender = np.empty(len(senders) * n_uavs, np.int64)
     out_receiver = np.empty(len(senders) * n_uavs, np.int64)
-    count = _links_kernel(pos, senders, int(n_uavs), float(tx_m), out_sender, out_receiver)
+    count = links_into(pos, senders, int(n_uavs), float(tx_m), out_sender, out_receiver)
     return out_sender[:count], out_receiver[:count]
 
 
 @numba.njit(cache=True, nogil=True)
-def _links_kernel(pos, senders, n_uavs, tx_m, out_sender, out_receiver) -> int:
+def links_into(pos, senders, n_uavs, tx_m, out_sender, out_receiver) -> int:
+    """`links` for compiled callers: the pairs into the out arrays (room for
+    len(senders) * n_uavs), their count returned; `senders` ascending, not checked."""
     count = 0
     first_sender = 0
     while first_sender < senders.shape[0]:
