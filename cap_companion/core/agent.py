@@ -526,21 +526,27 @@ def _neighbor_valid_kernel(rows, stamp, fresh_after_s, own_id, out) -> None:
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
-def _due_with_candidates(r, n, skip, probe, pos, course_deg, cell, wp_cell, waypoint, t_s,
-                         t_decided, reach_m, timeout_s, cell_entry, nbr_stamp, fresh_after_s,
-                         uav_id, hop, nx, ny, cell_m, off_map, nbr_valid, base, bins, cells,
-                         valid) -> bool:
-    # What every model's compiled pass does first for row r: is it due (and not skipped)?
-    # If so, its valid table entries into nbr_valid and its candidates into output n.
-    if skip[r] or not due_row(probe[r, 0], probe[r, 1], cell[r, 0], cell[r, 1],
-                              waypoint[r, 0], waypoint[r, 1], wp_cell[r, 0], wp_cell[r, 1],
-                              t_s - t_decided[r], reach_m, timeout_s, cell_entry):
-        return False
+def _row_due(r, skip, probe, cell, wp_cell, waypoint, t_s, t_decided, reach_m, timeout_s,
+             cell_entry) -> bool:
+    # What every model's compiled pass asks first of row r: is it due (and not skipped)?
+    # Kept apart from _entries_and_candidates: with that in the same helper, the check of
+    # the (mostly not due) rows ran 9 times slower.
+    return not skip[r] and due_row(probe[r, 0], probe[r, 1], cell[r, 0], cell[r, 1],
+                                   waypoint[r, 0], waypoint[r, 1], wp_cell[r, 0],
+                                   wp_cell[r, 1], t_s - t_decided[r], reach_m, timeout_s,
+                                   cell_entry)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def _entries_and_candidates(r, n, pos, course_deg, nbr_stamp, fresh_after_s, uav_id, hop, nx,
+                            ny, cell_m, off_map, nbr_valid, base, bins, cells,
+                            valid) -> None:
+    # Then, for a due row: its valid table entries into nbr_valid and its candidates into
+    # output n.
     for j in range(nbr_stamp.shape[1]):
         nbr_valid[j] = entry_valid(nbr_stamp[r, j], fresh_after_s, uav_id[r], j)
     bins[n] = candidates_row(pos[r, 0], pos[r, 1], course_deg[r], hop, nx, ny, cell_m,
                              off_map, base[n], cells[n], valid[n])
-    return True
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
@@ -554,11 +560,11 @@ def _cap_decide_kernel(probe, pos, course_deg, cell, wp_cell, t_s, reach_m, time
     nbr_valid = np.empty(nbr_stamp.shape[1], np.bool_)
     n = 0
     for r in range(pos.shape[0]):
-        if not _due_with_candidates(r, n, skip, probe, pos, course_deg, cell, wp_cell,
-                                    waypoint, t_s, t_decided, reach_m, timeout_s, cell_entry,
-                                    nbr_stamp, fresh_after_s, uav_id, hop, nx, ny, cell_m,
-                                    off_map, nbr_valid, base, bins, cells, valid):
+        if not _row_due(r, skip, probe, cell, wp_cell, waypoint, t_s, t_decided, reach_m,
+                        timeout_s, cell_entry):
             continue
+        _entries_and_candidates(r, n, pos, course_deg, nbr_stamp, fresh_after_s, uav_id, hop,
+                                nx, ny, cell_m, off_map, nbr_valid, base, bins, cells, valid)
         draw = draws.uniform_one(key[r], stream, np.uint64(uav_id[r]), np.uint64(decisions[r]))
         c = cap_row(stack[r], cells[n], valid[n], nx, ny, cell_m, outside, clip_seen,
                     nbr_wp[r], nbr_valid, tx_m, beta, draw, look[n], degree[n], alpha[n],
@@ -585,11 +591,11 @@ def _cacoc2_decide_kernel(probe, pos, course_deg, cell, wp_cell, t_s, reach_m, t
     nbr_valid = np.empty(nbr_stamp.shape[1], np.bool_)
     n = 0
     for r in range(pos.shape[0]):
-        if not _due_with_candidates(r, n, skip, probe, pos, course_deg, cell, wp_cell,
-                                    waypoint, t_s, t_decided, reach_m, timeout_s, cell_entry,
-                                    nbr_stamp, fresh_after_s, uav_id, hop, nx, ny, cell_m,
-                                    off_map, nbr_valid, base, bins, cells, valid):
+        if not _row_due(r, skip, probe, cell, wp_cell, waypoint, t_s, t_decided, reach_m,
+                        timeout_s, cell_entry):
             continue
+        _entries_and_candidates(r, n, pos, course_deg, nbr_stamp, fresh_after_s, uav_id, hop,
+                                nx, ny, cell_m, off_map, nbr_valid, base, bins, cells, valid)
         grid_map = stack[r]
         for i in range(cells.shape[1]):
             weight[n, i] = 0.0
