@@ -166,6 +166,7 @@ class Agents:
             *(np.empty((b, k)) for _ in range(4)), np.empty(b, np.int64))
         # and CACOC2's: next cell, next waypoint, rho.
         self._cacoc2_buffers = (np.empty((b, 2), np.int64), np.empty((b, 2)), np.empty(b))
+        self._cap_args: tuple[tuple, tuple, tuple, tuple] | None = None
         if isinstance(model, Cacoc2Model):
             u = draws.uniform(self.key, draws.STREAM_ROSSLER_START, self.uav_id, 0)
             self.chaos_index = (u * rossler.SEQUENCE_LENGTH).astype(np.int64)
@@ -419,19 +420,13 @@ class Agents:
         row functions as decision_due, mobility.decide and _decide_rows (due_row,
         candidates_row, cap_row, uniform_one, entry_valid, store_decision_row), so it gives
         what those give for the same state."""
-        rules, grid, tm = self.rules, self.swarm.grid, self.swarm.timing
+        grid = self.swarm.grid
         buf = self._cap_buffers
-        beta = float(self.model.beta) if isinstance(self.model, CapModel) else 0.0
+        tables, timing, rule, state = self._cap_kernel_args()
         n = _cap_decide_kernel(
             np.ascontiguousarray(probe_enu_m, dtype=np.float64), pos_enu_m, course_deg,
-            self.cell, self.wp_cell, float(t_s), self.reach_m, self.timeout_s,
-            tm.cell_entry_trigger, self._no_skip if skip is None else skip,
-            pheromone.map_stack(self.maps), rules.hop_cells, grid.n_cells_x, grid.n_cells_y,
-            grid.cell_size_m, rules.candidates_off_map, float(rules.outside_pheromone),
-            rules.outside_pheromone > 1.0, float(rules.tx_m), beta, self.nbr_wp,
-            self.nbr_stamp, t_s - self.swarm.hello.neighbor_timeout_s, self.uav_id, self.key,
-            np.uint64(draws.STREAM_TIE_BREAK), self.waypoint, self.origin, self.t_decided,
-            self.decisions, *buf)
+            *tables, float(t_s), *timing, self._no_skip if skip is None else skip, *rule,
+            t_s - self.swarm.hello.neighbor_timeout_s, *state)
         rows = buf[0][:n].copy()
         if not (record and n):
             return rows, None
@@ -444,6 +439,24 @@ class Agents:
             next_cell=next_cell, next_wp_enu_m=cell_center_m(next_cell, grid),
             chaos_index=self.chaos_index[rows], rho=np.full(n, np.nan),
         )
+
+    def _cap_kernel_args(self) -> tuple[tuple, tuple, tuple, tuple]:
+        """The CAP / repel kernel's arguments that are the same at every call (constants,
+        and the agents' arrays, which are only ever updated in place), bound at the first:
+        building them each step cost more than the kernel's pass over the rows not due."""
+        if self._cap_args is None:
+            rules, grid = self.rules, self.swarm.grid
+            beta = float(self.model.beta) if isinstance(self.model, CapModel) else 0.0
+            self._cap_args = (
+                (self.cell, self.wp_cell),
+                (self.reach_m, self.timeout_s, self.swarm.timing.cell_entry_trigger),
+                (pheromone.map_stack(self.maps), rules.hop_cells, grid.n_cells_x,
+                 grid.n_cells_y, grid.cell_size_m, rules.candidates_off_map,
+                 float(rules.outside_pheromone), rules.outside_pheromone > 1.0,
+                 float(rules.tx_m), beta, self.nbr_wp, self.nbr_stamp),
+                (self.uav_id, self.key, np.uint64(draws.STREAM_TIE_BREAK), self.waypoint,
+                 self.origin, self.t_decided, self.decisions, *self._cap_buffers))
+        return self._cap_args
 
     def _decide_due_cacoc2(
         self, t_s: float, probe_enu_m: np.ndarray, pos_enu_m: np.ndarray,
