@@ -27,11 +27,16 @@ from tests.test_link_faults import SPEEDUP, CompanionProc, _config, _read, _wait
 RATE = 2000.0
 FLOOD_WALL_S = 12.0
 ARDUPLANE_RTL = 11
+PACE_MAX_LAG_S = 0.5
 
 
 @pytest.mark.slow
 def test_a_hello_flood_costs_no_heartbeat_no_decision_and_no_failsafe(tmp_path):
-    with Sim(count=1, speedup=SPEEDUP) as sim:
+    # Paced as cap-swarm runs it (pace_max_lag_s 0.5): a host too loaded to give the
+    # companion its time holds the vehicle clock instead of stretching a wall-clock stall
+    # SPEEDUP times into a heartbeat gap (6.75 vehicle s at load 5 without it). A flood that
+    # starved the companion would still show, as a vehicle clock that fell behind (span).
+    with Sim(count=1, speedup=SPEEDUP, args=("--pace-max-lag-s", str(PACE_MAX_LAG_S))) as sim:
         relay = TcpRelay(sim.port()).start()
         # Three UAVs in the swarm, one flying: forgeries for the other two reach the
         # authentication. Signed with per-UAV keys, and ArduPlane set up to RTL when the
@@ -81,12 +86,13 @@ def test_a_hello_flood_costs_no_heartbeat_no_decision_and_no_failsafe(tmp_path):
     beats = [f.vehicle_t_s for f in relay.watch.of("HEARTBEAT", from_sim=False)
              if flood_from < f.vehicle_t_s <= flood_to]
     assert 0.8 * span <= len(beats) <= 1.2 * span + 1, (len(beats), span)
-    # Nearly every gap is the period; none comes near ArduPlane's FS_LONG_TIMEOUT (5 s of
-    # silence). A loaded host alone stalls a companion for a few tenths of a wall second
-    # now and then (3.0 and 3.75 vehicle seconds at speedup 10 were seen, at load 13-15).
+    # Nearly every gap is the period, give or take the lag the pacing allows (a beat up to
+    # PACE_MAX_LAG_S late, the next on time: 1.75 then 0.25 is seen on a loaded host);
+    # none comes near ArduPlane's FS_LONG_TIMEOUT (5 s of silence).
     gaps = np.diff(beats)
     max_gap_s = float(np.max(gaps))
-    assert max_gap_s < 5.0 and np.mean(gaps > 1.5) < 0.05, sorted(gaps)[-5:]
+    assert max_gap_s < 5.0 and np.mean(gaps > 1.0 + 2 * PACE_MAX_LAG_S) < 0.05, \
+        sorted(gaps)[-5:]
     # No failsafe: the vehicle never left GUIDED for RTL, the companion never lost it.
     modes = {f.msg.custom_mode for f in relay.watch.of("HEARTBEAT", from_sim=True)
              if flood_from < f.vehicle_t_s <= flood_to}
