@@ -30,6 +30,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from swarm_shared.mcap_log import grid_entry, log_entry
 
 from . import hello as wire
@@ -148,6 +150,8 @@ class CompanionCore:
         self.own_loopbacks = 0
         self.unclocked = 0  # hellos heard before this companion knew its vehicle's clock
         self.late = 0  # hellos older than hello_guard.max_age_s when read
+        # Admitted hellos whose patch was over hello_guard.max_saturated_cells: not merged.
+        self.patches_withheld = 0
         self.name = f"uav{uav_id}/{CORE_LOGGER}"
         self.step_s = 1.0 / cfg.position_rate_hz
         self.last_tel: Telemetry | None = None  # the last position stepped on
@@ -243,6 +247,11 @@ class CompanionCore:
         if reason is not None:
             self._refuse(out, reason, data, source, t_s, now, hello.uav_id)
             return out
+        if self.gate.patch_saturated(hello):
+            # Its table entry is stored, its patch not merged (a zero patch merges nothing):
+            # genuine swarms leaving their start send such patches too.
+            self.patches_withheld += 1
+            hello = dataclasses.replace(hello, patch=np.zeros_like(hello.patch))
         # The keyed loss draw only matters when hellos can be lost.
         lossy = cfg.radio.loss_probability > 0 and hello.uav_id < cfg.n_uavs
         draw = (loss_draw(self.run_key, hello.uav_id, self.uav_id, cfg.n_uavs, hello.seq)

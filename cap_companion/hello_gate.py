@@ -35,7 +35,7 @@ SCREEN_REASONS = ("no_epoch", "wrong_epoch", "unknown_sender", "wrong_patch", "f
 # Not suspicious: a hello older than the window is what a receiver that fell behind its
 # vehicle (a loaded host) reads from its socket; it is counted apart.
 LATE = "stale"
-ADMIT_REASONS = ("replayed", "patch_off_center", "patch_saturated", "too_fast", "rate_limited")
+ADMIT_REASONS = ("replayed", "patch_off_center", "too_fast", "rate_limited")
 GATE_REASONS = tuple(dict.fromkeys(SCREEN_REASONS + ADMIT_REASONS))
 
 
@@ -64,9 +64,12 @@ class HelloGuardParams:
     # claimed time, and again of the receiver's): a flood costs bounded work before
     # authentication.
     verify_per_period: int = 8
-    # At most this many cells of one patch at or above `saturated_level` (a fresh deposit is
-    # 1 and evaporation takes ~8 s to 0.95): 144 all-ones patches saturated a map. Genuine
-    # 5 x 5 patches of UAVs circling close together were measured with 8.
+    # A patch with more than this many cells at or above `saturated_level` (a fresh deposit
+    # is 1 and evaporation takes ~8 s to 0.95) is not merged; the hello's table entry still
+    # is. 144 all-ones patches saturated a map. Genuine 5 x 5 patches reach 24 of 25 such
+    # cells while a 20-UAV swarm leaves its start (0.4 % of them in the first 2 minutes;
+    # 25 with 40 UAVs), so the bound cannot refuse a whole hello: that dropped the table
+    # entries of neighbours close by, where collision avoidance needs them.
     max_saturated_cells: int = 12
     saturated_level: float = 0.95
     # The fastest a sender may move between two of its hellos, with a slack: a sender that
@@ -160,6 +163,14 @@ class HelloGate:
                 del budget[key]
         return None
 
+    def patch_saturated(self, hello: Hello) -> bool:
+        """Whether `hello`'s patch holds more fresh cells than the bound: admitted, its
+        table entry is stored but its patch is not merged."""
+        p = self.params
+        # A whole map holds every UAV's trail: the bound scales with the swarm.
+        limit = p.max_saturated_cells * (self.n_uavs if hello.whole_map else 1)
+        return int(np.count_nonzero(hello.patch >= p.saturated_level)) > limit
+
     def admit(self, hello: Hello, now_s: float) -> str | None:
         """None when `hello` (authenticated, decoded) is admitted: the sender's state moves
         on. Otherwise the reason, and nothing changes."""
@@ -172,10 +183,6 @@ class HelloGate:
                                                   / self.cell_size_m))
             if cell != hello.patch_center:
                 return "patch_off_center"
-        # A whole map holds every UAV's trail: the bound scales with the swarm.
-        limit = p.max_saturated_cells * (self.n_uavs if hello.whole_map else 1)
-        if int(np.count_nonzero(hello.patch >= p.saturated_level)) > limit:
-            return "patch_saturated"
         if st is not None:
             dt = max(hello.t_s - st.t_s, 0.0)
             moved = math.dist(hello.pos_enu_m, st.pos_enu_m)

@@ -507,7 +507,8 @@ class CompanionRuntime:
                         inbox=dict(self.inbox.counts), link=self.link.counts,
                         held_dropped=self.held_dropped, security=dict(co.security.counts),
                         own_loopbacks=co.own_loopbacks, unclocked_hellos=co.unclocked,
-                        late_hellos=co.late, kernel_drops=self._kernel_drops(),
+                        late_hellos=co.late, patches_withheld=co.patches_withheld,
+                        kernel_drops=self._kernel_drops(),
                         mcap_records_refused=self.mcap.records_refused)
         self._progress(force=True)
         with contextlib.suppress(Exception):

@@ -1,7 +1,7 @@
 """Hello freshness, identity and patch bounds, through the companion's real receive path
 (CompanionRuntime._datagram): forged, replayed (same run, previous run), impersonating,
-far-future and map-saturating hellos are each refused and counted under their reason, and
-genuine ones still pass."""
+far-future hellos are each refused and counted under their reason, a map-saturating patch
+is not merged, and genuine ones still pass."""
 
 from __future__ import annotations
 
@@ -120,7 +120,7 @@ def test_with_ed25519_no_node_can_sign_as_another(rt):
     assert rt.core.security.counts["bad_signature"] == 1 and queued(rt) == 0
 
 
-def test_patches_that_would_saturate_the_map_are_refused(rt):
+def test_patches_that_would_saturate_the_map_are_not_merged(rt):
     # The attack once measured: 144 all-ones patches that tiled the whole map (sent at the
     # sender's hello rate, and heard whatever the range: real radios).
     rt.companion.radio = dataclasses.replace(rt.companion.radio, enabled=False)
@@ -132,16 +132,21 @@ def test_patches_that_would_saturate_the_map_are_refused(rt):
             at(rt, 100.0 + 2 * seq)
             rt._datagram(peer_hello(rt, hello(1, rt.t_s, seq, pos=pos, patch=ones)), ADDR)
             seq += 1
+    # Each is admitted for its table entry (what any hello of that key could claim) or
+    # refused for its jump (too_fast: 77 of them), but no patch gets into the map.
     counts = rt.core.security.counts
-    assert queued(rt) == 0 and counts.get("patch_saturated") == 144, counts
+    assert rt.core.patches_withheld == queued(rt) > 50, (rt.core.patches_withheld, counts)
+    assert queued(rt) + counts.get("too_fast", 0) == 144, counts
+    held = [h for _t, _n, h in rt.companion._delay._heap]
+    assert len(held) == queued(rt) and all(not h.patch.any() for h in held)
     # Off-centre patches and teleporting senders are refused too.
-    t = rt.t_s
+    t, too_fast, taken = rt.t_s, counts.get("too_fast", 0), queued(rt)
     rt._datagram(peer_hello(rt, hello(3, t, 0)), ADDR)
     off = dataclasses.replace(hello(3, t + 1, 1), patch_center=(5, 5))
     rt._datagram(peer_hello(rt, off), ADDR)
     rt._datagram(peer_hello(rt, hello(3, t + 2, 2, pos=(6000.0, 6000.0))), ADDR)
     assert rt.core.security.counts["patch_off_center"] == 1
-    assert rt.core.security.counts["too_fast"] == 1 and queued(rt) == 1
+    assert counts["too_fast"] == too_fast + 1 and queued(rt) == taken + 1
 
 
 def test_a_sender_is_held_to_its_hello_rate(rt):
@@ -185,9 +190,10 @@ def test_whole_map_hellos_are_judged_by_the_swarm_sized_bound():
                              patch_center=(0, 0), epoch=1)
     assert gate.screen(wire.peek(wire.encode(ok, swarm_id=1), swarm_id=1), 100.0) is None
     assert gate.admit(ok, 100.0) is None
+    assert not gate.patch_saturated(ok)
     whole.flat[: 4 * p.max_saturated_cells + 1] = 1.0
     bad = dataclasses.replace(ok, seq=1, t_s=102.0, patch=whole)
-    assert gate.admit(bad, 102.0) == "patch_saturated"
+    assert gate.admit(bad, 102.0) is None and gate.patch_saturated(bad)
     # A 5 x 5 patch where the swarm exchanges whole maps never gets authenticated.
     small = dataclasses.replace(hello(2, 100.0, 0), epoch=1)
     assert gate.screen(wire.peek(wire.encode(small, swarm_id=1), swarm_id=1),
