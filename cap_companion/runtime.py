@@ -345,7 +345,8 @@ class CompanionRuntime:
                 "pos": list(tel.pos_enu_m) if tel else None, "new_cells": co.new_cells,
                 "hello_tx": co.tx, "hello_rx": co.rx, "decisions": c["decisions"],
                 "malformed": co.malformed, "connected": self.link.status.connected,
-                "security": dict(co.security.counts), "kernel_drops": self._kernel_drops()}
+                "security": dict(co.security.counts), "kernel_drops": self._kernel_drops(),
+                "patches_withheld": co.patches_withheld}
         co.new_cells = []
         if self.live_map:
             # The map the core steps on, not a copy kept here: what it was at the last step.

@@ -93,6 +93,13 @@ class Companions:
     def alive(self) -> list[int]:
         return [k for k, p in enumerate(self.procs) if p is not None and p.poll() is None]
 
+    def drain(self) -> None:
+        """Wait (a bounded time) until the last status lines of companions that have ended
+        are read: the run's security figures come from them."""
+        for reader in self._readers:
+            if reader is not None:
+                reader.join(READER_DRAIN_S)
+
     def check(self, t_s: float) -> list[CompanionExit]:
         """The companions found dead since the last call (each restarted if allowed)."""
         found = []

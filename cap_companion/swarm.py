@@ -247,6 +247,12 @@ class Progress:
                 "per_uav": per_uav, "kernel_drops": sum(kernel.values()),
                 "kernel_drops_per_uav": kernel}
 
+    def patches_withheld(self) -> int:
+        """Admitted hellos whose patch the companions did not merge (too many fresh cells:
+        hello_guard.max_saturated_cells), over the swarm (their last status lines)."""
+        with self.lock:
+            return sum(int(d.get("patches_withheld", 0)) for d in self.latest.values())
+
     def reporting(self) -> int:
         with self.lock:
             return len(self.latest)
@@ -419,6 +425,7 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
     finally:
         companions.stopping = True
         sigkilled = stop_swarm(companions.all_procs(), sim)
+        companions.drain()
         if view is not None:
             view.close()
         for s, h in old.items():
@@ -449,7 +456,8 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
                    "salvaged": [item["file"] for item in salvaged],
                    "hello_auth": ("ed25519" if cfg.hello_public_keys else
                                   "hmac" if cfg.hello_key_file else "none"),
-                   "security": progress.security()})
+                   "security": progress.security(),
+                   "patches_withheld": progress.patches_withheld()})
     (out_dir / "metrics.json").write_text(json.dumps(result, indent=1))
     replay.plot_run(logs_cfg, logs, out_dir / "run.png", result)
     return result

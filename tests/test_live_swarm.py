@@ -299,6 +299,12 @@ def test_cap_swarm_runs_over_unicast_and_leaves_no_process_behind(tmp_path):
     # (Junk sent while the companions start, stop, or the metrics are computed is not.)
     assert 10 <= sec["total"] <= junk and all(n > 0 for n in sec["per_uav"].values()), sec
     assert all(code == 0 for code in res["exit_codes"]), res["exit_codes"]
+    # Patches not merged (too fresh to be anything but a start cluster or an attack): the
+    # companions' last status lines, summed, are what their stop events logged.
+    stops = [json.loads(d["message"]) for k in range(3)
+             for topic, _t, d in _read_all(out / f"uav{k}.mcap") if topic.endswith("/events")]
+    withheld = [e["patches_withheld"] for e in stops if e["event"] == "companion stop"]
+    assert len(withheld) == 3 and res["patches_withheld"] == sum(withheld), (res, withheld)
     assert (out / "run.png").read_bytes()[:4] == b"\x89PNG"
     ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
     assert str(out) not in ps
