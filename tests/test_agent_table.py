@@ -127,9 +127,9 @@ def test_one_compiled_exchange_equals_compose_links_and_receive():
     composed, fused = _swarms(), _swarms()
     rng = np.random.default_rng(9)
     b, n, tx_m = composed.B, composed.n_slots, 600.0
-    for ag in (composed, fused):  # different maps, so that merges change something
-        ag.maps[:] = rng.uniform(0, 1, ag.maps.shape).astype(np.float32) ** 4
-        rng = np.random.default_rng(9)
+    maps = np.random.default_rng(9).uniform(0, 1, composed.maps.shape).astype(np.float32) ** 4
+    composed.maps[:] = maps  # different maps, so that merges change something
+    fused.maps[:] = maps
     pos = rng.uniform(0, 1500, (b, 2))
     course, speed = rng.uniform(0, 360, b), rng.uniform(15, 25, b)
     for t_s in (2.0, 3.0, 4.0, 4.0):  # the last round repeats a time: duplicates by seq
@@ -157,5 +157,5 @@ def test_exchange_refuses_senders_out_of_order_and_a_whole_map_exchange():
                                 hello=dataclasses.replace(HelloParams(), patch_cells=0))
     whole = Agents(swarm, CapModel(2.0), 20.0, 2, np.arange(2),
                    np.repeat(draws.run_key(1), 2), np.zeros((2, 2)))
-    with pytest.raises(ValueError, match="odd patch size"):
+    with pytest.raises(ValueError, match="positive odd number"):
         whole.exchange(np.array([0]), 1.0, np.zeros((2, 2)), np.zeros(2), np.zeros(2), 600.0)

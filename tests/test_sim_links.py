@@ -62,10 +62,7 @@ def test_stream_rates_are_per_link() -> None:
         assert 3.5 < _rate_hz(sim_span(gcs, 10.0, "GLOBAL_POSITION_INT")) < 4.5
         assert 3.5 < _rate_hz(sim_span(gcs, 10.0, "ATTITUDE")) < 4.5
         # GET_MESSAGE_INTERVAL answers for the asking link.
-        gcs.mav.command_long_send(sim.sysid(), 1, mav.MAV_CMD_GET_MESSAGE_INTERVAL, 0,
-                                  mav.MAVLINK_MSG_ID_ATTITUDE, 0, 0, 0, 0, 0, 0)
-        assert recv(gcs, "MESSAGE_INTERVAL", cond=lambda m: m.message_id == 30
-                    ).interval_us == 250_000
+        assert message_interval_us(gcs, mav.MAVLINK_MSG_ID_ATTITUDE) == 250_000
         # REQUEST_DATA_STREAM on the ground station's link leaves the companion alone.
         gcs.mav.request_data_stream_send(sim.sysid(), 1, mav.MAV_DATA_STREAM_EXTRA1, 1, 1)
         # In effect once the next reply is in (not after a wall-clock pause).
@@ -158,10 +155,7 @@ def test_stream_rates_stay_with_the_port_across_reconnects() -> None:
         again = connect(sim.port(0, serial=0), source_system=sim.sysid())
         assert 9.0 < _rate_hz(sim_span(again, 10.0, "ATTITUDE")) < 11.0
         seen = {m.get_type() for m in sim_span(again, 5.0, "GLOBAL_POSITION_INT")}
-        again.mav.command_long_send(sim.sysid(), 1, mav.MAV_CMD_GET_MESSAGE_INTERVAL, 0,
-                                    mav.MAVLINK_MSG_ID_VFR_HUD, 0, 0, 0, 0, 0, 0)
-        assert recv(again, "MESSAGE_INTERVAL", cond=lambda m: m.message_id == 74
-                    ).interval_us == -1  # still off
+        assert message_interval_us(again, mav.MAVLINK_MSG_ID_VFR_HUD) == -1  # still off
         assert "VFR_HUD" not in seen
         other = connect(sim.port(0, serial=1))
         assert 3.5 < _rate_hz(sim_span(other, 10.0, "ATTITUDE")) < 4.5

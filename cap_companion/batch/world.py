@@ -228,6 +228,7 @@ class World:
         sc, N = self.sc, self.N
         pos = self.vehicles.pos_enu_m
         run = self.run_of[senders]
+        self.hellos_sent += np.bincount(run, minlength=self.R)
         global_channel = sc.swarm.hello.channel == "global"
         if not global_channel and sc.hello_loss_probability == 0 \
                 and sc.swarm.hello.patch_cells > 0:
@@ -235,14 +236,12 @@ class World:
             # their arrays).
             delivered = self.agents.exchange(senders, t_s, pos, self.course_deg,
                                              self.ground_speed, sc.swarm.tx_m)
-            self.hellos_sent += np.bincount(run, minlength=self.R)
             self.hellos_delivered += np.bincount(run, weights=delivered,
                                                  minlength=self.R).astype(np.int64)
             return
         hellos = self.agents.compose(senders, t_s, pos[senders], self.course_deg[senders],
                                      self.ground_speed[senders])
         # Receivers: the other UAVs of the sender's run within Tx.
-        self.hellos_sent += np.bincount(run, minlength=self.R)
         # "global" channel: the table entry reaches every UAV of the run, the patch only
         # those within Tx (the authors' code merges maps between true-range neighbours).
         s_idx, receivers = radio.links(pos, senders, N, math.inf if global_channel

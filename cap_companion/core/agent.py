@@ -166,7 +166,6 @@ class Agents:
             *(np.empty((b, k)) for _ in range(4)), np.empty(b, np.int64))
         # and CACOC2's: next cell, next waypoint, rho.
         self._cacoc2_buffers = (np.empty((b, 2), np.int64), np.empty((b, 2)), np.empty(b))
-        self._cap_args: tuple[tuple, tuple, tuple, tuple] | None = None
         if isinstance(model, Cacoc2Model):
             u = draws.uniform(self.key, draws.STREAM_ROSSLER_START, self.uav_id, 0)
             self.chaos_index = (u * rossler.SEQUENCE_LENGTH).astype(np.int64)
@@ -193,6 +192,7 @@ class Agents:
         self.nbr_seq = np.full((b, n), -1, np.int64)
         self.not_self = self.uav_id[:, None] != np.arange(n)[None, :]
         self.tick_index = 0
+        self._cap_args = self._bind_cap_kernel_args()
         self.move(pos, force=True)
 
     # --- what the UAV knows -------------------------------------------------------------
@@ -310,11 +310,8 @@ class Agents:
         between UAVs in range), without their arrays. `pos_enu_m`, `course_deg` and
         `speed_m_s` are every row's. Returns the deliveries of each sender's hello."""
         size = self.swarm.hello.patch_cells
-        if size <= 0 or size % 2 == 0:
-            raise ValueError("Agents.exchange needs an odd patch size (patch_cells > 0)")
-        senders = np.ascontiguousarray(senders, dtype=np.int64)
-        if senders.size > 1 and not (np.diff(senders) > 0).all():
-            raise ValueError("Agents.exchange: senders must be in ascending row order")
+        pheromone.check_patch_cells(size)  # not the whole-map exchange (patch_cells 0)
+        senders = radio.ascending_rows(senders, "Agents.exchange")
         grid = self.swarm.grid
         delivered = np.zeros(len(senders), np.int64)
         pair_room = len(senders) * self.n_slots
@@ -422,7 +419,7 @@ class Agents:
         what those give for the same state."""
         grid = self.swarm.grid
         buf = self._cap_buffers
-        tables, timing, rule, state = self._cap_kernel_args()
+        tables, timing, rule, state = self._cap_args
         n = _cap_decide_kernel(
             np.ascontiguousarray(probe_enu_m, dtype=np.float64), pos_enu_m, course_deg,
             *tables, float(t_s), *timing, self._no_skip if skip is None else skip, *rule,
@@ -440,23 +437,21 @@ class Agents:
             chaos_index=self.chaos_index[rows], rho=np.full(n, np.nan),
         )
 
-    def _cap_kernel_args(self) -> tuple[tuple, tuple, tuple, tuple]:
+    def _bind_cap_kernel_args(self) -> tuple[tuple, tuple, tuple, tuple]:
         """The CAP / repel kernel's arguments that are the same at every call (constants,
-        and the agents' arrays, which are only ever updated in place), bound at the first:
+        and the agents' arrays, which are only ever updated in place), bound once:
         building them each step cost more than the kernel's pass over the rows not due."""
-        if self._cap_args is None:
-            rules, grid = self.rules, self.swarm.grid
-            beta = float(self.model.beta) if isinstance(self.model, CapModel) else 0.0
-            self._cap_args = (
-                (self.cell, self.wp_cell),
-                (self.reach_m, self.timeout_s, self.swarm.timing.cell_entry_trigger),
-                (pheromone.map_stack(self.maps), rules.hop_cells, grid.n_cells_x,
-                 grid.n_cells_y, grid.cell_size_m, rules.candidates_off_map,
-                 float(rules.outside_pheromone), rules.outside_pheromone > 1.0,
-                 float(rules.tx_m), beta, self.nbr_wp, self.nbr_stamp),
-                (self.uav_id, self.key, np.uint64(draws.STREAM_TIE_BREAK), self.waypoint,
-                 self.origin, self.t_decided, self.decisions, *self._cap_buffers))
-        return self._cap_args
+        rules, grid = self.rules, self.swarm.grid
+        beta = float(self.model.beta) if isinstance(self.model, CapModel) else 0.0
+        return (
+            (self.cell, self.wp_cell),
+            (self.reach_m, self.timeout_s, self.swarm.timing.cell_entry_trigger),
+            (pheromone.map_stack(self.maps), rules.hop_cells, grid.n_cells_x,
+             grid.n_cells_y, grid.cell_size_m, rules.candidates_off_map,
+             float(rules.outside_pheromone), rules.outside_pheromone > 1.0,
+             float(rules.tx_m), beta, self.nbr_wp, self.nbr_stamp),
+            (self.uav_id, self.key, np.uint64(draws.STREAM_TIE_BREAK), self.waypoint,
+             self.origin, self.t_decided, self.decisions, *self._cap_buffers))
 
     def _decide_due_cacoc2(
         self, t_s: float, probe_enu_m: np.ndarray, pos_enu_m: np.ndarray,
@@ -542,8 +537,8 @@ def _neighbor_valid_kernel(rows, stamp, fresh_after_s, own_id, out) -> None:
 def _row_due(r, skip, probe, cell, wp_cell, waypoint, t_s, t_decided, reach_m, timeout_s,
              cell_entry) -> bool:
     # What every model's compiled pass asks first of row r: is it due (and not skipped)?
-    # Kept apart from _entries_and_candidates: with that in the same helper, the check of
-    # the (mostly not due) rows ran 9 times slower.
+    # Kept apart from _entries_and_candidates: with both in one helper, the CAP kernel
+    # took 27 us instead of 7 for 300 UAVs with none due (most rows, every step).
     return not skip[r] and due_row(probe[r, 0], probe[r, 1], cell[r, 0], cell[r, 1],
                                    waypoint[r, 0], waypoint[r, 1], wp_cell[r, 0],
                                    wp_cell[r, 1], t_s - t_decided[r], reach_m, timeout_s,

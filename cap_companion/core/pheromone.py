@@ -274,13 +274,18 @@ def _look_ahead_kernel(stack: np.ndarray, map_index: np.ndarray, cells: np.ndarr
             out[b, i] = look_ahead_at(grid_map, cells[b, i, 0], cells[b, i, 1], nx, ny, outside)
 
 
+def check_patch_cells(patch_cells: int) -> None:
+    """ValueError unless a patch of `patch_cells` x `patch_cells` has a centre cell."""
+    if patch_cells <= 0 or patch_cells % 2 == 0:
+        raise ValueError("patch_cells must be a positive odd number")
+
+
 def read_patch(
     maps: np.ndarray, map_index: np.ndarray, center_xy: np.ndarray, patch_cells: int,
     grid: GridSpec,
 ) -> np.ndarray:
     """(B, S, S) float32 patch [dy, dx] around `center_xy` (B, 2); off-grid cells read 0."""
-    if patch_cells <= 0 or patch_cells % 2 == 0:
-        raise ValueError("patch_cells must be a positive odd number")
+    check_patch_cells(patch_cells)
     stack = _as_stack(maps)
     map_index = np.ascontiguousarray(map_index, dtype=np.int64)
     out = np.empty((len(map_index), patch_cells, patch_cells), MAP_DTYPE)

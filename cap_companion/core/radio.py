@@ -49,13 +49,20 @@ def links(pos_enu_m: np.ndarray, senders: np.ndarray, n_uavs: int, tx_m: float
     the table update give the same result in any order). A UAV never receives its own
     hello."""
     pos = np.ascontiguousarray(pos_enu_m, dtype=np.float64)
-    senders = np.ascontiguousarray(senders, dtype=np.int64)
-    if senders.size > 1 and not (np.diff(senders) > 0).all():
-        raise ValueError("radio.links: senders must be in ascending row order")
+    senders = ascending_rows(senders, "radio.links")
     out_sender = np.empty(len(senders) * n_uavs, np.int64)
     out_receiver = np.empty(len(senders) * n_uavs, np.int64)
     count = links_into(pos, senders, int(n_uavs), float(tx_m), out_sender, out_receiver)
     return out_sender[:count], out_receiver[:count]
+
+
+def ascending_rows(senders: np.ndarray, what: str) -> np.ndarray:
+    """`senders` as C-contiguous int64 rows, or ValueError (naming `what`) unless they
+    ascend: the order `links` and `links_into` pair them in."""
+    senders = np.ascontiguousarray(senders, dtype=np.int64)
+    if senders.size > 1 and not (np.diff(senders) > 0).all():
+        raise ValueError(f"{what}: senders must be in ascending row order")
+    return senders
 
 
 @numba.njit(cache=True, nogil=True)
