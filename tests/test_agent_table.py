@@ -148,6 +148,45 @@ def test_one_compiled_exchange_equals_compose_links_and_receive():
     assert (composed.nbr_stamp > -np.inf).any()
 
 
+def test_tick_and_exchange_equals_tick_then_the_hello_round():
+    """Agents.tick_and_exchange (the batch's tick: each swarm's maps stepped, then its hellos
+    exchanged while in cache, the collision check first) leaves maps, tables, waypoints and
+    escapes exactly as tick, then compose, radio.links and receive of hello_rows()."""
+    stepwise, fused = _swarms(), _swarms()
+    rng = np.random.default_rng(11)
+    b, n, tx_m = stepwise.B, stepwise.n_slots, 600.0
+    maps = rng.uniform(0, 1, stepwise.maps.shape).astype(np.float32) ** 4
+    stepwise.maps[:] = maps
+    fused.maps[:] = maps
+    # Close together, so that collision avoidance fires on what the hellos brought.
+    pos = rng.uniform(0, 400, (b, 2))
+    escapes = 0
+    for tick in range(8):
+        t_s = float(tick)
+        course, speed = rng.uniform(0, 360, b), rng.uniform(15, 25, b)
+        vel = np.stack([speed * np.sin(np.radians(course)),
+                        speed * np.cos(np.radians(course))], axis=1)
+        escaped = stepwise.tick(t_s, pos, vel)
+        senders = stepwise.hello_rows()
+        hellos = stepwise.compose(senders, t_s, pos[senders], course[senders], speed[senders])
+        s_idx, receivers = radio.links(pos, senders, n, tx_m)
+        stepwise.receive(receivers, hellos, s_idx, checked=True)
+        escaped_f, senders_f, delivered = fused.tick_and_exchange(t_s, pos, vel, course, speed,
+                                                                  tx_m)
+        assert escaped_f.tolist() == escaped.tolist()
+        assert senders_f.tolist() == senders.tolist()
+        assert delivered.tolist() == np.bincount(s_idx, minlength=len(senders)).tolist()
+        for name in ("maps", "hello_seq", "nbr_stamp", "nbr_seq", "nbr_pos", "nbr_wp",
+                     "nbr_heading", "nbr_vel", "waypoint", "wp_cell", "escapes", "tick_index"):
+            np.testing.assert_array_equal(getattr(fused, name), getattr(stepwise, name),
+                                          err_msg=f"{name} after tick {tick}")
+        escapes += len(escaped)
+        pos = pos + vel
+        stepwise.move(pos)
+        fused.move(pos)
+    assert escapes > 0 and (stepwise.maps != maps).any()
+
+
 def test_exchange_refuses_senders_out_of_order_and_a_whole_map_exchange():
     ag = _swarms()
     with pytest.raises(ValueError, match="ascending"):

@@ -11,7 +11,8 @@ Order of one physics step at time t:
   1. on whole seconds: evaporate + diffuse every map and re-deposit at each UAV's cell
      (it keeps scanning it), then collision avoidance on hello information;
   2. UAVs whose hello phase falls on t broadcast; receivers within Tx (true positions)
-     that the loss model spares merge the patch and refresh their table entry;
+     that the loss model spares merge the patch and refresh their table entry (with a
+     lossless radio, 1 and 2 are one compiled pass: Agents.tick_and_exchange);
   3. UAVs whose decision is due pick their next waypoint;
   4. every metric period: NCC and ANC of the true-position graph;
   5. vehicles advance by dt; a UAV entering a new cell deposits there and counts an entry.
@@ -158,6 +159,11 @@ class World:
                              loiter_radius_m=loiter, bank_limit_deg=bank)
         self._count_entries(self.agents.rows, 0.0)
 
+        hp = sw.hello
+        # The common case (a lossless radio, patches between UAVs in range, one round per
+        # tick) takes the compiled tick and hello round; the others the three-step path.
+        self._one_pass_hellos = (hp.channel != "global" and sc.hello_loss_probability == 0
+                                 and hp.patch_cells > 0 and not hp.chain_merge)
         self.hellos_sent = np.zeros(R, np.int64)
         self.hellos_delivered = np.zeros(R, np.int64)
         self.ncc_sum = np.zeros(R)
@@ -223,6 +229,28 @@ class World:
     def tc_s(self) -> np.ndarray:
         return self.coverage.tc_s
 
+    def _tick(self, t_s: float) -> None:
+        """The pheromone step, collision avoidance and the hellos of this tick."""
+        sc, ag = self.sc, self.agents
+        pos = self.vehicles.pos_enu_m
+        if self._one_pass_hellos:
+            _, senders, delivered = ag.tick_and_exchange(
+                t_s, pos, self.vel, self.course_deg, self.ground_speed, sc.swarm.tx_m)
+            run = self.run_of[senders]
+            self.hellos_sent += np.bincount(run, minlength=self.R)
+            self.hellos_delivered += np.bincount(run, weights=delivered,
+                                                 minlength=self.R).astype(np.int64)
+            return
+        ag.tick(t_s, pos, self.vel)
+        senders = ag.hello_rows()
+        if senders.size and sc.swarm.hello.chain_merge:
+            # One sender ID at a time (all runs together): a loop over IDs, not UAVs.
+            ids = self.uav[senders]
+            for j in np.unique(ids):
+                self._hello(senders[ids == j], t_s)
+        elif senders.size:
+            self._hello(senders, t_s)
+
     def _hello(self, senders: np.ndarray, t_s: float) -> None:
         """Senders broadcast; delivery by true range (positions now) and the loss model."""
         sc, N = self.sc, self.N
@@ -230,15 +258,6 @@ class World:
         run = self.run_of[senders]
         self.hellos_sent += np.bincount(run, minlength=self.R)
         global_channel = sc.swarm.hello.channel == "global"
-        if not global_channel and sc.hello_loss_probability == 0 \
-                and sc.swarm.hello.patch_cells > 0:
-            # The common case in one compiled pass (what the steps below do, without
-            # their arrays).
-            delivered = self.agents.exchange(senders, t_s, pos, self.course_deg,
-                                             self.ground_speed, sc.swarm.tx_m)
-            self.hellos_delivered += np.bincount(run, weights=delivered,
-                                                 minlength=self.R).astype(np.int64)
-            return
         hellos = self.agents.compose(senders, t_s, pos[senders], self.course_deg[senders],
                                      self.ground_speed[senders])
         # Receivers: the other UAVs of the sender's run within Tx.
@@ -305,15 +324,7 @@ class World:
         t = k * sc.physics_dt_s
         pos = self.vehicles.pos_enu_m
         if k % self.per_tick == 0:
-            self.agents.tick(t, pos, self.vel)
-            senders = self.agents.hello_rows()
-            if senders.size and sc.swarm.hello.chain_merge:
-                # One sender ID at a time (all runs together): a loop over IDs, not UAVs.
-                ids = self.uav[senders]
-                for j in np.unique(ids):
-                    self._hello(senders[ids == j], t)
-            elif senders.size:
-                self._hello(senders, t)
+            self._tick(t)
         self.agents.decide(t, pos, self.course_deg, self.vel, record=False)
         if k % self.per_sample == 0:
             self._sample_metrics()

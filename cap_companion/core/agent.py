@@ -9,6 +9,8 @@ Events, in the order a harness applies them within one instant:
   receive(...)   hellos that reached a UAV: stale/duplicate check, patch merge, table entry;
   decide(t)      UAVs whose decision is due pick their next waypoint;
   move(t, pos)   new positions: a UAV entering a cell deposits and counts an entry.
+The batch takes tick, compose and receive of a lossless radio as one compiled pass,
+tick_and_exchange(t), with the same result.
 """
 
 from __future__ import annotations
@@ -215,6 +217,32 @@ class Agents:
             pheromone.step_and_scan(self.maps, sw.pheromone, self.tick_index, self.cell,
                                     sw.grid)
         self.tick_index += 1
+        return self._avoid_collisions(t_s, pos_enu_m, vel_enu_m_s)
+
+    def tick_and_exchange(
+        self, t_s: float, pos_enu_m: np.ndarray, vel_enu_m_s: np.ndarray,
+        course_deg: np.ndarray, speed_m_s: np.ndarray, tx_m: float,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`tick`, then `exchange` of the hellos of `hello_rows()`, with the same result, in
+        one compiled pass that steps each swarm's maps and then exchanges its hellos while
+        those maps are still in cache (a batch's maps are not: 15 KB each, 300 of them per
+        worker). Returns (escaped rows, senders, each sender's deliveries).
+
+        The collision check runs first here: it reads only positions and the neighbour
+        tables and writes only waypoints, none of which the map step reads, while the
+        hellos it precedes in `tick` carry its waypoints."""
+        escaped = self._avoid_collisions(t_s, pos_enu_m, vel_enu_m_s)
+        step_maps = self.tick_index > 0
+        self.tick_index += 1
+        senders = self.hello_rows()
+        delivered = self._run_exchange(senders, t_s, pos_enu_m, course_deg, speed_m_s, tx_m,
+                                       step_maps)
+        return escaped, senders, delivered
+
+    def _avoid_collisions(self, t_s: float, pos_enu_m: np.ndarray, vel_enu_m_s: np.ndarray
+                          ) -> np.ndarray:
+        """The collision check of a tick; returns the rows given an escape waypoint."""
+        sw = self.swarm
         if not sw.collision.enabled:
             return np.zeros(0, np.int64)
         valid = self.neighbor_valid(self.rows, t_s)
@@ -309,13 +337,22 @@ class Agents:
         `radio.links` and `receive` one after the other (a lossless radio, patches merged
         between UAVs in range), without their arrays. `pos_enu_m`, `course_deg` and
         `speed_m_s` are every row's. Returns the deliveries of each sender's hello."""
+        return self._run_exchange(senders, t_s, pos_enu_m, course_deg, speed_m_s, tx_m, False)
+
+    def _run_exchange(self, senders: np.ndarray, t_s: float, pos_enu_m: np.ndarray,
+                      course_deg: np.ndarray, speed_m_s: np.ndarray, tx_m: float,
+                      step_maps: bool) -> np.ndarray:
+        """`exchange`, after the map step of the tick just counted when `step_maps`."""
         size = self.swarm.hello.patch_cells
         pheromone.check_patch_cells(size)  # not the whole-map exchange (patch_cells 0)
         senders = radio.ascending_rows(senders, "Agents.exchange")
-        grid = self.swarm.grid
+        sw = self.swarm
+        grid = sw.grid
         delivered = np.zeros(len(senders), np.int64)
         pair_room = len(senders) * self.n_slots
-        _exchange_kernel(
+        a, k, flush = pheromone.step_constants(sw.pheromone, self.tick_index - 1)
+        _tick_exchange_kernel(
+            step_maps, a, k, flush,
             senders, float(t_s), np.ascontiguousarray(pos_enu_m, dtype=np.float64),
             np.ascontiguousarray(course_deg, dtype=np.float64),
             np.ascontiguousarray(speed_m_s, dtype=np.float64), self.n_slots, float(tx_m),
@@ -661,9 +698,34 @@ def _store_hellos(rows, which, sender, seq, t_s, pos, wp, course, speed, own_id,
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
-def _exchange_kernel(senders, t_s, pos, course, speed, n_uavs, tx_m, stack, cell, waypoint,
-                     hello_seq, own_id, nx, ny, patches, stamp, stored_seq, nbr_pos, nbr_wp,
-                     nbr_heading, nbr_vel, pair_sender, pair_receiver, delivered) -> None:
+def _tick_exchange_kernel(step_maps, a, k, flush, senders, t_s, pos, course, speed, n_uavs,
+                          tx_m, stack, cell, waypoint, hello_seq, own_id, nx, ny, patches,
+                          stamp, stored_seq, nbr_pos, nbr_wp, nbr_heading, nbr_vel,
+                          pair_sender, pair_receiver, delivered) -> None:
+    # Swarm by swarm (n_uavs consecutive rows; hellos never cross swarms): its maps
+    # stepped, if due, then its hellos exchanged, so the patches are read from and merged
+    # into maps the step has just brought into cache.
+    row_sums = pheromone.new_row_sums(stack)
+    first = 0
+    for swarm_start in range(0, stack.shape[0], n_uavs):
+        if step_maps:
+            for m in range(swarm_start, min(swarm_start + n_uavs, stack.shape[0])):
+                pheromone.step_scan_one(stack, m, row_sums, a, k, flush, cell, nx, ny)
+        end = first
+        while end < senders.shape[0] and senders[end] < swarm_start + n_uavs:
+            end += 1
+        if end > first:
+            _exchange_rows(senders[first:end], t_s, pos, course, speed, n_uavs, tx_m, stack,
+                           cell, waypoint, hello_seq, own_id, nx, ny, patches[first:end],
+                           stamp, stored_seq, nbr_pos, nbr_wp, nbr_heading, nbr_vel,
+                           pair_sender, pair_receiver, delivered[first:end])
+        first = end
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def _exchange_rows(senders, t_s, pos, course, speed, n_uavs, tx_m, stack, cell, waypoint,
+                   hello_seq, own_id, nx, ny, patches, stamp, stored_seq, nbr_pos, nbr_wp,
+                   nbr_heading, nbr_vel, pair_sender, pair_receiver, delivered) -> None:
     # Every patch is read before any is merged, as compose does before receive: a sender
     # that also receives this round sends its map as it was.
     for i in range(senders.shape[0]):

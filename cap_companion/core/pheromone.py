@@ -87,12 +87,12 @@ def evaporate_diffuse(maps: np.ndarray, params: PheromoneParams, step_index: int
     halve the speed; 1 - P' is exactly 1 in float64 for any P' below 1e-16, so no CAP or
     repel decision can see the difference.
     """
-    _step_kernel(_as_stack(maps), *_step_constants(params, step_index))
+    _step_kernel(_as_stack(maps), *step_constants(params, step_index))
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _step_kernel(stack: np.ndarray, a: np.float32, k: np.float32, flush: np.float32) -> None:
-    row_sums = np.zeros(stack.shape[1] * stack.shape[2], np.float32)  # rows 0, H-1 stay 0
+    row_sums = new_row_sums(stack)
     for m in range(stack.shape[0]):
         _step_map(stack[m], row_sums, a, k, flush)
 
@@ -139,8 +139,8 @@ def _step_map(grid_map: np.ndarray, row_sums: np.ndarray, a: np.float32, k: np.f
             here[i] = ((v + flush) - flush) * a
 
 
-def _step_constants(params: PheromoneParams, step_index: int
-                    ) -> tuple[np.float32, np.float32, np.float32]:
+def step_constants(params: PheromoneParams, step_index: int
+                   ) -> tuple[np.float32, np.float32, np.float32]:
     """(a, k, flush) of `evaporate_diffuse` for step `step_index`."""
     keep = 1.0 - params.evaporation
     a = MAP_DTYPE(keep * (1.0 - 9.0 * params.diffusion / 8.0))
@@ -159,19 +159,34 @@ def step_and_scan(
     a hello. Each map is re-scanned right after its own step, while it is in cache."""
     stack = _as_stack(maps)
     cells = np.ascontiguousarray(cell_xy, dtype=np.int64).reshape(stack.shape[0], 2)
-    _step_scan_kernel(stack, *_step_constants(params, step_index), cells, grid.n_cells_x,
+    _step_scan_kernel(stack, *step_constants(params, step_index), cells, grid.n_cells_x,
                       grid.n_cells_y)
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
 def _step_scan_kernel(stack: np.ndarray, a: np.float32, k: np.float32, flush: np.float32,
                       cells: np.ndarray, nx: int, ny: int) -> None:
-    row_sums = np.zeros(stack.shape[1] * stack.shape[2], np.float32)
+    row_sums = new_row_sums(stack)
     for m in range(stack.shape[0]):
-        _step_map(stack[m], row_sums, a, k, flush)
-        x, y = cells[m, 0], cells[m, 1]
-        if 0 <= x < nx and 0 <= y < ny:
-            deposit_at(stack, m, x, y, nx, ny)
+        step_scan_one(stack, m, row_sums, a, k, flush, cells, nx, ny)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def new_row_sums(stack: np.ndarray) -> np.ndarray:
+    """The zeroed scratch `step_scan_one` needs, one map's size (rows 0, H-1 stay 0)."""
+    return np.zeros(stack.shape[1] * stack.shape[2], np.float32)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def step_scan_one(stack: np.ndarray, m: int, row_sums: np.ndarray, a: np.float32,
+                  k: np.float32, flush: np.float32, cells: np.ndarray, nx: int, ny: int
+                  ) -> None:
+    """`step_and_scan` of map m alone (a, k, flush from `step_constants`), for compiled
+    callers that step the maps of one swarm at a time."""
+    _step_map(stack[m], row_sums, a, k, flush)
+    x, y = cells[m, 0], cells[m, 1]
+    if 0 <= x < nx and 0 <= y < ny:
+        deposit_at(stack, m, x, y, nx, ny)
 
 
 def _flat_index(
