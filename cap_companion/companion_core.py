@@ -247,7 +247,8 @@ class CompanionCore:
         if reason is not None:
             self._refuse(out, reason, data, source, t_s, now, hello.uav_id)
             return out
-        if self.gate.patch_saturated(hello):
+        withheld = self.gate.patch_saturated(hello)
+        if withheld:
             # Its table entry is stored, its patch not merged (a zero patch merges nothing):
             # genuine swarms leaving their start send such patches too.
             self.patches_withheld += 1
@@ -259,9 +260,11 @@ class CompanionCore:
         fate = self.companion.hear(hello, own, draw, 0.0 if t_s is None else t_s)
         if fate == "queued":
             self.rx += 1
+        # `raw` keeps the patch as sent: a reader must know it never reached the map.
+        marks = {"patch_withheld": True} if withheld else {}
         out.records.append(Record("hello_rx", t_s, hello_json(
-            hello, data, fate=fate, rx_pos_enu_m=list(own) if own is not None else None),
-            hello.t_s))
+            hello, data, fate=fate, rx_pos_enu_m=list(own) if own is not None else None,
+            **marks), hello.t_s))
         return out
 
     def _refuse(self, out: Out, reason: str, data: bytes, source: str, t_s: float | None,

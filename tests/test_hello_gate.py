@@ -5,6 +5,7 @@ is not merged, and genuine ones still pass."""
 
 from __future__ import annotations
 
+import base64
 import dataclasses
 import json
 
@@ -147,6 +148,17 @@ def test_patches_that_would_saturate_the_map_are_not_merged(rt):
     rt._datagram(peer_hello(rt, hello(3, t + 2, 2, pos=(6000.0, 6000.0))), ADDR)
     assert rt.core.security.counts["patch_off_center"] == 1
     assert counts["too_fast"] == too_fast + 1 and queued(rt) == taken + 1
+    # The log says which received hellos' patches (kept as sent in `raw`) were withheld.
+    rt.mcap.close()
+    with open(rt.log_path, "rb") as f:
+        rx = [json.loads(m.data)
+              for _, _, m in make_reader(f).iter_messages(topics=["/uav0/hello_rx"])]
+    marked = [r for r in rx if r.get("patch_withheld")]
+    assert len(marked) == rt.core.patches_withheld
+    inbox = rt.core.inbox
+    assert all(wire.decode(base64.b64decode(r["raw"]), swarm_id=inbox.swarm_id, key=inbox.key,
+                           keys=inbox.keys).patch.min() == 1.0 for r in marked)
+    assert sum(r["fate"] == "queued" and not r.get("patch_withheld") for r in rx) == 1
 
 
 def test_a_sender_is_held_to_its_hello_rate(rt):
