@@ -9,6 +9,7 @@ import pytest
 from cap_companion.companion import hello_batch
 from cap_companion.core import draws, radio
 from cap_companion.core.agent import Agents
+from cap_companion.core.collision import escape_waypoints, velocity_enu_m_s
 from cap_companion.core.mobility import CapModel
 from cap_companion.core.params import HelloParams, SwarmParams
 from cap_companion.hello import Hello
@@ -185,6 +186,34 @@ def test_tick_and_exchange_equals_tick_then_the_hello_round():
         stepwise.move(pos)
         fused.move(pos)
     assert escapes > 0 and (stepwise.maps != maps).any()
+
+
+def test_a_tick_escapes_as_escape_waypoints_of_its_table_says():
+    """The compiled collision pass of a tick gives the rows, escape waypoints (kept on the
+    map) and bookkeeping that collision.escape_waypoints gives on the same table."""
+    ag = _swarms()
+    rng = np.random.default_rng(4)
+    b, n = ag.B, ag.n_slots
+    pos = rng.uniform(-50, 400, (b, 2))  # close, some just off the map's corner
+    course, speed = rng.uniform(0, 360, b), rng.uniform(15, 25, b)
+    vel = velocity_enu_m_s(course, speed)
+    senders = np.arange(b)
+    s_idx, receivers = radio.links(pos, senders, n, 600.0)
+    ag.receive(receivers, ag.compose(senders, 9.0, pos, course, speed), s_idx, checked=True)
+    pos = pos + rng.uniform(-30, 30, (b, 2))
+    t_s = 10.0
+    want, escape = escape_waypoints(pos, vel, ag.nbr_pos, ag.nbr_vel, t_s - ag.nbr_stamp,
+                                    ag.neighbor_valid(ag.rows, t_s), ag.escape_m,
+                                    ag.swarm.collision, ag.swarm.grid)
+    before = ag.waypoint.copy()
+    rows = ag._avoid_collisions(t_s, pos, vel)
+    assert rows.tolist() == np.nonzero(want)[0].tolist() and 0 < len(rows) < b
+    np.testing.assert_array_equal(ag.waypoint[rows], escape[rows])
+    assert (escape[rows] > 0).all()  # kept on the map
+    np.testing.assert_array_equal(np.delete(ag.waypoint, rows, 0), np.delete(before, rows, 0))
+    np.testing.assert_array_equal(ag.wp_cell[rows], (escape[rows] // 100).astype(np.int64))
+    np.testing.assert_array_equal(ag.origin[rows], pos[rows])
+    assert (ag.t_decided[rows] == t_s).all() and ag.escapes.sum() == len(rows)
 
 
 def test_exchange_refuses_senders_out_of_order_and_a_whole_map_exchange():

@@ -22,8 +22,8 @@ import numba
 import numpy as np
 
 from . import draws, pheromone, radio, rossler
-from .collision import authors_escape_waypoints, escape_waypoints, velocity_one
-from .grid import N_CANDIDATES, cell_center_m, cell_index, cell_of
+from .collision import authors_escape_waypoints, escape_one, velocity_one
+from .grid import N_CANDIDATES, cell_center_m, cell_index, cell_of, keep_on_map_one
 from .mobility import (
     Cacoc2Model,
     CapModel,
@@ -245,17 +245,13 @@ class Agents:
         sw = self.swarm
         if not sw.collision.enabled:
             return np.zeros(0, np.int64)
+        if sw.collision.rule != "authors":
+            return self._cpa_escapes(t_s, pos_enu_m, vel_enu_m_s)
         valid = self.neighbor_valid(self.rows, t_s)
-        if sw.collision.rule == "authors":
-            conflict, escape = authors_escape_waypoints(
-                pos_enu_m, vel_enu_m_s, self.nbr_pos, self.nbr_vel, valid, sw.collision)
-            self.escaped_now = conflict
-            self.face_now |= conflict
-        else:
-            conflict, escape = escape_waypoints(
-                pos_enu_m, vel_enu_m_s, self.nbr_pos, self.nbr_vel, t_s - self.nbr_stamp,
-                valid, self.escape_m, sw.collision, sw.grid,
-            )
+        conflict, escape = authors_escape_waypoints(
+            pos_enu_m, vel_enu_m_s, self.nbr_pos, self.nbr_vel, valid, sw.collision)
+        self.escaped_now = conflict
+        self.face_now |= conflict
         idx = np.nonzero(conflict)[0]
         if idx.size:
             self.waypoint[idx] = escape[idx]
@@ -264,6 +260,22 @@ class Agents:
             self.t_decided[idx] = t_s
             self.escapes[idx] += 1
         return idx
+
+    def _cpa_escapes(self, t_s: float, pos_enu_m: np.ndarray, vel_enu_m_s: np.ndarray
+                     ) -> np.ndarray:
+        """`collision.escape_waypoints` on the valid table entries, kept on the map and
+        stored for the rows in conflict, in one compiled pass; returns those rows."""
+        sw = self.swarm
+        cp, grid = sw.collision, sw.grid
+        rows = np.empty(self.B, np.int64)
+        n = _cpa_escape_kernel(
+            float(t_s), t_s - sw.hello.neighbor_timeout_s, self.uav_id,
+            np.ascontiguousarray(pos_enu_m, dtype=np.float64),
+            np.ascontiguousarray(vel_enu_m_s, dtype=np.float64), self.nbr_pos, self.nbr_vel,
+            self.nbr_stamp, float(cp.buffer_m), float(cp.horizon_s), float(self.escape_m),
+            *grid.on_map_bounds_m, grid.cell_size_m, self.waypoint, self.wp_cell, self.origin,
+            self.t_decided, self.escapes, rows)
+        return rows[:n]
 
     def hello_rows(self) -> np.ndarray:
         """Rows whose hello phase falls on the tick just taken."""
@@ -499,7 +511,6 @@ class Agents:
         model, rules, grid, tm = self.model, self.rules, self.swarm.grid, self.swarm.timing
         rows, base, bins, cells, valid, look, _, _, weight, choice = self._cap_buffers
         next_cell, next_wp, rho = self._cacoc2_buffers
-        half = 0.5 * grid.cell_size_m
         n = _cacoc2_decide_kernel(
             np.ascontiguousarray(probe_enu_m, dtype=np.float64), pos_enu_m, course_deg,
             self.cell, self.wp_cell, float(t_s), self.reach_m, self.timeout_s,
@@ -509,7 +520,7 @@ class Agents:
             rossler.chaotic_sequence(model.rossler), float(model.flock_weight),
             model.flock_force == "heading", self.nbr_stamp,
             t_s - self.swarm.hello.neighbor_timeout_s, self.uav_id, self.nbr_heading,
-            self.nbr_pos, half, grid.width_m - half, grid.height_m - half, self.waypoint,
+            self.nbr_pos, *grid.on_map_bounds_m, self.waypoint,
             self.origin, self.t_decided, self.decisions, self.chaos_index, rows, base, bins,
             cells, valid, look, weight, choice, next_cell, next_wp, rho)
         decided = rows[:n].copy()
@@ -560,6 +571,34 @@ def entry_valid(stamp_s: float, fresh_after_s: float, own_id: int, slot: int) ->
     """A neighbour-table entry counts: heard at or after `fresh_after_s` (now minus the
     neighbour timeout) and not the UAV's own slot."""
     return stamp_s >= fresh_after_s and slot != own_id
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _cpa_escape_kernel(t_s, fresh_after_s, own_id, pos, vel, nbr_pos, nbr_vel, stamp,
+                       buffer_m, horizon_s, escape_m, low_m, east_max_m, north_max_m, cell_m,
+                       waypoint, wp_cell, origin, t_decided, escapes, rows) -> int:
+    # Every UAV against its table every second: the ages and validity escape_waypoints
+    # takes as (B, M) arrays are made here one table row at a time.
+    n_slots = stamp.shape[1]
+    age, valid = np.empty(n_slots), np.empty(n_slots, np.bool_)
+    n = 0
+    for b in range(pos.shape[0]):
+        for j in range(n_slots):
+            valid[j] = entry_valid(stamp[b, j], fresh_after_s, own_id[b], j)
+            age[j] = t_s - stamp[b, j]
+        hit, ex, ey = escape_one(pos[b, 0], pos[b, 1], vel[b, 0], vel[b, 1], nbr_pos[b],
+                                 nbr_vel[b], age, valid, buffer_m, horizon_s, escape_m)
+        if not hit:
+            continue
+        ex, ey = keep_on_map_one(ex, ey, low_m, east_max_m, north_max_m)
+        waypoint[b, 0], waypoint[b, 1] = ex, ey
+        wp_cell[b, 0], wp_cell[b, 1] = cell_index(ex, cell_m), cell_index(ey, cell_m)
+        origin[b, 0], origin[b, 1] = pos[b, 0], pos[b, 1]
+        t_decided[b] = t_s
+        escapes[b] += 1
+        rows[n] = b
+        n += 1
+    return n
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)

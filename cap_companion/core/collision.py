@@ -109,46 +109,57 @@ def _escape_kernel(own: np.ndarray, own_vel: np.ndarray, nbr_pos: np.ndarray,
                    escape: np.ndarray) -> None:
     # Called every second for every UAV of a batch against every table slot: a loop here
     # replaces some forty array passes.
-    n, m = valid.shape
-    for b in range(n):
-        vx, vy = own_vel[b, 0], own_vel[b, 1]
-        speed = np.sqrt(vx * vx + vy * vy)
-        dx, dy = vx / max(speed, 1e-9), vy / max(speed, 1e-9)
-        rx, ry = dy, -dx  # right of the track
-        push = 0.0
-        hit = False
-        for j in range(m):
-            if not valid[b, j]:
-                continue
-            wx, wy = nbr_vel[b, j, 0], nbr_vel[b, j, 1]
-            px = nbr_pos[b, j, 0] + wx * age[b, j] - own[b, 0]
-            py = nbr_pos[b, j, 1] + wy * age[b, j] - own[b, 1]
-            qx, qy = wx - vx, wy - vy
-            closing = -(px * qx + py * qy)
-            if closing <= 0.0:
-                continue  # separating already: no conflict, however close
-            t_cpa = min(max(closing / max(qx * qx + qy * qy, 1e-9), 0.0), horizon_s)
-            mx, my = px + qx * t_cpa, py + qy * t_cpa
-            d = np.sqrt(mx * mx + my * my)
-            if d >= buffer_m:
-                continue
-            # Steer away sideways: the part of "away from the neighbour at CPA" across our
-            # track; with (almost) none, as head-on, the rule of the air: turn right.
-            across = (-mx * rx - my * ry) / max(d, 1e-9)
-            side = 1.0 if abs(across) < _HEAD_ON_SINE else (1.0 if across > 0.0 else -1.0)
-            push += side * (buffer_m - d) / buffer_m
-            hit = True
-        if not hit:
+    for b in range(valid.shape[0]):
+        hit, ex, ey = escape_one(own[b, 0], own[b, 1], own_vel[b, 0], own_vel[b, 1],
+                                 nbr_pos[b], nbr_vel[b], age[b], valid[b], buffer_m,
+                                 horizon_s, escape_m)
+        if hit:
+            conflict[b] = True
+            escape[b, 0], escape[b, 1] = ex, ey
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def escape_one(x_m: float, y_m: float, vx: float, vy: float, nbr_pos: np.ndarray,
+               nbr_vel: np.ndarray, age: np.ndarray, valid: np.ndarray, buffer_m: float,
+               horizon_s: float, escape_m: float) -> tuple[bool, float, float]:
+    """The rule for one UAV at (x_m, y_m) flying (vx, vy) against its table's slots (M, 2)
+    positions and velocities, (M,) ages and validity: (conflict, escape waypoint), the
+    waypoint not yet kept on the map."""
+    speed = np.sqrt(vx * vx + vy * vy)
+    dx, dy = vx / max(speed, 1e-9), vy / max(speed, 1e-9)
+    rx, ry = dy, -dx  # right of the track
+    push = 0.0
+    hit = False
+    for j in range(valid.shape[0]):
+        if not valid[j]:
             continue
-        conflict[b] = True
-        # Turn 45 deg to the side with the larger weighted push; right on an exact balance.
-        turn = -1.0 if push < 0.0 else 1.0
-        ex, ey = dx + turn * rx, dy + turn * ry
-        norm = np.sqrt(ex * ex + ey * ey)
-        if speed < 1e-9:
-            ex, ey, norm = rx, ry, 1.0
-        escape[b, 0] = own[b, 0] + escape_m * ex / max(norm, 1e-9)
-        escape[b, 1] = own[b, 1] + escape_m * ey / max(norm, 1e-9)
+        wx, wy = nbr_vel[j, 0], nbr_vel[j, 1]
+        px = nbr_pos[j, 0] + wx * age[j] - x_m
+        py = nbr_pos[j, 1] + wy * age[j] - y_m
+        qx, qy = wx - vx, wy - vy
+        closing = -(px * qx + py * qy)
+        if closing <= 0.0:
+            continue  # separating already: no conflict, however close
+        t_cpa = min(max(closing / max(qx * qx + qy * qy, 1e-9), 0.0), horizon_s)
+        mx, my = px + qx * t_cpa, py + qy * t_cpa
+        d = np.sqrt(mx * mx + my * my)
+        if d >= buffer_m:
+            continue
+        # Steer away sideways: the part of "away from the neighbour at CPA" across our
+        # track; with (almost) none, as head-on, the rule of the air: turn right.
+        across = (-mx * rx - my * ry) / max(d, 1e-9)
+        side = 1.0 if abs(across) < _HEAD_ON_SINE else (1.0 if across > 0.0 else -1.0)
+        push += side * (buffer_m - d) / buffer_m
+        hit = True
+    if not hit:
+        return False, x_m, y_m
+    # Turn 45 deg to the side with the larger weighted push; right on an exact balance.
+    turn = -1.0 if push < 0.0 else 1.0
+    ex, ey = dx + turn * rx, dy + turn * ry
+    norm = np.sqrt(ex * ex + ey * ey)
+    if speed < 1e-9:
+        ex, ey, norm = rx, ry, 1.0
+    return True, x_m + escape_m * ex / max(norm, 1e-9), y_m + escape_m * ey / max(norm, 1e-9)
 
 
 def authors_escape_waypoints(

@@ -55,6 +55,13 @@ class GridSpec:
         """Array shape of a map indexed [iy, ix]."""
         return (self.n_cells_y, self.n_cells_x)
 
+    @property
+    def on_map_bounds_m(self) -> tuple[float, float, float]:
+        """(low, east max, north max) in metres: half a cell in from each edge, where
+        `keep_on_map_m` puts a waypoint computed off the grid (`keep_on_map_one`'s bounds)."""
+        half = 0.5 * self.cell_size_m
+        return half, self.width_m - half, self.height_m - half
+
 
 def heading_bin(heading_deg: np.ndarray) -> np.ndarray:
     """Nearest of the 8 heading bins for compass headings in degrees (`bin_of_heading`)."""
@@ -120,11 +127,9 @@ def cell_center_m(cell_xy: np.ndarray, grid: GridSpec) -> np.ndarray:
 def keep_on_map_m(pos_enu_m: np.ndarray, grid: GridSpec) -> np.ndarray:
     """Positions (..., 2) moved, where needed, to at least half a cell inside the search area:
     a waypoint computed off the grid (an escape, a CACOC2 step) is commanded there instead."""
-    half = 0.5 * grid.cell_size_m
     pos = np.ascontiguousarray(pos_enu_m, dtype=np.float64)
     out = np.empty(pos.shape)
-    _keep_on_map_kernel(pos.reshape(-1, 2), half, grid.width_m - half, grid.height_m - half,
-                        out.reshape(-1, 2))
+    _keep_on_map_kernel(pos.reshape(-1, 2), *grid.on_map_bounds_m, out.reshape(-1, 2))
     return out
 
 

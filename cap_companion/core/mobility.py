@@ -283,10 +283,9 @@ def _cacoc2_choice(
     weight, next_wp = np.zeros(valid.shape), np.empty((b, 2))
     next_cell = np.empty((b, 2), np.int64)
     grid = rules.grid
-    half = 0.5 * grid.cell_size_m
     _cacoc2_kernel(pheromone.map_stack(obs.maps), np.ascontiguousarray(obs.map_index, np.int64),
                    cells, valid, grid.n_cells_x, grid.n_cells_y, grid.cell_size_m,
-                   rules.hop_cells, half, grid.width_m - half, grid.height_m - half,
+                   rules.hop_cells, *grid.on_map_bounds_m,
                    rossler.chaotic_sequence(model.rossler),
                    np.ascontiguousarray(obs.chaos_index, np.int64),
                    np.ascontiguousarray(obs.pos_enu_m, np.float64), float(model.flock_weight),
