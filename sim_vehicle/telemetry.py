@@ -429,6 +429,13 @@ class TelemetryEncoder:
                      else np.zeros(ap.n))
         yaw_rate = np.where(moving, G_M_S2 * np.tan(st.bank_rad) / np.maximum(airspeed, 1.0),
                             0.0)
+        # ATTITUDE carries body rates, as the recorded ArduPlane's: a coordinated turn at
+        # heading rate psi' shows as pitch rate psi' sin(roll) and yaw rate psi' cos(roll)
+        # (both times cos(pitch)), roll rate less psi' sin(pitch).
+        cos_pitch = np.cos(pitch)
+        body_p = roll_rate - yaw_rate * np.sin(pitch)
+        body_q = yaw_rate * np.sin(st.bank_rad) * cos_pitch
+        body_r = yaw_rate * np.cos(st.bank_rad) * cos_pitch
         throttle = np.where(ap.armed & ~parked, np.clip(
             45.0 + 8.0 * st.climb_m_s + 5.0 * (ap.airspeed_target_m_s() - airspeed), 0, 100), 0)
         hlat, hlon = ap.geo.to_lat_lon_deg(ap.home_enu_m)
@@ -455,8 +462,8 @@ class TelemetryEncoder:
         }
         reals = {
             "alt_m": alt_amsl, "gs": ground_speed, "roll": st.bank_rad, "pitch": pitch,
-            "yaw": np.arctan2(np.sin(heading), np.cos(heading)), "roll_rate": roll_rate,
-            "yaw_rate": yaw_rate, "airspeed": airspeed, "climb": st.climb_m_s,
+            "yaw": np.arctan2(np.sin(heading), np.cos(heading)), "body_p": body_p,
+            "body_q": body_q, "body_r": body_r, "airspeed": airspeed, "climb": st.climb_m_s,
             "target_alt_m": ap.home_alt_amsl_m + target_alt,
         }
         snap = dict(zip(ints, _clipped_ints(list(ints.values()), ap.n), strict=True))
@@ -640,9 +647,18 @@ class TelemetryEncoder:
         total = len(ap.missions[i])
         if self.flavour != FLAVOUR_PX4:
             total = max(total - 1, 0)
+            mode = 1 if ap.mode[i] == Mode.AUTO else 0
+            wire_total = total
+        else:
+            # PX4 as recorded: no mission is total UINT16_MAX ("none on the vehicle", where
+            # 0 would mean "not supported"); its navigator says "in mission mode" (1) in
+            # AUTO.MISSION and through AUTO.TAKEOFF, "suspended" (2) in every other mode.
+            # ArduPlane's recording says total 0 and mode 0 with no mission.
+            mode = 1 if ap.mode[i] in (Mode.AUTO, Mode.TAKEOFF) else 2
+            wire_total = total if total else 65535
         return self.framers[i].pack(
             mavlink.MAVLink_mission_current_message, int(ap.mission_seq[i]) if total else 0,
-            total, ap.mission_state(i), 1 if ap.mode[i] == 10 else 0)
+            wire_total, ap.mission_state(i), mode)
 
     def _fence_status(self, i: int) -> bytes:
         ap = self.ap
@@ -664,7 +680,7 @@ class TelemetryEncoder:
         s = self._snap
         return self.framers[i].pack(
             mavlink.MAVLink_attitude_message, self._time_boot_ms, s["roll"][i], s["pitch"][i],
-            s["yaw"][i], s["roll_rate"][i], 0.0, s["yaw_rate"][i])
+            s["yaw"][i], s["body_p"][i], s["body_q"][i], s["body_r"][i])
 
     def _vfr_hud(self, i: int) -> bytes:
         s = self._snap

@@ -16,6 +16,7 @@ docs/sim_vehicle.md."""
 from __future__ import annotations
 
 import math
+import statistics
 import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
@@ -114,6 +115,10 @@ class Summary:
     timesync_period_s: float = math.nan
     speed_texts: tuple[int, int] = (0, 0)  # accepted DO_CHANGE_SPEEDs said, of all
     boot: dict[str, float] = field(default_factory=dict)
+    # ATTITUDE in GUIDED turns banked over 0.2 rad: (pitchspeed / yawspeed) / tan(roll), 1
+    # for body rates (earth-frame heading rates would give 0).
+    turn_rate_ratios: list[float] = field(default_factory=list)
+    mission_current: set[tuple[int, int, int, int]] = field(default_factory=set)
 
 
 def _phase(hb, flavour: str) -> str:
@@ -190,6 +195,13 @@ def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
             timesync_t.append(item.t_s)
         elif name == "STATUSTEXT":
             texts.append((item.t_s, msg.text))
+        elif name == "MISSION_CURRENT":
+            s.mission_current.add((msg.seq, msg.total, msg.mission_state, msg.mission_mode))
+    for item in seen:  # ATTITUDE is quiet on the companion link: any link's will do
+        msg = item.msg
+        if not item.outgoing and _name(msg) == "ATTITUDE" and abs(msg.roll) > 0.2 \
+                and abs(msg.yawspeed) > 0.02:
+            s.turn_rate_ratios.append(msg.pitchspeed / msg.yawspeed / math.tan(msg.roll))
     for link, phases in counts.items():
         s.rates[link] = {p: {k: n / span[link][p] for k, n in c.items()}
                          for p, c in phases.items() if span[link][p] >= 5.0}
@@ -433,6 +445,10 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
         assert summary.timesync_period_s == pytest.approx(10.0, rel=0.1)
         said, speeds = summary.speed_texts
         assert speeds >= 2 and said == speeds, summary.speed_texts
+    # ATTITUDE's rates are body rates: in a banked turn pitchspeed / yawspeed = tan(roll).
+    for summary in (rec, sim):
+        assert len(summary.turn_rate_ratios) >= 20
+        assert statistics.median(summary.turn_rate_ratios) == pytest.approx(1.0, abs=0.1)
     # Boot: GPS fix, then home and GPS time, never before.
     for seen in (recorded, simulated):
         boot = _boot_order(seen)
@@ -466,3 +482,7 @@ def test_a_flight_of_the_px4_flavour_matches_the_recorded_px4() -> None:
         assert summary.speed_texts[0] == 0 and summary.speed_texts[1] >= 2  # nothing said
         echoed, checked = summary.echoes
         assert checked >= 10 and echoed >= 0.9 * checked, summary.echoes
+    # No mission on the vehicle: total UINT16_MAX and state NO_MISSION; the mode "in
+    # mission" through the takeoff, "suspended" otherwise.
+    assert rec.mission_current == {(0, 65535, 1, 1), (0, 65535, 1, 2)}, rec.mission_current
+    assert sim.mission_current == rec.mission_current
