@@ -439,6 +439,9 @@ class TelemetryEncoder:
         throttle = np.where(ap.armed & ~parked, np.clip(
             45.0 + 8.0 * st.climb_m_s + 5.0 * (ap.airspeed_target_m_s() - airspeed), 0, 100), 0)
         hlat, hlon = ap.geo.to_lat_lon_deg(ap.home_enu_m)
+        has_origin = ap.ekf_origin_enu_m is not None
+        olat, olon = ap.geo.to_lat_lon_deg(ap.ekf_origin_enu_m if has_origin else ap.home_enu_m)
+        origin_alt = ap.ekf_origin_alt_amsl_m if has_origin else ap.home_alt_amsl_m
         # Before its GPS fix ArduPlane reports position 0, 0 (no EKF origin yet).
         fixed = 1.0 if ap.gps_fixed else 0.0
         target_enu, target_alt = ap.position_targets()
@@ -458,6 +461,8 @@ class TelemetryEncoder:
             "throttle": (throttle, (0, 100)),
             "home_lat": (hlat * 1e7, i32), "home_lon": (hlon * 1e7, i32),
             "home_alt_mm": (ap.home_alt_amsl_m * 1000, i32),
+            "origin_lat": (olat * 1e7, i32), "origin_lon": (olon * 1e7, i32),
+            "origin_alt_mm": (origin_alt * 1000, i32),
             "target_lat": (tlat * 1e7, i32), "target_lon": (tlon * 1e7, i32),
         }
         reals = {
@@ -735,6 +740,24 @@ class TelemetryEncoder:
             mavlink.MAVLink_home_position_message, s["home_lat"][i], s["home_lon"][i],
             s["home_alt_mm"][i], 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
             int(self.ap.t_s * 1e6))
+
+    def home_changed(self, i: int) -> bytes:
+        """What ArduPilot sends on every link when home is set (the GPS fix, DO_SET_HOME,
+        arming), whatever the link's stream rates (recorded: on a link where the companion
+        had turned HOME_POSITION off, and on one that never streams it): GPS_GLOBAL_ORIGIN,
+        the EKF origin (`Autopilot.ekf_origin_enu_m`), then HOME_POSITION. b"" before the
+        fix, when there is no home to tell."""
+        if self.ap.ekf_origin_enu_m is None:
+            return b""
+        s = self.snapshot()
+        try:
+            origin = self.framers[i].pack(
+                mavlink.MAVLink_gps_global_origin_message, s["origin_lat"][i],
+                s["origin_lon"][i], s["origin_alt_mm"][i], int(self.ap.t_s * 1e6))
+            return origin + self._home_position(i)
+        except PACK_ERRORS as exc:
+            self._fault(i, _ROW["HOME_POSITION"], exc)
+            return b""
 
     def autopilot_version(self, i: int) -> bytes:
         major, minor, patch = _VERSIONS[self.flavour]

@@ -119,6 +119,8 @@ class Summary:
     # for body rates (earth-frame heading rates would give 0).
     turn_rate_ratios: list[float] = field(default_factory=list)
     mission_current: set[tuple[int, int, int, int]] = field(default_factory=set)
+    # On the companion link, within 1 s of the accepted ARM: the messages that told home.
+    home_at_arming: set[str] = field(default_factory=set)
 
 
 def _phase(hb, flavour: str) -> str:
@@ -197,6 +199,13 @@ def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
             texts.append((item.t_s, msg.text))
         elif name == "MISSION_CURRENT":
             s.mission_current.add((msg.seq, msg.total, msg.mission_state, msg.mission_mode))
+    armed_t = next((i.t_s for i in seen if not i.outgoing and i.link == "companion"
+                    and _name(i.msg) == "COMMAND_ACK" and i.msg.result == 0
+                    and i.msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM), math.nan)
+    s.home_at_arming = {_name(i.msg) for i in seen
+                        if not i.outgoing and i.link == "companion"
+                        and armed_t <= i.t_s <= armed_t + 1.0
+                        and _name(i.msg) in ("HOME_POSITION", "GPS_GLOBAL_ORIGIN")}
     for item in seen:  # ATTITUDE is quiet on the companion link: any link's will do
         msg = item.msg
         if not item.outgoing and _name(msg) == "ATTITUDE" and abs(msg.roll) > 0.2 \
@@ -445,6 +454,9 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
         assert summary.timesync_period_s == pytest.approx(10.0, rel=0.1)
         said, speeds = summary.speed_texts
         assert speeds >= 2 and said == speeds, summary.speed_texts
+    # Home is told at arming although the companion turned HOME_POSITION off (511, 242, -1).
+    for summary in (rec, sim):
+        assert summary.home_at_arming == {"HOME_POSITION", "GPS_GLOBAL_ORIGIN"}
     # ATTITUDE's rates are body rates: in a banked turn pitchspeed / yawspeed = tan(roll).
     for summary in (rec, sim):
         assert len(summary.turn_rate_ratios) >= 20

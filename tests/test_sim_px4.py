@@ -328,3 +328,37 @@ def test_px4_rtl_stays_armed_loitering_over_home() -> None:
     d = float(np.hypot(*rig.ap.state.pos_enu_m[0]))
     radius = rig.ap.params.value("WP_LOITER_RAD", 0)
     assert abs(d - radius) < 15 and abs(rig.rel_alt - 100) < 2  # recorded: r 80, ~100 m
+
+
+@pytest.mark.parametrize("flavour", [FLAVOUR_ARDUPILOT, FLAVOUR_PX4])
+def test_arduplane_tells_a_new_home_on_a_link_that_does_not_stream_it(flavour):
+    # The recorded ArduPlane sent GPS_GLOBAL_ORIGIN and HOME_POSITION at arming on the
+    # companion's link, where the companion had turned HOME_POSITION off; the sim does the
+    # same for DO_SET_HOME and arming. PX4 is not recorded doing so, and the sim does not.
+    rig = Rig(flavour)
+    rig.run(3.0)
+    assert rig.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                            mavlink.MAVLINK_MSG_ID_HOME_POSITION, -1) == 0
+    first_home = rig.telemetry.pack("HOME_POSITION", 0)
+    rig.run(2.0)
+    rig.sink.sent.clear()
+    lat, lon = GEO.to_lat_lon_deg(np.array([[300.0, 200.0]]))
+    assert rig.command_int(mavlink.MAV_CMD_DO_SET_HOME, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                           (0,), float(lat[0]), float(lon[0]), 12.0) == 0
+    rig.run(0.5)
+    origin, home = rig.sink.take("GPS_GLOBAL_ORIGIN"), rig.sink.take("HOME_POSITION")
+    if flavour == FLAVOUR_PX4:
+        assert origin == home == []
+        return
+    assert len(origin) == len(home) == 1
+    assert home[0].altitude == round((HOME_AMSL + 12.0) * 1000)
+    assert abs(home[0].latitude - round(lat[0] * 1e7)) <= 1
+    # The EKF origin stays where the first home was.
+    was = mavlink.MAVLink(None).decode(bytearray(first_home))
+    assert (origin[0].latitude, origin[0].longitude, origin[0].altitude) == \
+        (was.latitude, was.longitude, was.altitude)
+    rig.sink.sent.clear()
+    assert rig.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    rig.run(0.5)
+    assert len(rig.sink.take("HOME_POSITION")) == 1  # arming sets home again
+    assert len(rig.sink.take("GPS_GLOBAL_ORIGIN")) == 1

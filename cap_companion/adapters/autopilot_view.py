@@ -223,7 +223,8 @@ class AutopilotView:
             # NED cm/s: vy is east, vx is north.
             vel_enu_m_s=(msg.vy / 100.0, msg.vx / 100.0))
         # alt is AMSL and relative_alt is above home, both as the autopilot has them now
-        # (PX4 resets home at arming, ArduPlane too, without a HOME_POSITION on every link).
+        # (both reset home at arming: PX4 without a HOME_POSITION on this link, ArduPlane
+        # with one on every link, which can come after the next position).
         known = self.home_amsl_m is not None
         self.home_amsl_m = (msg.alt - msg.relative_alt) / 1000.0
         if not known:

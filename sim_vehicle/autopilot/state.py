@@ -63,6 +63,9 @@ class AutopilotState:
         self.home_enu_m = home.copy()
         self.home_alt_amsl_m = np.broadcast_to(
             np.asarray(home_alt_amsl_m, dtype=np.float64), (n,)).copy()
+        # The EKF origin (GPS_GLOBAL_ORIGIN), set at the GPS fix (navigation.step).
+        self.ekf_origin_enu_m: np.ndarray | None = None
+        self.ekf_origin_alt_amsl_m: np.ndarray | None = None
         self.state = dynamics.initial_state(home, heading_rad, 0.0, 0.0)
         self.prev_state = self.state
 

@@ -32,7 +32,8 @@ class MessagesMixin(ProtocolBase):
 
     def publish(self, event: Event) -> None:
         """An autopilot event to every link of its vehicle: STATUSTEXT if it is worth one,
-        MISSION_ITEM_REACHED for a mission item (or, on ArduPlane, a GUIDED target)."""
+        MISSION_ITEM_REACHED for a mission item (or, on ArduPlane, a GUIDED target), home
+        and origin when ArduPlane's home is set."""
         i = event.vehicle
         if event.statustext:
             self.statustext(i, int(event.severity), event.text)
@@ -41,6 +42,14 @@ class MessagesMixin(ProtocolBase):
         if seq is not None:
             self.sink.broadcast(i, self.framers[i].message(
                 mavlink.MAVLink_mission_item_reached_message(seq)))
+        if event.kind in ("home", "armed") and self.flavour != FLAVOUR_PX4:
+            self.announce_home(i)
+
+    def announce_home(self, i: int) -> None:
+        """ArduPilot's home and EKF origin, sent on every link of vehicle i."""
+        frames = self.telemetry.home_changed(i)
+        if frames:
+            self.sink.broadcast(i, frames)
 
     def _heartbeat(self, i: int, link: object, msg: mavlink.MAVLink_message,
                    wall_s: float) -> None:
