@@ -122,9 +122,9 @@ def _swarms(n_runs: int = 3, n: int = 6) -> Agents:
 
 
 def test_one_compiled_exchange_equals_compose_links_and_receive():
-    """Agents.exchange (the batch's hello round) leaves maps, tables and seqs exactly as
-    compose, radio.links and receive do one after the other, round after round; a sender
-    that receives in the same round sends its map as it was before."""
+    """Agents.exchange (a compiled hello round without a tick) leaves maps, tables and
+    seqs exactly as compose, radio.links and receive do one after the other, round after
+    round; a sender that receives in the same round sends its map as it was before."""
     composed, fused = _swarms(), _swarms()
     rng = np.random.default_rng(9)
     b, n, tx_m = composed.B, composed.n_slots, 600.0
@@ -156,7 +156,9 @@ def test_tick_and_exchange_equals_tick_then_the_hello_round():
     stepwise, fused = _swarms(), _swarms()
     rng = np.random.default_rng(11)
     b, n, tx_m = stepwise.B, stepwise.n_slots, 600.0
-    maps = rng.uniform(0, 1, stepwise.maps.shape).astype(np.float32) ** 4
+    # ** 40: a quarter of the cells below 2**-80, where the flush of every 4th step (by
+    # tick index) changes values.
+    maps = rng.uniform(0, 1, stepwise.maps.shape).astype(np.float32) ** 40
     stepwise.maps[:] = maps
     fused.maps[:] = maps
     # Close together, so that collision avoidance fires on what the hellos brought.
@@ -178,7 +180,8 @@ def test_tick_and_exchange_equals_tick_then_the_hello_round():
         assert senders_f.tolist() == senders.tolist()
         assert delivered.tolist() == np.bincount(s_idx, minlength=len(senders)).tolist()
         for name in ("maps", "hello_seq", "nbr_stamp", "nbr_seq", "nbr_pos", "nbr_wp",
-                     "nbr_heading", "nbr_vel", "waypoint", "wp_cell", "escapes", "tick_index"):
+                     "nbr_heading", "nbr_vel", "waypoint", "wp_cell", "origin", "t_decided",
+                     "escapes", "tick_index"):
             np.testing.assert_array_equal(getattr(fused, name), getattr(stepwise, name),
                                           err_msg=f"{name} after tick {tick}")
         escapes += len(escaped)
@@ -202,12 +205,19 @@ def test_a_tick_escapes_as_escape_waypoints_of_its_table_says():
     ag.receive(receivers, ag.compose(senders, 9.0, pos, course, speed), s_idx, checked=True)
     pos = pos + rng.uniform(-30, 30, (b, 2))
     t_s = 10.0
+    # Every other row's entries are older than the neighbour timeout: they must not count.
+    heard_all = ag.nbr_stamp > -np.inf
+    ag.nbr_stamp[::2] -= ag.swarm.hello.neighbor_timeout_s + 1.0
+    if_all_valid = escape_waypoints(pos, vel, ag.nbr_pos, ag.nbr_vel, t_s - ag.nbr_stamp,
+                                    heard_all & ag.not_self, ag.escape_m,
+                                    ag.swarm.collision, ag.swarm.grid)[0]
     want, escape = escape_waypoints(pos, vel, ag.nbr_pos, ag.nbr_vel, t_s - ag.nbr_stamp,
                                     ag.neighbor_valid(ag.rows, t_s), ag.escape_m,
                                     ag.swarm.collision, ag.swarm.grid)
     before = ag.waypoint.copy()
     rows = ag._avoid_collisions(t_s, pos, vel)
     assert rows.tolist() == np.nonzero(want)[0].tolist() and 0 < len(rows) < b
+    assert (if_all_valid != want).any()  # the stale entries would have made escapes
     np.testing.assert_array_equal(ag.waypoint[rows], escape[rows])
     assert (escape[rows] > 0).all()  # kept on the map
     np.testing.assert_array_equal(np.delete(ag.waypoint, rows, 0), np.delete(before, rows, 0))

@@ -11,8 +11,9 @@ Order of one physics step at time t:
   1. on whole seconds: evaporate + diffuse every map and re-deposit at each UAV's cell
      (it keeps scanning it), then collision avoidance on hello information;
   2. UAVs whose hello phase falls on t broadcast; receivers within Tx (true positions)
-     that the loss model spares merge the patch and refresh their table entry (with a
-     lossless radio, 1 and 2 are one compiled pass: Agents.tick_and_exchange);
+     that the loss model spares merge the patch and refresh their table entry.
+  With a lossless radio, 1 and 2 are one compiled pass (Agents.tick_and_exchange) that
+  checks collisions first, with the same result: the check and the map step share no state.
   3. UAVs whose decision is due pick their next waypoint;
   4. every metric period: NCC and ANC of the true-position graph;
   5. vehicles advance by dt; a UAV entering a new cell deposits there and counts an entry.

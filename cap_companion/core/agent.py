@@ -229,8 +229,10 @@ class Agents:
         worker). Returns (escaped rows, senders, each sender's deliveries).
 
         The collision check runs first here: it reads only positions and the neighbour
-        tables and writes only waypoints, none of which the map step reads, while the
+        tables and writes only the escape bookkeeping (waypoint, wp_cell, origin,
+        t_decided, escapes), none of which the map step reads (maps and cells), while the
         hellos it precedes in `tick` carry its waypoints."""
+        pheromone.check_patch_cells(self.swarm.hello.patch_cells)  # before anything changes
         escaped = self._avoid_collisions(t_s, pos_enu_m, vel_enu_m_s)
         step_maps = self.tick_index > 0
         self.tick_index += 1
@@ -269,11 +271,12 @@ class Agents:
         cp, grid = sw.collision, sw.grid
         rows = np.empty(self.B, np.int64)
         n = _cpa_escape_kernel(
-            float(t_s), t_s - sw.hello.neighbor_timeout_s, self.uav_id,
+            float(t_s), float(t_s - sw.hello.neighbor_timeout_s), self.uav_id,
             np.ascontiguousarray(pos_enu_m, dtype=np.float64),
             np.ascontiguousarray(vel_enu_m_s, dtype=np.float64), self.nbr_pos, self.nbr_vel,
             self.nbr_stamp, float(cp.buffer_m), float(cp.horizon_s), float(self.escape_m),
-            *grid.on_map_bounds_m, grid.cell_size_m, self.waypoint, self.wp_cell, self.origin,
+            *grid.on_map_bounds_m, float(grid.cell_size_m), self.waypoint, self.wp_cell,
+            self.origin,
             self.t_decided, self.escapes, rows)
         return rows[:n]
 
@@ -357,7 +360,7 @@ class Agents:
         """`exchange`, after the map step of the tick just counted when `step_maps`."""
         size = self.swarm.hello.patch_cells
         pheromone.check_patch_cells(size)  # not the whole-map exchange (patch_cells 0)
-        senders = radio.ascending_rows(senders, "Agents.exchange")
+        senders = radio.ascending_rows(senders, "the hello round")
         sw = self.swarm
         grid = sw.grid
         delivered = np.zeros(len(senders), np.int64)
