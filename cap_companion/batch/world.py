@@ -237,10 +237,7 @@ class World:
         if self._one_pass_hellos:
             _, senders, delivered = ag.tick_and_exchange(
                 t_s, pos, self.vel, self.course_deg, self.ground_speed, sc.swarm.tx_m)
-            run = self.run_of[senders]
-            self.hellos_sent += np.bincount(run, minlength=self.R)
-            self.hellos_delivered += np.bincount(run, weights=delivered,
-                                                 minlength=self.R).astype(np.int64)
+            self._count_round(senders, delivered)
             return
         ag.tick(t_s, pos, self.vel)
         senders = ag.hello_rows()
@@ -252,13 +249,26 @@ class World:
         elif senders.size:
             self._hello(senders, t_s)
 
+    def _count_round(self, senders: np.ndarray, delivered: np.ndarray) -> None:
+        """Hellos sent and delivered of a compiled round, per run."""
+        run = self.run_of[senders]
+        self.hellos_sent += np.bincount(run, minlength=self.R)
+        self.hellos_delivered += np.bincount(run, weights=delivered,
+                                             minlength=self.R).astype(np.int64)
+
     def _hello(self, senders: np.ndarray, t_s: float) -> None:
         """Senders broadcast; delivery by true range (positions now) and the loss model."""
         sc, N = self.sc, self.N
         pos = self.vehicles.pos_enu_m
+        global_channel = sc.swarm.hello.channel == "global"
+        if not global_channel and sc.hello_loss_probability == 0 \
+                and sc.swarm.hello.patch_cells > 0:
+            # A lossless round (chain_merge runs one per sender id) in one compiled pass.
+            self._count_round(senders, self.agents.exchange(
+                senders, t_s, pos, self.course_deg, self.ground_speed, sc.swarm.tx_m))
+            return
         run = self.run_of[senders]
         self.hellos_sent += np.bincount(run, minlength=self.R)
-        global_channel = sc.swarm.hello.channel == "global"
         hellos = self.agents.compose(senders, t_s, pos[senders], self.course_deg[senders],
                                      self.ground_speed[senders])
         # Receivers: the other UAVs of the sender's run within Tx.
