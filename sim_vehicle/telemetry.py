@@ -466,7 +466,8 @@ class TelemetryEncoder:
             "target_lat": (tlat * 1e7, i32), "target_lon": (tlon * 1e7, i32),
         }
         reals = {
-            "alt_m": alt_amsl, "gs": ground_speed, "roll": st.bank_rad, "pitch": pitch,
+            # VFR_HUD and AHRS2 altitude: 0 before the fix too (recorded: -0.23 m, then AMSL).
+            "alt_m": alt_amsl * fixed, "gs": ground_speed, "roll": st.bank_rad, "pitch": pitch,
             "yaw": np.arctan2(np.sin(heading), np.cos(heading)), "body_p": body_p,
             "body_q": body_q, "body_r": body_r, "airspeed": airspeed, "climb": st.climb_m_s,
             "target_alt_m": ap.home_alt_amsl_m + target_alt,

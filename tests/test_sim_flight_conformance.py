@@ -236,8 +236,8 @@ def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
 
 
 def _boot_order(seen: list[Seen]) -> dict[str, float]:
-    """Vehicle times of the GPS fix, the first HOME_POSITION and the first GPS time, on the
-    observer link (ArduPlane)."""
+    """Vehicle times of the GPS fix, the first HOME_POSITION and the first GPS time, and the
+    largest VFR_HUD altitude before the fix, on the observer link (ArduPlane)."""
     out: dict[str, float] = {}
     for item in seen:
         if item.outgoing or item.link != "observer" or math.isnan(item.t_s):
@@ -247,6 +247,9 @@ def _boot_order(seen: list[Seen]) -> dict[str, float]:
             out.setdefault("fix", item.t_s)
         elif name == "HOME_POSITION":
             out.setdefault("home", item.t_s)
+        elif name == "VFR_HUD" and "fix" not in out:
+            out["hud_alt_before_fix_m"] = max(out.get("hud_alt_before_fix_m", -math.inf),
+                                              abs(item.msg.alt))
         elif name == "SYSTEM_TIME":
             out.setdefault("first_time" if item.msg.time_unix_usec else "no_time", item.t_s)
             if item.msg.time_unix_usec == 0:
@@ -466,6 +469,7 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
         boot = _boot_order(seen)
         assert boot["home"] >= boot["fix"] and boot["first_time"] >= boot["fix"], boot
         assert boot["last_no_time"] < boot["fix"], boot
+        assert boot["hud_alt_before_fix_m"] < 1.0, boot  # no AMSL altitude before the fix
 
 
 PX4_HOME = (47.3977399, 8.5455927, 489.379)
