@@ -70,8 +70,14 @@ def test_param_protocol_answers_an_old_name_under_that_name() -> None:
     replies = rig.param_set("SR0_EXTRA1", 9)
     assert {m.param_id for m in replies} == {"MAV1_EXTRA1", "SR0_EXTRA1"}
     assert all(m.param_value == 9 for m in replies)
+    assert {m.param_index for m in replies} == {65535}  # a set's confirmation: -1
+    # ArduPilot echoes a read's index: -1 (65535) by name, the list index by index.
     (pv,) = rig.param_read("MAV1_EXTRA1")
-    assert pv.param_value == 9 and pv.param_index == rig.ap.params.index_of("MAV1_EXTRA1")
+    assert pv.param_value == 9 and pv.param_index == 65535
+    index = rig.ap.params.index_of("MAV1_EXTRA1")
+    rig.send(mavlink.MAVLink_param_request_read_message(SYSID, 1, b"", index))
+    (pv,) = rig.sink.take("PARAM_VALUE")
+    assert pv.param_id == "MAV1_EXTRA1" and pv.param_index == index
     # Refused: the unchanged value and the reason.
     (pv,) = rig.param_set("MAV_SYSID", 42)
     assert pv.param_value == SYSID

@@ -15,12 +15,17 @@ from .base import ProtocolBase, float_bytes_to_int, int_to_float_bytes, text_of
 class ParametersMixin(ProtocolBase):
     """Parameter messages."""
 
-    def _param_value(self, i: int, name: str) -> mavlink.MAVLink_param_value_message:
-        """PARAM_VALUE under `name`; an alias (an old name) is answered under that name with
-        index 65535, as ArduPilot marks values that are not entries of its list."""
+    def _param_value(self, i: int, name: str, listed: bool = False
+                     ) -> mavlink.MAVLink_param_value_message:
+        """PARAM_VALUE under `name`. Its index: ArduPilot gives a parameter's list index
+        only when the list or an index was asked for (`listed`) and 65535 otherwise (a
+        read by name echoes the -1 it was asked with; a set's confirmation, as every
+        unsolicited PARAM_VALUE recorded, carries -1); PX4 always the list index. An alias
+        (an old name) is answered under that name with 65535: it is not on the list."""
         p = self.params
         name = name.upper()
-        index = 65535 if name in ALIASES else p.index_of(name)
+        on_list = listed or self.flavour == FLAVOUR_PX4
+        index = p.index_of(name) if on_list and name not in ALIASES else 65535
         spec, value = p.spec(name), p.value(name, i)
         mav_type = spec.mav_type
         if self.flavour == FLAVOUR_PX4 and spec.integer:
@@ -32,7 +37,7 @@ class ParametersMixin(ProtocolBase):
     def _param_request_list(self, i: int, link: object, msg: mavlink.MAVLink_message,
                             wall_s: float) -> None:
         for name in self.params.names:
-            self._reply(i, link, self._param_value(i, name))
+            self._reply(i, link, self._param_value(i, name, listed=True))
 
     def _param_request_read(self, i: int, link: object, msg: mavlink.MAVLink_message,
                             wall_s: float) -> None:
@@ -48,7 +53,7 @@ class ParametersMixin(ProtocolBase):
             self.sink.note(i, "warning", text)
             self.statustext(i, Severity.WARNING, text, link)
             return
-        self._reply(i, link, self._param_value(i, name))
+        self._reply(i, link, self._param_value(i, name, listed=msg.param_index >= 0))
 
     def _param_set(self, i: int, link: object, msg: mavlink.MAVLink_message,
                    wall_s: float) -> None:
