@@ -362,3 +362,19 @@ def test_arduplane_tells_a_new_home_on_a_link_that_does_not_stream_it(flavour):
     rig.run(0.5)
     assert len(rig.sink.take("HOME_POSITION")) == 1  # arming sets home again
     assert len(rig.sink.take("GPS_GLOBAL_ORIGIN")) == 1
+
+
+@pytest.mark.parametrize("flavour", [FLAVOUR_ARDUPILOT, FLAVOUR_PX4])
+def test_get_message_interval_answers_before_its_ack(flavour):
+    # Both autopilots send MESSAGE_INTERVAL from within the command handler, whose result
+    # the ACK then carries: a client may read the ACK and stop listening.
+    rig = Rig(flavour)
+    rig.run(2.0)
+    rig.sink.sent.clear()
+    rig.send(mavlink.MAVLink_command_long_message(
+        SYSID, 1, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 0,
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0, 0, 0, 0, 0, 0))
+    replies = [m for m in rig.sink.sent if m.get_type() in ("MESSAGE_INTERVAL", "COMMAND_ACK")]
+    assert [m.get_type() for m in replies] == ["MESSAGE_INTERVAL", "COMMAND_ACK"]
+    assert replies[0].message_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+    assert replies[0].interval_us > 0 and replies[1].result == 0

@@ -234,8 +234,9 @@ class CommandsMixin(ProtocolBase):
         interval = self.schedule.interval_of(link, i, msg_id, self.ap.t_s)
         # 0 = not available, -1 = disabled
         us = 0 if interval is None else -1 if math.isinf(interval) else round(interval * 1e6)
-        reply = mavlink.MAVLink_message_interval_message(max(msg_id, 0), us)
-        self._later(lambda: self.framers[i].message(reply))
+        # Sent from within the handler, so before the ACK, as ArduPilot's
+        # handle_command_get_message_interval and PX4's get_message_interval do.
+        self._reply(i, link, mavlink.MAVLink_message_interval_message(max(msg_id, 0), us))
         return ACCEPTED
 
     def _cmd_capabilities(self, i: int, link: object, cmd: Command) -> Outcome:
