@@ -748,14 +748,24 @@ class TelemetryEncoder:
         had turned HOME_POSITION off, and on one that never streams it): GPS_GLOBAL_ORIGIN,
         the EKF origin (`Autopilot.ekf_origin_enu_m`), then HOME_POSITION. b"" before the
         fix, when there is no home to tell."""
+        origin = self.gps_global_origin(i)
+        if not origin:
+            return b""
+        try:
+            return origin + self._home_position(i)
+        except PACK_ERRORS as exc:
+            self._fault(i, _ROW["HOME_POSITION"], exc)
+            return b""
+
+    def gps_global_origin(self, i: int) -> bytes:
+        """GPS_GLOBAL_ORIGIN of vehicle i (its EKF origin); b"" before the GPS fix."""
         if self.ap.ekf_origin_enu_m is None:
             return b""
         s = self.snapshot()
         try:
-            origin = self.framers[i].pack(
+            return self.framers[i].pack(
                 mavlink.MAVLink_gps_global_origin_message, s["origin_lat"][i],
                 s["origin_lon"][i], s["origin_alt_mm"][i], int(self.ap.t_s * 1e6))
-            return origin + self._home_position(i)
         except PACK_ERRORS as exc:
             self._fault(i, _ROW["HOME_POSITION"], exc)
             return b""

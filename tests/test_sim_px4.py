@@ -378,3 +378,18 @@ def test_get_message_interval_answers_before_its_ack(flavour):
     assert [m.get_type() for m in replies] == ["MESSAGE_INTERVAL", "COMMAND_ACK"]
     assert replies[0].message_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
     assert replies[0].interval_us > 0 and replies[1].result == 0
+
+
+def test_arduplane_sends_its_ekf_origin_on_request_once_it_has_one():
+    rig = Rig(FLAVOUR_ARDUPILOT)
+    origin_id = mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+    assert rig.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, origin_id) == 0
+    assert rig.sink.take("GPS_GLOBAL_ORIGIN") == []  # no GPS fix yet: nothing to send
+    rig.run(3.0)
+    home = mavlink.MAVLink(None).decode(bytearray(rig.telemetry.pack("HOME_POSITION", 0)))
+    rig.sink.sent.clear()
+    assert rig.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, origin_id) == 0
+    (origin,) = rig.sink.take("GPS_GLOBAL_ORIGIN")
+    assert (origin.latitude, origin.longitude, origin.altitude) == \
+        (home.latitude, home.longitude, home.altitude)
+    assert Rig(FLAVOUR_PX4).command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, origin_id) != 0

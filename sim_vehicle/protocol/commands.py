@@ -197,6 +197,11 @@ class CommandsMixin(ProtocolBase):
                 self._later(lambda: self.telemetry.pack(STREAMS[k].name, i))
         elif msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self._later(lambda: self.telemetry.autopilot_version(i))
+        elif msg_id == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN and self.flavour != FLAVOUR_PX4:
+            # ArduPilot queues it like any message it knows: sent once the origin exists.
+            frame = self.telemetry.gps_global_origin(i)
+            if frame:
+                self._later(lambda: frame)
         else:
             return Outcome(Result.FAILED, f"message {msg_id} is not available")
         return ACCEPTED
