@@ -28,6 +28,7 @@ from swarm_shared.geo import GeoOrigin
 from tests.link_proxy import TcpRelay, UdpRelay
 
 SPEEDUP = 10.0
+ATTEMPTS = 4  # link.ack_attempts of the slow-ACK test
 
 
 def _config(tmp: Path, instance: int, **over) -> Path:
@@ -176,12 +177,15 @@ def _target_ints(origin: GeoOrigin, target_enu_m) -> tuple[int, int]:
 def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
     with Sim(count=1, speedup=SPEEDUP, args=("--param", "FS_GCS_ENABL=0")) as sim:
         relay = TcpRelay(sim.port()).start()
-        cfg_path = _config(tmp_path, sim.instance)
+        # Four attempts 1 s apart, so the ACK of a first send held 2.5 s still has 1.5 s to
+        # spare: with the default three, a loaded host's extra half second left every
+        # retried goto unanswered (seen in CI).
+        cfg_path = _config(tmp_path, sim.instance, link={"ack_attempts": ATTEMPTS})
         comp = CompanionProc(cfg_path, f"tcp:127.0.0.1:{relay.port}", tmp_path)
         try:
             wait_for(lambda: comp.poll().get("decisions", 0) >= 3, 90, "three decisions")
             # ACKs (everything from the vehicle) now come 2.5 s late: each command is sent up
-            # to three times, 1 s apart, so new targets (a decision every ~0.8 s of wall
+            # to four times, 1 s apart, so new targets (a decision every ~0.8 s of wall
             # time) keep arriving while an older one is in flight.
             relay.delay_s = 2.5
             _wait_vehicle_s(relay, 160.0)
@@ -231,7 +235,7 @@ def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
     gotos = [o for o in outcomes if o["kind"] == "goto"]
     assert any(o["superseded"] for o in gotos)
     # Bounded retry, and once the ACKs come in time again, gotos are accepted at once.
-    assert all(o["attempts"] <= 3 for o in outcomes)
+    assert all(o["attempts"] <= ATTEMPTS for o in outcomes)
     assert sum(o["result"] == 0 and o["attempts"] == 1 for o in gotos[-5:]) >= 3
     # How late a goto's ACK came, in vehicle seconds from the position it was decided on
     # (what the batch's command_delay_s models): ACKs held 2.5 s of wall time at speedup
