@@ -161,10 +161,12 @@ class World:
         self._count_entries(self.agents.rows, 0.0)
 
         hp = sw.hello
-        # The common case (a lossless radio, patches between UAVs in range, one round per
-        # tick) takes the compiled tick and hello round; the others the three-step path.
-        self._one_pass_hellos = (hp.channel != "global" and sc.hello_loss_probability == 0
-                                 and hp.patch_cells > 0 and not hp.chain_merge)
+        # A lossless radio with patches between UAVs in range: each hello round is compiled
+        # (Agents.exchange), and with one round per tick so is the tick with it; the others
+        # take the three-step path.
+        self._compiled_round = (hp.channel != "global" and sc.hello_loss_probability == 0
+                                and hp.patch_cells > 0)
+        self._one_pass_hellos = self._compiled_round and not hp.chain_merge
         self.hellos_sent = np.zeros(R, np.int64)
         self.hellos_delivered = np.zeros(R, np.int64)
         self.ncc_sum = np.zeros(R)
@@ -260,15 +262,13 @@ class World:
         """Senders broadcast; delivery by true range (positions now) and the loss model."""
         sc, N = self.sc, self.N
         pos = self.vehicles.pos_enu_m
-        global_channel = sc.swarm.hello.channel == "global"
-        if not global_channel and sc.hello_loss_probability == 0 \
-                and sc.swarm.hello.patch_cells > 0:
-            # A lossless round (chain_merge runs one per sender id) in one compiled pass.
+        if self._compiled_round:  # chain_merge runs one round per sender id
             self._count_round(senders, self.agents.exchange(
                 senders, t_s, pos, self.course_deg, self.ground_speed, sc.swarm.tx_m))
             return
         run = self.run_of[senders]
         self.hellos_sent += np.bincount(run, minlength=self.R)
+        global_channel = sc.swarm.hello.channel == "global"
         hellos = self.agents.compose(senders, t_s, pos[senders], self.course_deg[senders],
                                      self.ground_speed[senders])
         # Receivers: the other UAVs of the sender's run within Tx.

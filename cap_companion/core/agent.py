@@ -352,14 +352,15 @@ class Agents:
         `radio.links` and `receive` one after the other (a lossless radio, patches merged
         between UAVs in range), without their arrays. `pos_enu_m`, `course_deg` and
         `speed_m_s` are every row's. Returns the deliveries of each sender's hello."""
+        pheromone.check_patch_cells(self.swarm.hello.patch_cells)  # not whole-map exchange
         return self._run_exchange(senders, t_s, pos_enu_m, course_deg, speed_m_s, tx_m, False)
 
     def _run_exchange(self, senders: np.ndarray, t_s: float, pos_enu_m: np.ndarray,
                       course_deg: np.ndarray, speed_m_s: np.ndarray, tx_m: float,
                       step_maps: bool) -> np.ndarray:
-        """`exchange`, after the map step of the tick just counted when `step_maps`."""
+        """`exchange` (patch_cells checked by the caller), after the map step of the tick
+        just counted when `step_maps`."""
         size = self.swarm.hello.patch_cells
-        pheromone.check_patch_cells(size)  # not the whole-map exchange (patch_cells 0)
         senders = radio.ascending_rows(senders, "the hello round")
         sw = self.swarm
         grid = sw.grid
