@@ -256,11 +256,9 @@ class Agents:
         self.face_now |= conflict
         idx = np.nonzero(conflict)[0]
         if idx.size:
-            self.waypoint[idx] = escape[idx]
-            self.wp_cell[idx] = cell_of(escape[idx], sw.grid)
-            self.origin[idx] = pos_enu_m[idx]
-            self.t_decided[idx] = t_s
-            self.escapes[idx] += 1
+            _store_escapes_kernel(idx, escape, np.ascontiguousarray(pos_enu_m, np.float64),
+                                  float(t_s), float(sw.grid.cell_size_m), self.waypoint,
+                                  self.wp_cell, self.origin, self.t_decided, self.escapes)
         return idx
 
     def _cpa_escapes(self, t_s: float, pos_enu_m: np.ndarray, vel_enu_m_s: np.ndarray
@@ -276,8 +274,7 @@ class Agents:
             np.ascontiguousarray(vel_enu_m_s, dtype=np.float64), self.nbr_pos, self.nbr_vel,
             self.nbr_stamp, float(cp.buffer_m), float(cp.horizon_s), float(self.escape_m),
             *grid.on_map_bounds_m, float(grid.cell_size_m), self.waypoint, self.wp_cell,
-            self.origin,
-            self.t_decided, self.escapes, rows)
+            self.origin, self.t_decided, self.escapes, rows)
         return rows[:n]
 
     def hello_rows(self) -> np.ndarray:
@@ -595,14 +592,32 @@ def _cpa_escape_kernel(t_s, fresh_after_s, own_id, pos, vel, nbr_pos, nbr_vel, s
         if not hit:
             continue
         ex, ey = keep_on_map_one(ex, ey, low_m, east_max_m, north_max_m)
-        waypoint[b, 0], waypoint[b, 1] = ex, ey
-        wp_cell[b, 0], wp_cell[b, 1] = cell_index(ex, cell_m), cell_index(ey, cell_m)
-        origin[b, 0], origin[b, 1] = pos[b, 0], pos[b, 1]
-        t_decided[b] = t_s
-        escapes[b] += 1
+        store_escape_one(b, ex, ey, pos, t_s, cell_m, waypoint, wp_cell, origin, t_decided,
+                         escapes)
         rows[n] = b
         n += 1
     return n
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def _store_escapes_kernel(rows, escape, pos, t_s, cell_m, waypoint, wp_cell, origin,
+                          t_decided, escapes) -> None:
+    for i in range(rows.shape[0]):
+        b = rows[i]
+        store_escape_one(b, escape[b, 0], escape[b, 1], pos, t_s, cell_m, waypoint, wp_cell,
+                         origin, t_decided, escapes)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
+def store_escape_one(b, ex, ey, pos, t_s, cell_m, waypoint, wp_cell, origin, t_decided,
+                     escapes) -> None:
+    """Row b flies escape waypoint (ex, ey) from where it is now, as a decision taken at
+    t_s (either collision rule)."""
+    waypoint[b, 0], waypoint[b, 1] = ex, ey
+    wp_cell[b, 0], wp_cell[b, 1] = cell_index(ex, cell_m), cell_index(ey, cell_m)
+    origin[b, 0], origin[b, 1] = pos[b, 0], pos[b, 1]
+    t_decided[b] = t_s
+    escapes[b] += 1
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)
