@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4
+from mavlink_vocab.modes import FLAVOUR_ARDUPILOT
 from mavlink_vocab.ports import (
     BASE_PORT,
     SERIAL_PORT_OFFSETS,
@@ -48,7 +48,6 @@ from .recorder import SimRecorder
 from .telemetry import StreamSchedule, TelemetryEncoder
 from .wire import Framer
 
-FIRST_HOME_AFTER_FIX_S = 1.0  # ArduPlane, recorded: its first home 1 s after the GPS fix
 MAX_OUT_BYTES = 1 << 20  # a client that stops reading loses telemetry, never the sim
 FLUSH_WALL_S = 0.004
 NOTE_REPEAT_WALL_S = 10.0
@@ -228,9 +227,6 @@ class SimServer:
         self.protocol = Protocol(self.ap, self.schedule, self.telemetry, self.framers, self,
                                  cfg.flavour, self.sysids)
         self.recorder = recorder
-        # ArduPlane announces its first home on every link once its position estimate has
-        # the fix (recorded: 1 s after the first GPS_RAW_INT with a 3-D fix).
-        self._home_told = cfg.flavour == FLAVOUR_PX4
         self.links: list[list[Link]] = [[] for _ in range(n)]
         self.selector = selectors.DefaultSelector()
         self.listeners: list[socket.socket] = []
@@ -529,10 +525,6 @@ class SimServer:
         ap.step(self.clock.step_s, wall_s)
         for event in ap.drain_events():
             self._publish_event(event)
-        if not self._home_told and ap.t_s >= ap.gps_fix_s + FIRST_HOME_AFTER_FIX_S:
-            self._home_told = True
-            for i in range(ap.n):
-                self.protocol.announce_home(i)
         schedule = self.schedule
         due = schedule.due(ap.t_s)
         if due.size:

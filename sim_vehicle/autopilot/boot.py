@@ -17,6 +17,8 @@ from .state import AutopilotState
 INIT_FRACTION = 0.25  # of boot_s spent INITIALISING ...
 INIT_MAX_S = 1.0  # ... but never longer than this
 GPS_FIX_FRACTION = 0.41  # of boot_s until the GPS has a 3-D fix (9.7 s of 23.7 s recorded)
+# ArduPlane, recorded: its first home (HOME_POSITION on every link) 1 s after the GPS fix.
+FIRST_HOME_AFTER_FIX_S = 1.0
 # ArduPlane's is_flying(): moving at least this fast over the ground while armed (its GPS
 # test; the airspeed test says the same for a simulated airframe with no wind on the roll).
 FLYING_SPEED_M_S = 5.0

@@ -43,13 +43,9 @@ class MessagesMixin(ProtocolBase):
             self.sink.broadcast(i, self.framers[i].message(
                 mavlink.MAVLink_mission_item_reached_message(seq)))
         if event.kind in ("home", "armed") and self.flavour != FLAVOUR_PX4:
-            self.announce_home(i)
-
-    def announce_home(self, i: int) -> None:
-        """ArduPilot's home and EKF origin, sent on every link of vehicle i."""
-        frames = self.telemetry.home_changed(i)
-        if frames:
-            self.sink.broadcast(i, frames)
+            frames = self.telemetry.home_changed(i)  # home and EKF origin, every link
+            if frames:
+                self.sink.broadcast(i, frames)
 
     def _heartbeat(self, i: int, link: object, msg: mavlink.MAVLink_message,
                    wall_s: float) -> None:
