@@ -439,9 +439,6 @@ class TelemetryEncoder:
         throttle = np.where(ap.armed & ~parked, np.clip(
             45.0 + 8.0 * st.climb_m_s + 5.0 * (ap.airspeed_target_m_s() - airspeed), 0, 100), 0)
         hlat, hlon = ap.geo.to_lat_lon_deg(ap.home_enu_m)
-        has_origin = ap.ekf_origin_enu_m is not None
-        olat, olon = ap.geo.to_lat_lon_deg(ap.ekf_origin_enu_m if has_origin else ap.home_enu_m)
-        origin_alt = ap.ekf_origin_alt_amsl_m if has_origin else ap.home_alt_amsl_m
         # Before its GPS fix ArduPlane reports position 0, 0 (no EKF origin yet).
         fixed = 1.0 if ap.gps_fixed else 0.0
         target_enu, target_alt = ap.position_targets()
@@ -461,8 +458,6 @@ class TelemetryEncoder:
             "throttle": (throttle, (0, 100)),
             "home_lat": (hlat * 1e7, i32), "home_lon": (hlon * 1e7, i32),
             "home_alt_mm": (ap.home_alt_amsl_m * 1000, i32),
-            "origin_lat": (olat * 1e7, i32), "origin_lon": (olon * 1e7, i32),
-            "origin_alt_mm": (origin_alt * 1000, i32),
             "target_lat": (tlat * 1e7, i32), "target_lon": (tlon * 1e7, i32),
         }
         reals = {
@@ -751,6 +746,7 @@ class TelemetryEncoder:
         origin = self.gps_global_origin(i)
         if not origin:
             return b""
+        self.snapshot()  # home as it is now
         try:
             return origin + self._home_position(i)
         except PACK_ERRORS as exc:
@@ -759,13 +755,17 @@ class TelemetryEncoder:
 
     def gps_global_origin(self, i: int) -> bytes:
         """GPS_GLOBAL_ORIGIN of vehicle i (its EKF origin); b"" before the GPS fix."""
-        if self.ap.ekf_origin_enu_m is None:
+        # Packed on demand, not in the per-step snapshot: it is sent only on events.
+        ap = self.ap
+        if ap.ekf_origin_enu_m is None:
             return b""
-        s = self.snapshot()
+        lat, lon = ap.geo.to_lat_lon_deg(ap.ekf_origin_enu_m[i:i + 1])
+        (lat_e7,), (lon_e7,), (alt_mm,) = _clipped_ints(
+            [(lat * 1e7, _I32), (lon * 1e7, _I32),
+             (ap.ekf_origin_alt_amsl_m[i:i + 1] * 1000, _I32)], 1)
         try:
-            return self.framers[i].pack(
-                mavlink.MAVLink_gps_global_origin_message, s["origin_lat"][i],
-                s["origin_lon"][i], s["origin_alt_mm"][i], int(self.ap.t_s * 1e6))
+            return self.framers[i].pack(mavlink.MAVLink_gps_global_origin_message, lat_e7,
+                                        lon_e7, alt_mm, int(ap.t_s * 1e6))
         except PACK_ERRORS as exc:
             self._fault(i, _ROW["HOME_POSITION"], exc)
             return b""
