@@ -587,9 +587,9 @@ class TelemetryEncoder:
             no_target = ap.mode == int(Mode.MANUAL)
         return {_ROW["FENCE_STATUS"]: [not on for on in self._fence_on],
                 _ROW["HOME_POSITION"]: [no_home] * ap.n,
-                # ArduPlane streams its second AHRS once its EKF is up (recorded: 1 s after
-                # the fix); here from the fix.
-                _ROW["AHRS2"]: [no_home] * ap.n,
+                # ArduPlane streams its second AHRS once its EKF has a position (recorded:
+                # first on each link one stream period after the fix was).
+                _ROW["AHRS2"]: [not ap.ekf_has_position] * ap.n,
                 _ROW["POSITION_TARGET_GLOBAL_INT"]: no_target.tolist()}
 
     @property

@@ -109,7 +109,12 @@ def _name(msg) -> str:
 class Summary:
     states: list[tuple[int, int, int]] = field(default_factory=list)
     acks: dict[str, set[int]] = field(default_factory=lambda: defaultdict(set))
+    # link -> phase -> message -> Hz: over the whole phase (which messages stream), and
+    # between its first and last message in the phase (the rate it streams at once it
+    # started: a stream that starts mid-phase, as AHRS2 does after the GPS fix, has a phase
+    # average that depends on how long the phase lasted, which a replay cannot pin).
     rates: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
+    streaming_hz: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
     echoes: tuple[int, int] = (0, 0)  # repositions echoed by POSITION_TARGET, of those checked
     reached: tuple[int, int] = (0, 0)  # reposition intervals with MISSION_ITEM_REACHED, of all
     timesync_period_s: float = math.nan
@@ -146,6 +151,8 @@ def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
     counts: dict[str, dict[str, Counter]] = defaultdict(lambda: defaultdict(Counter))
     span: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
     last_t: dict[str, float] = {}
+    span_at_first: dict[tuple[str, str, str], float] = {}
+    span_at_last: dict[tuple[str, str, str], float] = {}
     reposition = None  # (t, lat, lon, alt AMSL) of the last accepted one
     repositions: list[tuple[float, int, int, float]] = []
     targets: list[tuple[float, int, int, float]] = []
@@ -181,6 +188,8 @@ def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
             if prev is not None and 0 < item.t_s - prev < 5:
                 span[item.link][phase] += item.t_s - prev
             last_t[item.link] = item.t_s
+        span_at_first.setdefault((item.link, phase, name), span[item.link][phase])
+        span_at_last[(item.link, phase, name)] = span[item.link][phase]
         if item.link != "companion":
             continue
         if name == "COMMAND_ACK":
@@ -214,6 +223,11 @@ def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
     for link, phases in counts.items():
         s.rates[link] = {p: {k: n / span[link][p] for k, n in c.items()}
                          for p, c in phases.items() if span[link][p] >= 5.0}
+        s.streaming_hz[link] = {
+            p: {k: (n - 1) / (span_at_last[link, p, k] - span_at_first[link, p, k])
+                for k, n in c.items()
+                if n > 1 and span_at_last[link, p, k] > span_at_first[link, p, k]}
+            for p, c in phases.items() if p in s.rates[link]}
     # Each accepted reposition: the last target streamed before the next one echoes it.
     echoed = checked = with_reached = intervals = 0
     for k, (t0, lat, lon, alt) in enumerate(repositions):
@@ -237,12 +251,18 @@ def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
 
 def _boot_order(seen: list[Seen]) -> dict[str, float]:
     """Vehicle times of the GPS fix, the first HOME_POSITION and the first GPS time, and the
-    largest VFR_HUD altitude before the fix, on the observer link (ArduPlane)."""
+    largest VFR_HUD altitude before the fix, on the observer link (ArduPlane); and on the
+    companion link, where HOME_POSITION does not stream, of the first home told and the
+    first AHRS2."""
     out: dict[str, float] = {}
     for item in seen:
-        if item.outgoing or item.link != "observer" or math.isnan(item.t_s):
+        if item.outgoing or math.isnan(item.t_s):
             continue
         name = _name(item.msg)
+        if item.link == "companion" and name in ("HOME_POSITION", "AHRS2"):
+            out.setdefault(f"companion_{name.lower()}", item.t_s)
+        if item.link != "observer":
+            continue
         if name == "GPS_RAW_INT" and item.msg.fix_type >= 3:
             out.setdefault("fix", item.t_s)
         elif name == "HOME_POSITION":
@@ -403,16 +423,18 @@ def _streams(rates: dict[str, float]) -> set[str]:
     return {k for k, hz in rates.items() if hz >= STREAM_MIN_HZ and k not in EVENTS}
 
 
-def _compare_rates(recorded: dict[str, float], simulated: dict[str, float],
+def _compare_rates(recorded: Summary, simulated: Summary, link: str, phase: str,
                    not_simulated: set[str], sim_only: set[str],
                    different: dict[str, float] | None = None) -> None:
-    rec, sim = _streams(recorded), _streams(simulated)
+    """The same messages stream in the phase, at the same rates once they streamed."""
+    rec, sim = (_streams(x.rates[link][phase]) for x in (recorded, simulated))
     assert rec - not_simulated - sim == set(), ("recorded, not simulated", rec - sim)
     assert sim - rec - sim_only == set(), ("simulated, not recorded", sim - rec)
+    rec_hz, sim_hz = (x.streaming_hz[link][phase] for x in (recorded, simulated))
     for name in rec & sim:
-        want = recorded[name] * (different or {}).get(name, 1.0)
-        assert abs(simulated[name] - want) <= RATE_TOLERANCE * want, (name, simulated[name],
-                                                                      recorded[name])
+        want = rec_hz[name] * (different or {}).get(name, 1.0)
+        assert abs(sim_hz[name] - want) <= RATE_TOLERANCE * want, (name, sim_hz[name],
+                                                                   rec_hz[name])
 
 
 # --- the tests --------------------------------------------------------------------------
@@ -445,9 +467,8 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
     # Streams and rates per phase, per link.
     for link in ("companion", "observer"):
         for phase in ("disarmed", "guided", "rtl"):
-            _compare_rates(rec.rates[link][phase], sim.rates[link][phase],
-                           ARDUPLANE_NOT_SIMULATED, ARDUPLANE_SIM_ONLY if link == "observer"
-                           else set())
+            _compare_rates(rec, sim, link, phase, ARDUPLANE_NOT_SIMULATED,
+                           ARDUPLANE_SIM_ONLY if link == "observer" else set())
     # Each reposition echoed by POSITION_TARGET_GLOBAL_INT; GUIDED targets reached.
     for summary in (rec, sim):
         echoed, checked = summary.echoes
@@ -470,6 +491,9 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
         assert boot["home"] >= boot["fix"] and boot["first_time"] >= boot["fix"], boot
         assert boot["last_no_time"] < boot["fix"], boot
         assert boot["hud_alt_before_fix_m"] < 1.0, boot  # no AMSL altitude before the fix
+        # AHRS2 streams once the EKF has a position, when home is first told (recorded: the
+        # first home 1 s after the fix, the first AHRS2 1 s after that, both on SERIAL0).
+        assert boot["fix"] < boot["companion_home_position"] <= boot["companion_ahrs2"], boot
 
 
 PX4_HOME = (47.3977399, 8.5455927, 489.379)
@@ -490,8 +514,8 @@ def test_a_flight_of_the_px4_flavour_matches_the_recorded_px4() -> None:
     assert sim.states[sim.states.index((hold, 29, 3)):] == rec.states
     assert dict(sim.acks) == dict(rec.acks)  # MISSION_CURRENT / FENCE_STATUS intervals FAILED
     for phase in ("guided", "rtl"):
-        _compare_rates(rec.rates["companion"][phase], sim.rates["companion"][phase],
-                       PX4_NOT_SIMULATED, set(), PX4_RATE_DIFFERENT)
+        _compare_rates(rec, sim, "companion", phase, PX4_NOT_SIMULATED, set(),
+                       PX4_RATE_DIFFERENT)
     for summary in (rec, sim):
         assert summary.timesync_period_s == pytest.approx(0.1, rel=0.1)
         assert summary.reached[0] == 0  # no MISSION_ITEM_REACHED outside a mission

@@ -17,8 +17,9 @@ from .state import AutopilotState
 INIT_FRACTION = 0.25  # of boot_s spent INITIALISING ...
 INIT_MAX_S = 1.0  # ... but never longer than this
 GPS_FIX_FRACTION = 0.41  # of boot_s until the GPS has a 3-D fix (9.7 s of 23.7 s recorded)
-# ArduPlane, recorded: its first home (HOME_POSITION on every link) 1 s after the GPS fix.
-FIRST_HOME_AFTER_FIX_S = 1.0
+# ArduPlane, recorded: its EKF has a position 1 s after the GPS fix; the first home
+# (HOME_POSITION on every link) is told then, and AHRS2 streams from then on.
+EKF_POSITION_AFTER_FIX_S = 1.0
 # ArduPlane's is_flying(): moving at least this fast over the ground while armed (its GPS
 # test; the airspeed test says the same for a simulated airframe with no wind on the roll).
 FLYING_SPEED_M_S = 5.0
@@ -44,6 +45,15 @@ class BootMixin(AutopilotState):
     def gps_fixed(self) -> bool:
         """The GPS has a 3-D fix: position, home and GPS time are known from here on."""
         return self.t_s >= self.gps_fix_s
+
+    @property
+    def ekf_position_s(self) -> float:
+        return self.gps_fix_s + EKF_POSITION_AFTER_FIX_S
+
+    @property
+    def ekf_has_position(self) -> bool:
+        """The EKF has a position: home has been told, the second AHRS streams."""
+        return self.t_s >= self.ekf_position_s
 
     def prearm_ok(self) -> np.ndarray:
         """(N,) pre-arm checks pass (the SYS_STATUS PREARM_CHECK health bit); ARMING_CHECK

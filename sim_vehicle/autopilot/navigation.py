@@ -11,7 +11,6 @@ from mavlink_vocab.modes import FLAVOUR_PX4, Mode, mode_name
 
 from .. import dynamics, guidance
 from ..dynamics import VehicleCommand, VehicleState
-from .boot import FIRST_HOME_AFTER_FIX_S
 from .outcomes import Severity
 from .state import (
     NAV_CLIMB,
@@ -47,7 +46,7 @@ class NavigationMixin(AutopilotState):
             # The EKF origin: where home is when the GPS fix comes; it never moves after.
             self.ekf_origin_enu_m = self.home_enu_m.copy()
             self.ekf_origin_alt_amsl_m = self.home_alt_amsl_m.copy()
-        if self.t_s - dt_s < self.gps_fix_s + FIRST_HOME_AFTER_FIX_S <= self.t_s:
+        if self.t_s - dt_s < self.ekf_position_s <= self.t_s:
             for i in range(self.n):  # the first home, told as any later one is
                 self._event(i, "home", "Home set", statustext=False)
 
