@@ -280,12 +280,19 @@ class Progress:
                 "wall_s": now - self.t0}
 
 
+# Flight beyond the mission a pack is sized for: the climb to the start, the RTL home.
+PACK_MARGIN_S = 600.0
+
+
 def write_airframe_parm(cfg: LiveConfig, out_dir: Path) -> Path:
     """out_dir/airframe.parm: the airframe the batch simulator flies (bank limit, loiter
     radius, speeds), for sim-vehicle's --defaults, so the live swarm flies it too rather than
-    ArduPlane's defaults (65 deg bank)."""
+    ArduPlane's defaults (65 deg bank); and a pack that lasts the mission with 30 % left
+    (SITL's 3.3 Ah would be empty 23 minutes into it at 20 m/s)."""
     values = params.airframe_parameters(dynamics.AirframeParams(), guidance.GuidanceParams(),
                                         cfg.speed_m_s)
+    flight_s = cfg.mission.start_s + cfg.mission.duration_s + PACK_MARGIN_S
+    values.update(params.pack_parameters(flight_s, cfg.speed_m_s))
     path = out_dir / "airframe.parm"
     path.write_text(params.parm_text(values, "cap-swarm: the batch simulator's airframe"))
     return path

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import battery
 from .dynamics import AirframeParams
 from .guidance import GuidanceParams
 
@@ -127,6 +128,31 @@ SPECS: tuple[ParamSpec, ...] = (
        MAV_PARAM_TYPE_INT8),
     _i("FENCE_ACTION", 1, 0, 1, "", "on breach: 0 report only, 1 RTL", MAV_PARAM_TYPE_INT8),
     _f("FENCE_MARGIN", 100.0, 0.0, 10000.0, "m", "fence = search rectangle grown by this"),
+    # The battery monitor and its failsafe (autopilot/battery.py), ArduPlane's names,
+    # defaults and types; thresholds of 0 are off.
+    _i("BATT_CAPACITY", 3300, 0, 1000000, "mAh",
+       "pack capacity the monitor counts down from (0: no remaining percentage)",
+       MAV_PARAM_TYPE_INT32),
+    _f("BATT_LOW_VOLT", 10.5, 0.0, 100.0, "V",
+       "low battery: the voltage below this for BATT_LOW_TIMER seconds"),
+    _f("BATT_CRT_VOLT", 0.0, 0.0, 100.0, "V",
+       "critical battery: the voltage below this for BATT_LOW_TIMER seconds"),
+    _f("BATT_LOW_MAH", 0.0, 0.0, 1000000.0, "mAh",
+       "low battery: less than this left of BATT_CAPACITY"),
+    _f("BATT_CRT_MAH", 0.0, 0.0, 1000000.0, "mAh",
+       "critical battery: less than this left of BATT_CAPACITY"),
+    _i("BATT_LOW_TIMER", 10, 0, 120, "s", "how long the voltage must stay below a threshold",
+       MAV_PARAM_TYPE_INT8),
+    _i("BATT_FS_LOW_ACT", 0, 0, 6, "",
+       "low-battery action: 0 none, 1 RTL, 2 Land (RTL: no landing sequence is simulated)",
+       MAV_PARAM_TYPE_INT8),
+    _i("BATT_FS_CRT_ACT", 0, 0, 6, "",
+       "critical-battery action: 0 none, 1 RTL, 2 Land (RTL: no landing sequence)",
+       MAV_PARAM_TYPE_INT8),
+    # The simulated pack (sim_vehicle/battery.py), SITL's names.
+    _f("SIM_BATT_VOLTAGE", 12.6, 1.0, 100.0, "V", "simulated pack's voltage when full"),
+    _f("SIM_BATT_CAP_AH", 3.3, 0.01, 1000.0, "Ah", "simulated pack's capacity"),
+    _f("SIM_BATT_RES_OHM", 0.035, 0.0, 10.0, "Ohm", "simulated pack's internal resistance"),
     _i("MAV1_EXT_STAT", 2, 0, 50, "Hz",
        "SYS_STATUS, GPS_RAW_INT, MISSION_CURRENT, FENCE_STATUS", aliases=("SR0_EXT_STAT",)),
     _i("MAV1_POSITION", 4, 0, 50, "Hz", "GLOBAL_POSITION_INT", aliases=("SR0_POSITION",)),
@@ -160,8 +186,9 @@ _DLL_TO_ACTN = {1: 2.0, 2: 1.0}
 _GF_TO_FENCE = {0: -1.0, 1: 0.0, 2: 2.0, 3: 1.0}
 _FENCE_TO_GF = {v: float(k) for k, v in _GF_TO_FENCE.items()}
 
-_SIM_KNOBS = tuple(s for s in SPECS if s.name in ("SIM_FS_WALL_S", "SIM_SPEEDUP",
-                                                  "SIM_WIND_SPD", "SIM_WIND_DIR"))
+_SIM_KNOBS = tuple(s for s in SPECS if s.name in (
+    "SIM_FS_WALL_S", "SIM_SPEEDUP", "SIM_WIND_SPD", "SIM_WIND_DIR", "SIM_BATT_VOLTAGE",
+    "SIM_BATT_CAP_AH", "SIM_BATT_RES_OHM"))
 PX4_SPECS: tuple[ParamSpec, ...] = (
     _px4("MAV_SYS_ID", 1, 1, 255, MAV_PARAM_TYPE_INT32, "", "this vehicle's system id",
          "MAV_SYSID", readonly="the system id is fixed by --instance (PX4 applies it after "
@@ -209,9 +236,12 @@ _BY_NAME = {s.name: s for s in SPECS}
 _BY_NAME.update({alias: s for s in SPECS for alias in s.aliases})
 ALIASES = {alias: s.name for s in SPECS for alias in s.aliases}
 
+_BATT_ACTIONS = "only 0 (none), 1 (RTL) and 2 (Land, flown as RTL) are simulated"
 _CONSTRAINTS = {
     "RTL_AUTOLAND": lambda v: "landing is not simulated: after RTL the vehicle loiters at home"
     if v else None,
+    "BATT_FS_LOW_ACT": lambda v: None if v in (0, 1, 2) else _BATT_ACTIONS,
+    "BATT_FS_CRT_ACT": lambda v: None if v in (0, 1, 2) else _BATT_ACTIONS,
 }
 
 
@@ -382,6 +412,21 @@ def airframe_parameters(airframe: AirframeParams, guidance: GuidanceParams,
         "AIRSPEED_MIN": float(math.ceil(airframe.airspeed_min_m_s)),
         "AIRSPEED_MAX": float(math.floor(airframe.airspeed_max_m_s)),
     }
+
+
+def pack_parameters(flight_s: float, cruise_m_s: float, reserve: float = 0.3
+                    ) -> dict[str, float]:
+    """A simulated pack (and the monitor's BATT_CAPACITY) that lasts `flight_s` of level
+    flight at `cruise_m_s` with `reserve` of its charge left: what a launcher that flies
+    longer than SITL's 3.3 Ah pack lasts (about 23 minutes at 20 m/s) writes beside the
+    airframe, so that its flights end on their own terms, not on an empty battery."""
+    full_v = _BY_NAME["SIM_BATT_VOLTAGE"].default
+    rest_v = battery.resting_voltage_v(np.array([0.5]), full_v)
+    current_a, _ = battery.draw(battery.flight_power_w(np.array([cruise_m_s]), np.zeros(1)),
+                                rest_v, _BY_NAME["SIM_BATT_RES_OHM"].default)
+    capacity_ah = math.ceil(10.0 * float(current_a[0]) * flight_s / 3600.0
+                            / (1.0 - reserve)) / 10.0
+    return {"SIM_BATT_CAP_AH": capacity_ah, "BATT_CAPACITY": 1000.0 * capacity_ah}
 
 
 def parm_text(values: Mapping[str, float], comment: str) -> str:

@@ -46,6 +46,10 @@ ARDUPLANE_TARGET_TYPE_MASK = 0xFDF8
 _SENSORS = (0x01 | 0x02 | 0x04 | 0x08 | 0x10 | 0x20 | 0x400 | 0x800 | 0x1000 | 0x2000
             | 0x4000 | 0x8000 | 0x200000 | 0x2000000)
 SENSOR_GPS = 0x20
+SENSOR_BATTERY = 0x2000000
+# PX4's MAV_BATTERY_CHARGE_STATE by the percentage left: EMERGENCY (4) below 5 %, CRITICAL
+# (3) below 7 %, LOW (2) below 15 % (BAT_EMERGEN_THR, BAT_CRIT_THR, BAT_LOW_THR defaults).
+_PX4_CHARGE_STATES = ((4, 5), (3, 7), (2, 15))
 SENSOR_GEOFENCE = 0x100000  # MAV_SYS_STATUS_GEOFENCE
 SENSOR_PREARM_CHECK = 0x10000000
 
@@ -98,6 +102,10 @@ STREAMS: tuple[Stream, ...] = (
     # as recorded); not a stream either of them lets a client configure.
     Stream("TIMESYNC", mavlink.MAVLink_timesync_message, None, 0.1, px4_hz=10.0,
            configurable=False, requestable=False),
+    # The battery (autopilot/battery.py): ArduPlane in its EXTRA3 group, PX4 at 0.5 Hz (both
+    # as recorded). Last, so that adding it moved no other stream's phase.
+    Stream("BATTERY_STATUS", mavlink.MAVLink_battery_status_message, "MAV1_EXTRA3",
+           px4_hz=0.5),
 )
 STREAM_INDEX = {s.msg_class.id: k for k, s in enumerate(STREAMS)}
 # The MAV1_* stream groups, in the order of their first stream.
@@ -142,6 +150,10 @@ _WIRE_ORDER = {
                                    "vz", "afx", "afy", "afz", "yaw", "yaw_rate", "type_mask",
                                    "coordinate_frame"],
     "TIMESYNC": ["tc1", "ts1"],
+    "BATTERY_STATUS": ["current_consumed", "energy_consumed", "temperature", "voltages",
+                       "current_battery", "id", "battery_function", "type",
+                       "battery_remaining", "time_remaining", "charge_state", "voltages_ext",
+                       "mode", "fault_bitmask"],
 }
 for _s in STREAMS:
     if _s.msg_class.ordered_fieldnames[:len(_WIRE_ORDER[_s.name])] != _WIRE_ORDER[_s.name]:
@@ -398,6 +410,7 @@ class TelemetryEncoder:
             "HOME_POSITION": self._home_position,
             "AHRS2": self._ahrs2, "WIND": self._wind,
             "POSITION_TARGET_GLOBAL_INT": self._position_target, "TIMESYNC": self._timesync,
+            "BATTERY_STATUS": self._battery_status,
         }
         self._stream_packers = [self._packers[s.name] for s in STREAMS]
 
@@ -614,6 +627,8 @@ class TelemetryEncoder:
         health = _SENSORS | (SENSOR_PREARM_CHECK if s["prearm"][i] else 0)
         if not self.ap.gps_fixed:
             health &= ~SENSOR_GPS
+        if self.ap.batt_failsafe[i]:  # ArduPilot: unhealthy once a battery failsafe ran
+            health &= ~SENSOR_BATTERY
         present = enabled = _SENSORS | SENSOR_PREARM_CHECK
         # As ArduPilot (GCS_MAVLINK::update_sensor_status_flags): the geofence is present
         # while a fence is loaded or on, enabled while on, and healthy unless breached, also
@@ -626,9 +641,40 @@ class TelemetryEncoder:
                 enabled |= SENSOR_GEOFENCE
             if not (self._fence_on[i] and self.ap.fence_breached[i]):
                 health |= SENSOR_GEOFENCE
+        voltage_mv, current_ca, _, _, remaining = self._battery_fields(i)
         return self.framers[i].pack(
-            mavlink.MAVLink_sys_status_message, present, enabled, health, 100, 12600, 1000,
-            0, 0, 0, 0, 0, 0, 100, 0, 0, 0)
+            mavlink.MAVLink_sys_status_message, present, enabled, health, 100, voltage_mv,
+            current_ca, 0, 0, 0, 0, 0, 0, remaining, 0, 0, 0)
+
+    def _battery_fields(self, i: int) -> tuple[int, int, int, int, int]:
+        """(voltage mV, current cA, consumed mAh, energy hJ, remaining %) of vehicle i's
+        battery, each within its wire type."""
+        ap = self.ap
+        if self.flavour == FLAVOUR_PX4:  # PX4 estimates what is left of the pack itself
+            left = 1.0 - ap.batt_consumed_mah[i] / max(
+                1000.0 * ap.params.value("SIM_BATT_CAP_AH", i), 1e-9)
+            remaining = int(np.clip(math.floor(100.0 * left), 0, 100))
+        else:
+            remaining = ap.battery_remaining_pct(i)
+        return (int(np.clip(round(ap.batt_voltage_v[i] * 1000.0), 0, 65534)),
+                int(np.clip(round(ap.batt_current_a[i] * 100.0), 0, 32767)),
+                int(np.clip(round(ap.batt_consumed_mah[i]), 0, 2**31 - 1)),
+                int(np.clip(round(ap.batt_energy_wh[i] * 36.0), 0, 2**31 - 1)), remaining)
+
+    def _battery_status(self, i: int) -> bytes:
+        voltage_mv, current_ca, consumed_mah, energy_hj, remaining = self._battery_fields(i)
+        if self.flavour == FLAVOUR_PX4:
+            # As the recorded PX4: function ALL, type LIPO; its warning levels at PX4's
+            # default BAT_LOW_THR, BAT_CRIT_THR and BAT_EMERGEN_THR.
+            function, kind = 1, 1
+            state = next((c for c, below in _PX4_CHARGE_STATES if remaining < below), 1)
+        else:  # as the recorded ArduPlane: unknown function and type; OK, LOW, CRITICAL
+            function, kind = 0, 0
+            state = 1 + int(self.ap.batt_failsafe[i])
+        return self.framers[i].pack(
+            mavlink.MAVLink_battery_status_message, consumed_mah, energy_hj, 32767,
+            voltage_mv, *([65535] * 9), current_ca, 0, function, kind, remaining, 0, state,
+            0, 0, 0, 0, 0, 0)
 
     def _gps_raw_int(self, i: int) -> bytes:
         s = self._snap

@@ -30,12 +30,12 @@ ARDUPLANE_SITL_RATES = {"MAV1_EXT_STAT": 1, "MAV1_POSITION": 2, "MAV1_EXTRA1": 1
 #   and EXTENDED_SYS_STATE; FENCE_STATUS because the simulator's fence is on
 SIM_ONLY = {"HOME_POSITION", "EXTENDED_SYS_STATE", "FENCE_STATUS"}
 # - ArduPlane's default streams the simulator has no meaningful data for (sensors, servos,
-#   RC, battery, EKF internals, terrain) or does not model (navigation controller output,
+#   RC, EKF internals, terrain) or does not model (navigation controller output,
 #   position targets, local position)
 NOT_SIMULATED = {"AHRS", "POWER_STATUS", "MEMINFO", "SERVO_OUTPUT_RAW", "RC_CHANNELS",
                  "RAW_IMU", "SCALED_IMU2", "SCALED_IMU3", "SCALED_PRESSURE",
                  "SCALED_PRESSURE2", "SIMSTATE", "TERRAIN_REPORT", "TERRAIN_REQUEST",
-                 "VIBRATION", "BATTERY_STATUS", "AOA_SSA", "AIRSPEED", "EKF_STATUS_REPORT",
+                 "VIBRATION", "AOA_SSA", "AIRSPEED", "EKF_STATUS_REPORT",
                  "ESC_TELEMETRY_1_TO_4", "LOCAL_POSITION_NED", "NAV_CONTROLLER_OUTPUT",
                  "POSITION_TARGET_GLOBAL_INT"}
 

@@ -40,12 +40,12 @@ PX4_HOLD, PX4_TAKEOFF, PX4_RTL = 0x03040000, 0x02040000, 0x05040000  # AUTO.LOIT
 
 # --- intended differences (docs/sim_vehicle.md, "Differences") ----------------------------
 # ArduPlane's default streams the simulator has nothing to fill with (sensors, servos, RC,
-# battery, EKF internals, terrain) or does not model (navigation controller output, local
+# EKF internals, terrain) or does not model (navigation controller output, local
 # position), on either link.
 ARDUPLANE_NOT_SIMULATED = {
     "AHRS", "POWER_STATUS", "MEMINFO", "SERVO_OUTPUT_RAW", "RC_CHANNELS", "RAW_IMU",
     "SCALED_IMU2", "SCALED_IMU3", "SCALED_PRESSURE", "SCALED_PRESSURE2", "SIMSTATE",
-    "TERRAIN_REPORT", "TERRAIN_REQUEST", "VIBRATION", "BATTERY_STATUS", "AOA_SSA", "AIRSPEED",
+    "TERRAIN_REPORT", "TERRAIN_REQUEST", "VIBRATION", "AOA_SSA", "AIRSPEED",
     "EKF_STATUS_REPORT", "ESC_TELEMETRY_1_TO_4", "LOCAL_POSITION_NED", "NAV_CONTROLLER_OUTPUT",
 }
 # Streamed by the simulator only: MAVSDK waits for HOME_POSITION and EXTENDED_SYS_STATE
@@ -54,7 +54,7 @@ ARDUPLANE_SIM_ONLY = {"HOME_POSITION", "EXTENDED_SYS_STATE"}
 # PX4 streams about 260 messages per second on its onboard link; the simulator streams its
 # ArduPilot-like set. These recorded PX4 streams are not simulated ...
 PX4_NOT_SIMULATED = {
-    "ALTITUDE", "ATTITUDE_QUATERNION", "ATTITUDE_TARGET", "BATTERY_STATUS", "DISTANCE_SENSOR",
+    "ALTITUDE", "ATTITUDE_QUATERNION", "ATTITUDE_TARGET", "DISTANCE_SENSOR",
     "ESTIMATOR_STATUS", "HIGHRES_IMU", "LOCAL_POSITION_NED", "ODOMETRY",
     "OPEN_DRONE_ID_LOCATION", "OPEN_DRONE_ID_SYSTEM", "ORBIT_EXECUTION_STATUS", "PING",
     "POSITION_TARGET_LOCAL_NED", "SCALED_PRESSURE", "SERVO_OUTPUT_RAW", "VIBRATION",
@@ -126,6 +126,11 @@ class Summary:
     mission_current: set[tuple[int, int, int, int]] = field(default_factory=set)
     # On the companion link, within 1 s of the accepted ARM: the messages that told home.
     home_at_arming: set[str] = field(default_factory=set)
+    # BATTERY_STATUS on the companion link: (battery_function, type), and per phase the
+    # (current A, mAh used, % remaining) of each.
+    battery_kind: set[tuple[int, int]] = field(default_factory=set)
+    battery: dict[str, list[tuple[float, int, int]]] = field(
+        default_factory=lambda: defaultdict(list))
 
 
 def _phase(hb, flavour: str) -> str:
@@ -208,6 +213,10 @@ def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
             texts.append((item.t_s, msg.text))
         elif name == "MISSION_CURRENT":
             s.mission_current.add((msg.seq, msg.total, msg.mission_state, msg.mission_mode))
+        elif name == "BATTERY_STATUS":
+            s.battery_kind.add((msg.battery_function, msg.type))
+            s.battery[phase].append((msg.current_battery / 100.0, msg.current_consumed,
+                                     msg.battery_remaining))
     armed_t = next((i.t_s for i in seen if not i.outgoing and i.link == "companion"
                     and _name(i.msg) == "COMMAND_ACK" and i.msg.result == 0
                     and i.msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM), math.nan)
@@ -481,6 +490,15 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
     # Home is told at arming although the companion turned HOME_POSITION off (511, 242, -1).
     for summary in (rec, sim):
         assert summary.home_at_arming == {"HOME_POSITION", "GPS_GLOBAL_ORIGIN"}
+    # The battery: what level GUIDED flight at the companion's 20 m/s draws (recorded 8.3 A
+    # of the SITL pack), and the percentage of BATT_CAPACITY falling with the mAh used.
+    assert sim.battery_kind == rec.battery_kind == {(0, 0)}
+    rec_a, sim_a = (statistics.median(a for a, _, _ in x.battery["guided"]) for x in (rec, sim))
+    assert sim_a == pytest.approx(rec_a, rel=RATE_TOLERANCE), (sim_a, rec_a)
+    for summary in (rec, sim):
+        _, used_mah, left_pct = summary.battery["guided"][-1]
+        assert used_mah > 100
+        assert left_pct == pytest.approx(100.0 * (1.0 - used_mah / 3300.0), abs=1.0)
     # ATTITUDE's rates are body rates: in a banked turn pitchspeed / yawspeed = tan(roll).
     for summary in (rec, sim):
         assert len(summary.turn_rate_ratios) >= 20
@@ -526,3 +544,5 @@ def test_a_flight_of_the_px4_flavour_matches_the_recorded_px4() -> None:
     # mission" through the takeoff, "suspended" otherwise.
     assert rec.mission_current == {(0, 65535, 1, 1), (0, 65535, 1, 2)}, rec.mission_current
     assert sim.mission_current == rec.mission_current
+    # BATTERY_STATUS as PX4 fills it: battery function ALL, type LIPO.
+    assert sim.battery_kind == rec.battery_kind == {(1, 1)}

@@ -24,16 +24,17 @@ the same inputs give the same flight.
 
 One class, `Autopilot`, assembled from one module per concern, all sharing the per-vehicle
 arrays of `state.AutopilotState`: `boot` (INITIALISING, GPS fix, pre-arm checks, the
-flying test), `modes` (mode changes, arming), `guided` (reposition and
-the other in-flight commands), `takeoff`, `mission` (AUTO), `failsafe` (link loss and the
-geofence), `navigation` (the step). `outcomes` and `mission_items` hold the vocabulary the
-MAVLink adapter shares with it.
+flying test), `modes` (mode changes, arming), `guided` (reposition and the other in-flight
+commands), `takeoff`, `mission` (AUTO), `failsafe` (link loss and the geofence),
+`battery` (the battery monitor and its failsafe), `navigation` (the step). `outcomes` and
+`mission_items` hold the vocabulary the MAVLink adapter shares with it.
 """
 
 from __future__ import annotations
 
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, Mode
 
+from .battery import BatteryMixin
 from .boot import BootMixin
 from .failsafe import FailsafeMixin, FenceBox
 from .guided import GuidedMixin
@@ -70,7 +71,7 @@ from .takeoff import MIN_TAKEOFF_ALT_M, TakeoffMixin
 
 
 class Autopilot(NavigationMixin, TakeoffMixin, MissionMixin, GuidedMixin, ModesMixin,
-                BootMixin, FailsafeMixin, AutopilotState):
+                BootMixin, FailsafeMixin, BatteryMixin, AutopilotState):
     """Modes and navigation of N simulated fixed-wing vehicles."""
 
 

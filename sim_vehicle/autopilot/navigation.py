@@ -42,6 +42,8 @@ class NavigationMixin(AutopilotState):
         self.state = self._hold_on_ground(prev, new, dt_s)
         self.t_s += dt_s
         self.last_dt_s = dt_s
+        self._step_battery(dt_s)
+        self._check_battery_failsafe()
         if self.ekf_origin_enu_m is None and self.gps_fixed:
             # The EKF origin: where home is when the GPS fix comes; it never moves after.
             self.ekf_origin_enu_m = self.home_enu_m.copy()

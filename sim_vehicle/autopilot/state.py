@@ -11,7 +11,7 @@ import numpy as np
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, FLAVOURS, Mode
 from swarm_shared.geo import GeoOrigin
 
-from .. import dynamics
+from .. import battery, dynamics
 from ..dynamics import G_M_S2, AirframeParams
 from ..guidance import GuidanceParams
 from ..params import ParamTable
@@ -112,6 +112,15 @@ class AutopilotState:
         self.fence_breached = np.zeros(n, dtype=bool)
         self.fence_breach_count = np.zeros(n, dtype=np.int64)
         self.fence_breach_t_s = np.zeros(n)
+        # Battery (battery.py): the pack's draw and what the monitor integrated of it.
+        self.batt_current_a = np.zeros(n)
+        self.batt_voltage_v = battery.resting_voltage_v(
+            np.ones(n), params.array("SIM_BATT_VOLTAGE"))
+        self.batt_consumed_mah = np.zeros(n)
+        self.batt_energy_wh = np.zeros(n)
+        self.batt_low_since_s = np.full(n, np.nan)  # voltage below BATT_LOW_VOLT since
+        self.batt_crt_since_s = np.full(n, np.nan)
+        self.batt_failsafe = np.zeros(n, dtype=np.int64)  # 0 none, 1 low, 2 critical
         self._events: list[Event] = []
 
     # --- derived settings ----------------------------------------------------------------

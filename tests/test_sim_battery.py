@@ -1,0 +1,274 @@
+"""The simulated battery: the pack's physics, ArduPlane's battery monitor and its low and
+critical failsafes in the autopilot, its telemetry (SYS_STATUS, BATTERY_STATUS), and the
+whole path over a real sim-vehicle process: a low battery in GUIDED flight turns into
+ArduPlane's STATUSTEXT, RTL and a LOW charge state on the wire."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim_vehicle import battery, params
+from sim_vehicle.autopilot import Autopilot, Mode
+from sim_vehicle.params import ParamError, ParamTable
+from sim_vehicle.telemetry import TelemetryEncoder
+from sim_vehicle.testing import (
+    Sim,
+    command,
+    connect,
+    recv,
+    set_mode,
+    take_off,
+)
+from sim_vehicle.wire import Framer
+from swarm_shared.geo import GeoOrigin
+
+mav = mavutil.mavlink
+GEO = GeoOrigin(-35.36, 149.16, 500.0)
+DT = 0.05
+GUIDED, RTL = 15, 11
+
+
+def make(n: int = 1, flavour: str = "ardupilot", **params: float) -> Autopilot:
+    table = ParamTable(n, {"AIRSPEED_CRUISE": 20.0, **params}, flavour=flavour)
+    homes = np.stack([np.arange(n) * 30.0, np.zeros(n)], axis=-1)
+    return Autopilot(table, GEO, homes, np.full(n, 500.0), 0.0, flavour=flavour, boot_s=1.0)
+
+
+def fly(ap: Autopilot, seconds: float) -> None:
+    for _ in range(round(seconds / DT)):
+        ap.step(DT)
+
+
+def airborne(ap: Autopilot) -> Autopilot:
+    fly(ap, 1.1)
+    for i in range(ap.n):
+        assert ap.set_mode(i, Mode.TAKEOFF).ok and ap.arm(i).ok
+    fly(ap, 40)
+    for i in range(ap.n):
+        assert ap.set_mode(i, Mode.GUIDED).ok
+    fly(ap, 20)  # level at the cruise airspeed
+    return ap
+
+
+def battery_events(ap: Autopilot) -> list:
+    return [e for e in ap.drain_events() if e.kind == "battery_failsafe"]
+
+
+# --- the pack ------------------------------------------------------------------------------
+
+def test_power_is_calibrated_to_the_recorded_sitl_plane() -> None:
+    rest = battery.resting_voltage_v(np.array([0.95]), 12.6)
+    current = {}
+    for airspeed, climb in ((20.0, 0.0), (22.0, 0.0), (21.4, 2.49)):
+        current[airspeed], _ = battery.draw(
+            battery.flight_power_w(np.array([airspeed]), np.array([climb])), rest, 0.035)
+    # Recorded: 8.3 A level at 20 m/s, 11.4 A at 22 m/s, 15 A climbing 2.5 m/s at 21.4 m/s.
+    assert current[20.0][0] == pytest.approx(8.3, rel=0.05)
+    assert current[22.0][0] == pytest.approx(11.4, rel=0.05)
+    assert current[21.4][0] == pytest.approx(15.0, rel=0.05)
+    # Descending, the throttle closes, but never below the idle share of the level power.
+    assert battery.flight_power_w(np.array([20.0]), np.array([-10.0]))[0] == pytest.approx(
+        battery.IDLE_FRACTION * battery.P_LEVEL_W)
+
+
+def test_draw_delivers_the_power_across_the_internal_resistance() -> None:
+    power = np.array([0.0, 50.0, 150.0, 400.0])
+    current, voltage = battery.draw(power, np.full(4, 11.0), 0.05)
+    assert np.allclose(current * voltage, power)
+    assert np.allclose(voltage, 11.0 - 0.05 * current)
+    # Beyond V^2 / 4R the pack gives what it can, at half its resting voltage.
+    too_much, v = battery.draw(np.array([1e6]), np.array([11.0]), 0.05)
+    assert too_much[0] == pytest.approx(11.0 / 0.1) and v[0] == pytest.approx(5.5)
+    ideal, v = battery.draw(np.array([110.0]), np.array([11.0]), 0.0)
+    assert ideal[0] == pytest.approx(10.0) and v[0] == 11.0
+
+
+def test_resting_voltage_falls_with_the_charge_to_the_lipo_knee() -> None:
+    soc = np.linspace(1.0, 0.0, 21)
+    v = battery.resting_voltage_v(soc, 12.6)
+    assert v[0] == pytest.approx(12.6) and v[-1] == pytest.approx(9.0)
+    assert np.all(np.diff(v) < 0)
+    # ArduPilot's default BATT_LOW_VOLT (10.5 V) is passed near empty, not half way.
+    assert battery.resting_voltage_v(np.array([0.5]), 12.6)[0] > 11.0
+    assert battery.resting_voltage_v(np.array([0.08]), 12.6)[0] < 10.6
+
+
+# --- the monitor and its failsafe ----------------------------------------------------------
+
+def test_a_parked_vehicle_draws_nothing_and_flight_counts_the_mah() -> None:
+    ap = make(1)
+    fly(ap, 5)
+    assert ap.batt_current_a[0] == 0.0 and ap.battery_remaining_pct(0) == 100
+    assert ap.batt_voltage_v[0] == pytest.approx(12.6)
+    airborne(ap)
+    used0, currents = ap.batt_consumed_mah[0], []
+    for _ in range(round(30 / DT)):
+        ap.step(DT)
+        currents.append(ap.batt_current_a[0])
+    assert float(np.mean(currents)) == pytest.approx(8.3, rel=0.1)  # level, 20 m/s
+    assert ap.batt_consumed_mah[0] - used0 == pytest.approx(np.sum(currents) * DT / 3.6)
+    left = 100.0 * (3300.0 - ap.batt_consumed_mah[0]) / 3300.0
+    assert ap.battery_remaining_pct(0) == int(left)  # rounded down, as ArduPilot
+    assert make(1, BATT_CAPACITY=0).battery_remaining_pct(0) == -1
+
+
+def test_low_then_critical_by_capacity_each_said_once_and_acted_on() -> None:
+    ap = airborne(make(2))
+    for i, action in ((0, 1), (1, 0)):
+        ap.params.set(i, "BATT_FS_LOW_ACT", action)
+        ap.params.set(i, "BATT_LOW_MAH", 3300 - ap.batt_consumed_mah[i] - 10)  # ~4 s away
+    battery_events(ap)
+    fly(ap, 2)
+    assert not battery_events(ap) and ap.batt_failsafe.tolist() == [0, 0]
+    fly(ap, 4)
+    low = battery_events(ap)
+    assert [e.vehicle for e in low] == [0, 1] and ap.batt_failsafe.tolist() == [1, 1]
+    assert all(e.text.startswith("Battery 1 is low ") and e.text.endswith(" mAh")
+               and e.severity == 4 for e in low)
+    volts = float(low[0].text.split()[4].removesuffix("V"))
+    assert volts == pytest.approx(low[0].data["voltage_v"], abs=0.005)
+    assert ap.mode.tolist() == [int(Mode.RTL), int(Mode.GUIDED)]  # action 1 RTL, 0 none
+    fly(ap, 10)
+    assert not battery_events(ap)  # a level is said once
+    ap.params.set(1, "BATT_FS_CRT_ACT", 2)  # Land: RTL, no landing sequence is simulated
+    ap.params.set(1, "BATT_CRT_MAH", 3300 - ap.batt_consumed_mah[1] + 1)
+    fly(ap, DT * 2)
+    critical = battery_events(ap)
+    assert [(e.vehicle, e.data["level"]) for e in critical] == [(1, "critical")]
+    assert ap.batt_failsafe[1] == 2 and ap.mode[1] == Mode.RTL
+
+
+def test_low_voltage_must_last_batt_low_timer() -> None:
+    ap = airborne(make(1, BATT_LOW_TIMER=5, BATT_FS_LOW_ACT=1))
+    ap.params.set(0, "BATT_LOW_VOLT", float(ap.batt_voltage_v[0]) + 0.05)
+    battery_events(ap)
+    fly(ap, 4.5)
+    assert ap.batt_failsafe[0] == 0 and ap.mode[0] == Mode.GUIDED
+    fly(ap, 1.0)
+    assert [e.data["level"] for e in battery_events(ap)] == ["low"]
+    assert ap.mode[0] == Mode.RTL
+
+
+def test_a_voltage_back_above_the_threshold_restarts_the_timer() -> None:
+    ap = airborne(make(1, BATT_LOW_TIMER=5))
+    threshold = float(ap.batt_voltage_v[0]) + 0.05
+    ap.params.set(0, "BATT_LOW_VOLT", threshold)
+    fly(ap, 4)
+    ap.params.set(0, "BATT_LOW_VOLT", 0.0)  # above again (a threshold of 0 is off)
+    fly(ap, DT)
+    ap.params.set(0, "BATT_LOW_VOLT", threshold)
+    fly(ap, 4)
+    assert ap.batt_failsafe[0] == 0
+    fly(ap, 1.5)
+    assert ap.batt_failsafe[0] == 1
+
+
+def test_no_battery_failsafe_while_disarmed_nor_on_px4() -> None:
+    ap = make(1, BATT_LOW_MAH=4000, BATT_FS_LOW_ACT=1)  # below it from the start
+    fly(ap, 5)
+    assert ap.batt_failsafe[0] == 0 and not battery_events(ap)
+    px4 = airborne(make(1, flavour="px4", BATT_LOW_MAH=4000, BATT_FS_LOW_ACT=1))
+    assert px4.batt_failsafe[0] == 0 and px4.batt_current_a[0] > 5.0
+
+
+def test_actions_that_are_not_simulated_are_refused_by_name() -> None:
+    table = ParamTable(1)
+    for name in ("BATT_FS_LOW_ACT", "BATT_FS_CRT_ACT"):
+        with pytest.raises(ParamError, match=name):
+            table.set(0, name, 3)
+        table.set(0, name, 2)
+
+
+# --- telemetry -----------------------------------------------------------------------------
+
+def _decoded(enc: TelemetryEncoder, name: str) -> object:
+    parser = mavlink.MAVLink(None, 255, 190)
+    (msg,) = parser.parse_buffer(enc.pack(name, 0))
+    return msg
+
+
+def test_sys_status_and_battery_status_report_the_monitor() -> None:
+    ap = airborne(make(1, BATT_FS_LOW_ACT=1))
+    enc = TelemetryEncoder(ap, [Framer(1, 1)], "ardupilot", 0.0)
+    status, sys_status = _decoded(enc, "BATTERY_STATUS"), _decoded(enc, "SYS_STATUS")
+    assert status.voltages[0] == round(ap.batt_voltage_v[0] * 1000)
+    assert status.voltages[1:] == [65535] * 9 and status.temperature == 32767
+    assert status.current_battery == round(ap.batt_current_a[0] * 100)
+    assert status.current_consumed == round(ap.batt_consumed_mah[0])
+    assert status.energy_consumed == round(ap.batt_energy_wh[0] * 36)  # hJ
+    assert status.battery_remaining == sys_status.battery_remaining == \
+        ap.battery_remaining_pct(0)
+    assert status.charge_state == mav.MAV_BATTERY_CHARGE_STATE_OK
+    assert sys_status.voltage_battery == status.voltages[0]
+    assert sys_status.current_battery == status.current_battery
+    assert sys_status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_SENSOR_BATTERY
+    ap.params.set(0, "BATT_LOW_MAH", 3299)
+    fly(ap, DT)
+    ap.step(DT)  # a new snapshot
+    status, sys_status = _decoded(enc, "BATTERY_STATUS"), _decoded(enc, "SYS_STATUS")
+    assert status.charge_state == mav.MAV_BATTERY_CHARGE_STATE_LOW
+    assert not sys_status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_SENSOR_BATTERY
+
+
+def test_px4_battery_status_charge_states_follow_its_thresholds() -> None:
+    ap = make(1, flavour="px4", SIM_BATT_CAP_AH=1.0)
+    fly(ap, 1.1)
+    enc = TelemetryEncoder(ap, [Framer(1, 1)], "px4", 0.0)
+    seen = []
+    for used_mah, state in ((0, 1), (860, 2), (940, 3), (960, 4)):
+        ap.batt_consumed_mah[0] = used_mah
+        ap.step(DT)
+        msg = _decoded(enc, "BATTERY_STATUS")
+        assert (msg.battery_function, msg.type) == (1, 1)  # ALL, LIPO, as recorded
+        seen.append((msg.battery_remaining, msg.charge_state))
+        assert msg.charge_state == state, seen
+
+
+# --- over the wire -------------------------------------------------------------------------
+
+HOME = (-35.3632621, 149.1652374, 584.0)
+
+
+def test_a_low_battery_in_guided_flight_is_said_and_flown_home_on_the_wire() -> None:
+    with Sim(speedup=25, args=("--home", f"{HOME[0]},{HOME[1]},{HOME[2]}", "--param",
+                                "BATT_FS_LOW_ACT=1")) as sim:
+        conn = connect(sim.port())
+        assert command(conn, mav.MAV_CMD_REQUEST_MESSAGE,
+                       mav.MAVLINK_MSG_ID_BATTERY_STATUS) == mav.MAV_RESULT_ACCEPTED
+        full = recv(conn, "BATTERY_STATUS")
+        assert full.battery_remaining == 100 and full.voltages[0] == 12600
+        take_off(conn)
+        assert set_mode(conn, GUIDED) == 0
+        used = recv(conn, "BATTERY_STATUS", 10, lambda m: m.current_battery > 500)
+        assert used.current_consumed > 0 and used.battery_remaining < 100
+        # Less than BATT_LOW_MAH left about 5 s of flight from now.
+        reserve = 3300 - used.current_consumed - 10
+        conn.mav.param_set_send(sim.sysid(), 1, b"BATT_LOW_MAH", reserve,
+                                mav.MAV_PARAM_TYPE_REAL32)
+        text = recv(conn, "STATUSTEXT", 30, lambda m: m.text.startswith("Battery 1 is")).text
+        assert text.startswith("Battery 1 is low ") and text.endswith(" mAh")
+        recv(conn, "HEARTBEAT", 15, lambda m: m.get_srcComponent() == 1
+             and m.custom_mode == RTL)
+        low = recv(conn, "BATTERY_STATUS", 10,
+                   lambda m: m.charge_state == mav.MAV_BATTERY_CHARGE_STATE_LOW)
+        assert 3300 - low.current_consumed < reserve
+        health = recv(conn, "SYS_STATUS").onboard_control_sensors_health
+        assert not health & mav.MAV_SYS_STATUS_SENSOR_BATTERY
+
+
+def test_a_pack_sized_for_a_flight_lasts_it_with_the_reserve_left() -> None:
+    flight_s = 3660.0
+    pack = params.pack_parameters(flight_s, 20.0)
+    ap = airborne(make(1, **pack))
+    while ap.t_s < flight_s:
+        ap.step(0.5)
+    # About the 30 % reserve: the takeoff climb drew more than level flight, the capacity
+    # was rounded up to 0.1 Ah and sized at the half-charged pack's voltage.
+    assert 27 <= ap.battery_remaining_pct(0) <= 35
+    assert ap.batt_failsafe[0] == 0  # the default BATT_LOW_VOLT (10.5 V) not reached
+    assert ap.batt_voltage_v[0] > 10.5
+    # SITL's own 3.3 Ah pack would have been flown flat.
+    assert pack["SIM_BATT_CAP_AH"] > 3.3 * flight_s / (23 * 60)
