@@ -145,3 +145,29 @@ def test_the_reach_rule_holds_on_the_real_autopilots_guidance(parts, system):
     capture_m = Timing(reach_rule="capture").reach_m(80.0)
     old = [within_s(tg, capture_m) for tg in targets if tg[0] >= 150.0]
     assert sum(t < timeout_s for t in old) < 0.5 * len(old)
+
+
+def test_what_a_real_arduplane_says_at_warning_or_worse_becomes_an_event():
+    events = []
+    link = VehicleLink("udpout:127.0.0.1:9", 1, GeoOrigin(-35.36, 149.15, 584.0),
+                       on_event=lambda level, message, **f: events.append((level, message, f)))
+    for frame in recorded_frames(trace_path("arduplane-4.7-sitl", "companion-serial0.mcap")):
+        if not frame.outgoing:
+            link.receive(frame.data)
+    # Its only one in the flight (its boot texts are INFO, which stay in the frame log).
+    said = [(lvl, f) for lvl, msg, f in events if msg == "autopilot says"]
+    assert said == [("warning", {"text": "Throttle failsafe off", "severity": 4})]
+
+
+def test_a_statustext_in_chunks_is_told_once_whole():
+    events = []
+    link = VehicleLink("udpout:127.0.0.1:9", 1, GeoOrigin(-35.36, 149.15, 584.0),
+                       on_event=lambda level, message, **f: events.append((message, f)))
+    sender = mavlink.MAVLink(None, 1, 1)
+    text = "PreArm: " + "x" * 60  # 68 bytes: a chunk of 50, then one of 18
+    frames = [sender.statustext_encode(2, text[:50].encode(), 7, 0).pack(sender),
+              sender.statustext_encode(6, b"not a warning", 0, 0).pack(sender),
+              sender.statustext_encode(2, text[50:].encode(), 7, 1).pack(sender)]
+    for raw in frames:
+        link.receive(raw)
+    assert [f for m, f in events if m == "autopilot says"] == [{"text": text, "severity": 2}]

@@ -38,6 +38,7 @@ from ..companion import Telemetry, VehicleStatus
 FLAVOUR_OF_AUTOPILOT = {mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: modes.FLAVOUR_ARDUPILOT,
                         mavlink.MAV_AUTOPILOT_PX4: modes.FLAVOUR_PX4}
 PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+STATUSTEXT_CHUNK_BYTES = 50  # a full chunk: more of the same text follows
 REBOOT_BACKSTEP_S = 10.0
 NULL_ISLAND_E7 = 100_000  # 0.01 deg
 # HEARTBEAT types that are not an autopilot (pymavlink's wait_heartbeat skips the same).
@@ -136,6 +137,10 @@ class AutopilotView:
     prearm_bit: tuple[bool, bool] = (False, False)  # (present, healthy)
     counts: ViewCounts = field(default_factory=ViewCounts)
     warnings: list[str] = field(default_factory=list)  # for the runtime to log, then clear
+    # What the autopilot said at WARNING or worse (a failsafe, a refusal): (MAV_SEVERITY,
+    # text), for the runtime to log, then clear; `_chunks` joins MAVLink 2 multi-part texts.
+    said: list[tuple[int, str]] = field(default_factory=list)
+    _chunks: dict[int, list[str]] = field(default_factory=dict)
 
     def is_autopilot(self, msg: Any) -> bool:
         return msg.get_srcSystem() == self.target_system and msg.get_srcComponent() == 1
@@ -270,3 +275,22 @@ class AutopilotView:
     def take_warnings(self) -> list[str]:
         out, self.warnings = self.warnings, []
         return out
+
+    def take_said(self) -> list[tuple[int, str]]:
+        out, self.said = self.said, []
+        return out
+
+    def _on_statustext(self, msg: Any) -> bool:
+        if msg.severity > mavlink.MAV_SEVERITY_WARNING:
+            return False
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
+        text_id = getattr(msg, "id", 0)
+        if text_id:  # MAVLink 2: a text longer than 50 bytes comes in chunks of one id
+            parts = self._chunks.setdefault(text_id, [])
+            parts.append(text)
+            if len(text.encode("utf-8")) >= STATUSTEXT_CHUNK_BYTES:
+                return False
+            del self._chunks[text_id]
+            text = "".join(parts)
+        self.said.append((int(msg.severity), text))
+        return True

@@ -212,6 +212,10 @@ class VehicleLink:
         for text in self.view.take_warnings():
             log.warning("autopilot %d: %s", self.target_system, text)
             self.on_event("warning", "autopilot", problem=text)
+        for severity, text in self.view.take_said():
+            # Its failsafes and refusals, in its words ("Battery 1 is low ...").
+            log.warning("autopilot %d says: %s", self.target_system, text)
+            self.on_event("warning", "autopilot says", text=text, severity=severity)
         if changed == "HEARTBEAT":
             self.last_heartbeat_wall = time.monotonic()
             if first:
