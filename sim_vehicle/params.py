@@ -86,6 +86,7 @@ STREAM_GROUPS = ("MAV1_EXT_STAT", "MAV1_POSITION", "MAV1_EXTRA1", "MAV1_EXTRA2",
 # MAV_SYSID is the vehicle's system id, fixed by --instance: ArduPilot, too, only applies a
 # new value after a reboot, which a simulated vehicle does not have.
 SYSID_FIXED = "the system id is fixed by --instance (ArduPilot applies it after a reboot)"
+STATS_KEPT = "the autopilot keeps it (flight statistics)"
 
 SPECS: tuple[ParamSpec, ...] = (
     _i("MAV_SYSID", 1, 1, 255, "", "this vehicle's MAVLink system id", aliases=(
@@ -149,6 +150,12 @@ SPECS: tuple[ParamSpec, ...] = (
     _i("BATT_FS_CRT_ACT", 0, 0, 6, "",
        "critical-battery action: 0 none, 1 RTL, 2 Land (RTL: no landing sequence)",
        MAV_PARAM_TYPE_INT8),
+    # Flight statistics (autopilot/stats.py), as ArduPilot's AP_Stats saves them; no
+    # storage between runs, so they count this run.
+    _i("STAT_FLTTIME", 0, 0, 2**31 - 1, "s", "seconds flying, saved every 31 s",
+       MAV_PARAM_TYPE_INT32, readonly=STATS_KEPT),
+    _i("STAT_RUNTIME", 0, 0, 2**31 - 1, "s", "seconds since boot, saved every 31 s",
+       MAV_PARAM_TYPE_INT32, readonly=STATS_KEPT),
     # The simulated pack (sim_vehicle/battery.py), SITL's names.
     _f("SIM_BATT_VOLTAGE", 12.6, 1.0, 100.0, "V", "simulated pack's voltage when full"),
     _f("SIM_BATT_CAP_AH", 3.3, 0.01, 1000.0, "Ah", "simulated pack's capacity"),
@@ -385,6 +392,12 @@ class ParamTable:
         for i in vehicles:
             if v != self._values[spec.target or spec.name][i]:
                 raise ParamError(f"{spec.name}={v:g} rejected: {spec.readonly}")
+
+    def keep(self, vehicle: int, name: str, value: float) -> None:
+        """Store a value the autopilot keeps itself in a parameter its clients may only read
+        (a flight statistic): no range or read-only check."""
+        self._values[self.spec(name).name][vehicle] = float(value)
+        self.version += 1
 
     def set(self, vehicle: int, name: str, value: float) -> float:
         """Set a parameter of one vehicle (all vehicles for sim scope); returns the stored

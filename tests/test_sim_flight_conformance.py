@@ -15,6 +15,7 @@ docs/sim_vehicle.md."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import statistics
 import time
@@ -129,6 +130,10 @@ class Summary:
     # BATTERY_STATUS on the companion link: (battery_function, type), and per phase the
     # (current A, mAh used, % remaining) of each.
     battery_kind: set[tuple[int, int]] = field(default_factory=set)
+    # Unsolicited PARAM_VALUEs of the flight statistics on the companion link: name ->
+    # [(vehicle time, value, type, index)].
+    stats: dict[str, list[tuple[float, float, int, int]]] = field(
+        default_factory=lambda: defaultdict(list))
     battery: dict[str, list[tuple[float, int, int]]] = field(
         default_factory=lambda: defaultdict(list))
 
@@ -213,6 +218,9 @@ def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
             texts.append((item.t_s, msg.text))
         elif name == "MISSION_CURRENT":
             s.mission_current.add((msg.seq, msg.total, msg.mission_state, msg.mission_mode))
+        elif name == "PARAM_VALUE" and msg.param_id.startswith("STAT_"):
+            s.stats[msg.param_id].append((item.t_s, msg.param_value, msg.param_type,
+                                          msg.param_index))
         elif name == "BATTERY_STATUS":
             s.battery_kind.add((msg.battery_function, msg.type))
             s.battery[phase].append((msg.current_battery / 100.0, msg.current_consumed,
@@ -499,6 +507,18 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
         _, used_mah, left_pct = summary.battery["guided"][-1]
         assert used_mah > 100
         assert left_pct == pytest.approx(100.0 * (1.0 - used_mah / 3300.0), abs=1.0)
+    # Flight statistics saved every 31 s, each save told unasked on the link: STAT_RUNTIME
+    # the seconds since boot, STAT_FLTTIME those flying (fewer), both INT32, index 65535.
+    for summary in (rec, sim):
+        runtime, flttime = summary.stats["STAT_RUNTIME"], summary.stats["STAT_FLTTIME"]
+        assert len(runtime) >= 8 and {(t, i) for _, _, t, i in runtime + flttime} == {
+            (mavlink.MAV_PARAM_TYPE_INT32, 65535)}
+        times = [t for t, _, _, _ in runtime]
+        assert statistics.median(b - a for a, b in itertools.pairwise(times)) == \
+            pytest.approx(31.0, abs=0.6)
+        assert all(abs(v - t) <= 1.0 for t, v, _, _ in runtime), runtime[:3]
+        assert all(0 < f < r for (_, f, _, _), (_, r, _, _) in zip(flttime, runtime,
+                                                                 strict=False))
     # ATTITUDE's rates are body rates: in a banked turn pitchspeed / yawspeed = tan(roll).
     for summary in (rec, sim):
         assert len(summary.turn_rate_ratios) >= 20

@@ -296,3 +296,31 @@ def test_sys_status_geofence_bit_and_autopilot_version_47() -> None:
     assert not sys_status().onboard_control_sensors_present & fence_bit
     (version,) = rig.sink.parser.parse_buffer(rig.telemetry.autopilot_version(0))
     assert version.flight_sw_version >> 8 == (4 << 16) | (7 << 8) | 0
+
+
+def test_flight_statistics_are_saved_every_31_s_and_told_unasked() -> None:
+    rig = Rig(FLAVOUR_ARDUPILOT)
+    rig.fly(1.1)
+    assert rig.ap.set_mode(0, Mode.TAKEOFF).ok and rig.ap.arm(0).ok
+    rig.run(28.0)  # 29.1 s
+    assert not rig.sink.take("PARAM_VALUE")  # the first save comes at 30 s
+    rig.run(1.0)
+    saved = [(m.param_id, m.param_value, m.param_type, m.param_index)
+             for m in rig.sink.take("PARAM_VALUE")]
+    flying_s = saved[0][1]
+    assert saved == [("STAT_FLTTIME", flying_s, mavlink.MAV_PARAM_TYPE_INT32, 65535),
+                     ("STAT_RUNTIME", 30.0, mavlink.MAV_PARAM_TYPE_INT32, 65535)]
+    assert 10 < flying_s < 28  # from the rotation on, not from arming
+    rig.run(30.5)
+    assert not rig.sink.take("PARAM_VALUE")
+    rig.run(0.6)  # 61 s
+    values = {m.param_id: m.param_value for m in rig.sink.take("PARAM_VALUE")}
+    assert values == {"STAT_FLTTIME": flying_s + 31, "STAT_RUNTIME": 61.0}
+    # Read-only to a client: refused with the unchanged value and the reason.
+    (pv,) = rig.param_set("STAT_RUNTIME", 0)
+    assert pv.param_value == 61.0
+    assert "flight statistics" in "".join(m.text for m in rig.sink.take("STATUSTEXT"))
+    # PX4 has no such parameters and tells nothing.
+    px4 = Rig(own_params=True)
+    px4.run(62.0)
+    assert not px4.sink.take("PARAM_VALUE")

@@ -26,7 +26,8 @@ One class, `Autopilot`, assembled from one module per concern, all sharing the p
 arrays of `state.AutopilotState`: `boot` (INITIALISING, GPS fix, pre-arm checks, the
 flying test), `modes` (mode changes, arming), `guided` (reposition and the other in-flight
 commands), `takeoff`, `mission` (AUTO), `failsafe` (link loss and the geofence),
-`battery` (the battery monitor and its failsafe), `navigation` (the step). `outcomes` and
+`battery` (the battery monitor and its failsafe), `stats` (flight statistics),
+`navigation` (the step). `outcomes` and
 `mission_items` hold the vocabulary the MAVLink adapter shares with it.
 """
 
@@ -67,11 +68,12 @@ from .state import (
     NAV_TRACK,
     AutopilotState,
 )
+from .stats import StatsMixin
 from .takeoff import MIN_TAKEOFF_ALT_M, TakeoffMixin
 
 
 class Autopilot(NavigationMixin, TakeoffMixin, MissionMixin, GuidedMixin, ModesMixin,
-                BootMixin, FailsafeMixin, BatteryMixin, AutopilotState):
+                BootMixin, FailsafeMixin, BatteryMixin, StatsMixin, AutopilotState):
     """Modes and navigation of N simulated fixed-wing vehicles."""
 
 

@@ -44,6 +44,7 @@ class NavigationMixin(AutopilotState):
         self.last_dt_s = dt_s
         self._step_battery(dt_s)
         self._check_battery_failsafe()
+        self._step_stats(dt_s)
         if self.ekf_origin_enu_m is None and self.gps_fixed:
             # The EKF origin: where home is when the GPS fix comes; it never moves after.
             self.ekf_origin_enu_m = self.home_enu_m.copy()

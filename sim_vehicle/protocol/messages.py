@@ -46,6 +46,10 @@ class MessagesMixin(ProtocolBase):
             frames = self.telemetry.home_changed(i)  # home and EKF origin, every link
             if frames:
                 self.sink.broadcast(i, frames)
+        if event.kind == "stats" and self.flavour != FLAVOUR_PX4:
+            # As ArduPilot saving a parameter: its new value to every link, unasked.
+            for name in ("STAT_FLTTIME", "STAT_RUNTIME"):
+                self.sink.broadcast(i, self.framers[i].message(self._param_value(i, name)))
 
     def _heartbeat(self, i: int, link: object, msg: mavlink.MAVLink_message,
                    wall_s: float) -> None:
