@@ -12,11 +12,13 @@ the power) and 15 A climbing 2.5 m/s at 21.4 m/s. Descending the throttle closes
 below IDLE_FRACTION of the level power. Acceleration is not in it: the recorded takeoff,
 at full throttle, drew 34 A, this model about 14 A.
 
-The pack's resting voltage follows a LiPo discharge curve (per cell, scaled so that a full
-pack reads SIM_BATT_VOLTAGE) less the sag across its internal resistance,
-V = V_rest - R I, with I = P / V. The recorded SITL pack held 12.3 V under load down to
-48 % (its model has almost no curve); a real LiPo falls off its knee near empty, which is
-what ArduPilot's BATT_LOW_VOLT / BATT_CRT_VOLT failsafes are set against.
+The pack's voltage is its resting voltage less the sag across its internal resistance,
+V = V_rest - R I, with I = P / V. By default the pack is SITL's: unlimited (SIM_BATT_CAP_AH
+0), so it rests at SIM_BATT_VOLTAGE however much is drawn, as the recorded SITL pack held
+12.3 V under load while its monitor counted down to 46 % of BATT_CAPACITY. A pack with a
+capacity follows a LiPo discharge curve (per cell, scaled so that a full pack reads
+SIM_BATT_VOLTAGE) and falls off its knee near empty, which is what ArduPilot's
+BATT_LOW_VOLT / BATT_CRT_VOLT failsafes are set against.
 """
 
 from __future__ import annotations
@@ -45,6 +47,16 @@ def resting_voltage_v(state_of_charge: np.ndarray, full_v: np.ndarray | float) -
     """Open-circuit voltage of the pack at this state of charge (clipped to 0..1)."""
     soc = np.clip(np.asarray(state_of_charge, np.float64), 0.0, 1.0)
     return np.interp(soc, _SOC, _CELL_V) * (np.asarray(full_v, np.float64) / CELL_FULL_V)
+
+
+def pack_resting_voltage_v(consumed_mah: np.ndarray, capacity_ah: np.ndarray,
+                           full_v: np.ndarray) -> np.ndarray:
+    """Resting voltage of packs of `capacity_ah` with `consumed_mah` drawn; a capacity of 0
+    is SITL's unlimited pack (SIM_BATT_CAP_AH 0, its default), which stays full."""
+    capacity_mah = np.asarray(capacity_ah, np.float64) * 1000.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        soc = np.where(capacity_mah > 0, 1.0 - np.asarray(consumed_mah) / capacity_mah, 1.0)
+    return resting_voltage_v(soc, full_v)
 
 
 def draw(power_w: np.ndarray, rest_v: np.ndarray, resistance_ohm: np.ndarray | float

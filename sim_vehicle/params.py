@@ -134,7 +134,7 @@ SPECS: tuple[ParamSpec, ...] = (
     _i("BATT_CAPACITY", 3300, 0, 1000000, "mAh",
        "pack capacity the monitor counts down from (0: no remaining percentage)",
        MAV_PARAM_TYPE_INT32),
-    _f("BATT_LOW_VOLT", 10.5, 0.0, 100.0, "V",
+    _f("BATT_LOW_VOLT", 0.0, 0.0, 100.0, "V",
        "low battery: the voltage below this for BATT_LOW_TIMER seconds"),
     _f("BATT_CRT_VOLT", 0.0, 0.0, 100.0, "V",
        "critical battery: the voltage below this for BATT_LOW_TIMER seconds"),
@@ -144,12 +144,11 @@ SPECS: tuple[ParamSpec, ...] = (
        "critical battery: less than this left of BATT_CAPACITY"),
     _i("BATT_LOW_TIMER", 10, 0, 120, "s", "how long the voltage must stay below a threshold",
        MAV_PARAM_TYPE_INT8),
-    _i("BATT_FS_LOW_ACT", 0, 0, 6, "",
-       "low-battery action: 0 none, 1 RTL, 2 Land (RTL: no landing sequence is simulated)",
-       MAV_PARAM_TYPE_INT8),
-    _i("BATT_FS_CRT_ACT", 0, 0, 6, "",
-       "critical-battery action: 0 none, 1 RTL, 2 Land (RTL: no landing sequence)",
-       MAV_PARAM_TYPE_INT8),
+    _i("BATT_FS_LOW_ACT", 0, 0, 7, "",
+       "low-battery action: 0 none, 1 RTL, 2 Land, 7 AUTOLAND or RTL (2 and 7 fly RTL: "
+       "no landing is simulated)", MAV_PARAM_TYPE_INT8),
+    _i("BATT_FS_CRT_ACT", 0, 0, 7, "",
+       "critical-battery action: as BATT_FS_LOW_ACT", MAV_PARAM_TYPE_INT8),
     # Flight statistics (autopilot/stats.py), as ArduPilot's AP_Stats saves them; no
     # storage between runs, so they count this run.
     _i("STAT_FLTTIME", 0, 0, 2**31 - 1, "s", "seconds flying, saved every 31 s",
@@ -157,8 +156,10 @@ SPECS: tuple[ParamSpec, ...] = (
     _i("STAT_RUNTIME", 0, 0, 2**31 - 1, "s", "seconds since boot, saved every 31 s",
        MAV_PARAM_TYPE_INT32, readonly=STATS_KEPT),
     # The simulated pack (sim_vehicle/battery.py), SITL's names.
-    _f("SIM_BATT_VOLTAGE", 12.6, 1.0, 100.0, "V", "simulated pack's voltage when full"),
-    _f("SIM_BATT_CAP_AH", 3.3, 0.01, 1000.0, "Ah", "simulated pack's capacity"),
+    # (65 V at most: BATTERY_STATUS carries a pack's voltage in one uint16 of mV.)
+    _f("SIM_BATT_VOLTAGE", 12.6, 1.0, 65.0, "V", "simulated pack's voltage when full"),
+    _f("SIM_BATT_CAP_AH", 0.0, 0.0, 1000.0, "Ah",
+       "simulated pack's capacity; 0: unlimited, it stays full (SITL's default)"),
     _f("SIM_BATT_RES_OHM", 0.035, 0.0, 10.0, "Ohm", "simulated pack's internal resistance"),
     _i("MAV1_EXT_STAT", 2, 0, 50, "Hz",
        "SYS_STATUS, GPS_RAW_INT, MISSION_CURRENT, FENCE_STATUS", aliases=("SR0_EXT_STAT",)),
@@ -243,12 +244,13 @@ _BY_NAME = {s.name: s for s in SPECS}
 _BY_NAME.update({alias: s for s in SPECS for alias in s.aliases})
 ALIASES = {alias: s.name for s in SPECS for alias in s.aliases}
 
-_BATT_ACTIONS = "only 0 (none), 1 (RTL) and 2 (Land, flown as RTL) are simulated"
+_BATT_ACTIONS = ("only 0 (none), 1 (RTL), 2 (Land) and 7 (AUTOLAND or RTL) are simulated "
+                 "(2 and 7 as RTL); 3 Terminate, 4-6 parachute and QuadPlane landings are not")
 _CONSTRAINTS = {
     "RTL_AUTOLAND": lambda v: "landing is not simulated: after RTL the vehicle loiters at home"
     if v else None,
-    "BATT_FS_LOW_ACT": lambda v: None if v in (0, 1, 2) else _BATT_ACTIONS,
-    "BATT_FS_CRT_ACT": lambda v: None if v in (0, 1, 2) else _BATT_ACTIONS,
+    "BATT_FS_LOW_ACT": lambda v: None if v in (0, 1, 2, 7) else _BATT_ACTIONS,
+    "BATT_FS_CRT_ACT": lambda v: None if v in (0, 1, 2, 7) else _BATT_ACTIONS,
 }
 
 
@@ -430,9 +432,10 @@ def airframe_parameters(airframe: AirframeParams, guidance: GuidanceParams,
 def pack_parameters(flight_s: float, cruise_m_s: float, reserve: float = 0.3
                     ) -> dict[str, float]:
     """A simulated pack (and the monitor's BATT_CAPACITY) that lasts `flight_s` of level
-    flight at `cruise_m_s` with `reserve` of its charge left: what a launcher that flies
-    longer than SITL's 3.3 Ah pack lasts (about 23 minutes at 20 m/s) writes beside the
-    airframe, so that its flights end on their own terms, not on an empty battery."""
+    flight at `cruise_m_s` with `reserve` of its charge left: what a launcher writes beside
+    the airframe, so that a flight longer than the default BATT_CAPACITY of 3300 mAh lasts
+    (about 23 minutes at 20 m/s) reports a percentage that means something and a pack
+    that discharges."""
     full_v = _BY_NAME["SIM_BATT_VOLTAGE"].default
     rest_v = battery.resting_voltage_v(np.array([0.5]), full_v)
     current_a, _ = battery.draw(battery.flight_power_w(np.array([cruise_m_s]), np.zeros(1)),

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,9 +48,10 @@ _SENSORS = (0x01 | 0x02 | 0x04 | 0x08 | 0x10 | 0x20 | 0x400 | 0x800 | 0x1000 | 0
             | 0x4000 | 0x8000 | 0x200000 | 0x2000000)
 SENSOR_GPS = 0x20
 SENSOR_BATTERY = 0x2000000
-# PX4's MAV_BATTERY_CHARGE_STATE by the percentage left: EMERGENCY (4) below 5 %, CRITICAL
-# (3) below 7 %, LOW (2) below 15 % (BAT_EMERGEN_THR, BAT_CRIT_THR, BAT_LOW_THR defaults).
-_PX4_CHARGE_STATES = ((4, 5), (3, 7), (2, 15))
+# PX4's MAV_BATTERY_CHARGE_STATE by the fraction left (Battery::determineWarning):
+# EMERGENCY (4) below 0.05, CRITICAL (3) below 0.07, LOW (2) below 0.15 (the defaults of
+# BAT_EMERGEN_THR, BAT_CRIT_THR, BAT_LOW_THR).
+_PX4_CHARGE_STATES = ((4, 0.05), (3, 0.07), (2, 0.15))
 SENSOR_GEOFENCE = 0x100000  # MAV_SYS_STATUS_GEOFENCE
 SENSOR_PREARM_CHECK = 0x10000000
 
@@ -641,36 +643,45 @@ class TelemetryEncoder:
                 enabled |= SENSOR_GEOFENCE
             if not (self._fence_on[i] and self.ap.fence_breached[i]):
                 health |= SENSOR_GEOFENCE
-        voltage_mv, current_ca, _, _, remaining = self._battery_fields(i)
+        voltage_mv, current_ca, _, _ = self._battery_fields(i)
         return self.framers[i].pack(
             mavlink.MAVLink_sys_status_message, present, enabled, health, 100, voltage_mv,
-            current_ca, 0, 0, 0, 0, 0, 0, remaining, 0, 0, 0)
+            current_ca, 0, 0, 0, 0, 0, 0, self._battery_remaining(i, math.ceil), 0, 0, 0)
 
-    def _battery_fields(self, i: int) -> tuple[int, int, int, int, int]:
-        """(voltage mV, current cA, consumed mAh, energy hJ, remaining %) of vehicle i's
-        battery, each within its wire type."""
+    def _battery_fields(self, i: int) -> tuple[int, int, int, int]:
+        """(voltage mV, current cA, consumed mAh, energy hJ) of vehicle i's battery, cut to
+        integers as ArduPilot's casts do and kept within their wire types."""
         ap = self.ap
-        if self.flavour == FLAVOUR_PX4:  # PX4 estimates what is left of the pack itself
-            left = 1.0 - ap.batt_consumed_mah[i] / max(
-                1000.0 * ap.params.value("SIM_BATT_CAP_AH", i), 1e-9)
-            remaining = int(np.clip(math.floor(100.0 * left), 0, 100))
-        else:
-            remaining = ap.battery_remaining_pct(i)
-        return (int(np.clip(round(ap.batt_voltage_v[i] * 1000.0), 0, 65534)),
-                int(np.clip(round(ap.batt_current_a[i] * 100.0), 0, 32767)),
-                int(np.clip(round(ap.batt_consumed_mah[i]), 0, 2**31 - 1)),
-                int(np.clip(round(ap.batt_energy_wh[i] * 36.0), 0, 2**31 - 1)), remaining)
+        return (min(int(ap.batt_voltage_v[i] * 1000.0), 65534),
+                min(int(ap.batt_current_a[i] * 100.0), 32767),
+                min(int(ap.batt_consumed_mah[i]), 2**31 - 1),
+                min(int(ap.batt_energy_wh[i] * 36.0), 2**31 - 1))
+
+    def _battery_remaining(self, i: int, rounding: Callable[[float], int]) -> int:
+        """Percent left: ArduPilot's monitor, of BATT_CAPACITY; PX4's estimate, of the pack
+        itself (full for an unlimited one), `rounding` as PX4 rounds it for the message
+        (BATTERY_STATUS to nearest, SYS_STATUS up, as the recording shows 50 beside 51)."""
+        if self.flavour != FLAVOUR_PX4:
+            return self.ap.battery_remaining_pct(i)
+        return min(max(rounding(100.0 * self._px4_fraction_left(i)), 0), 100)
+
+    def _px4_fraction_left(self, i: int) -> float:
+        capacity_mah = 1000.0 * self.ap.params.value("SIM_BATT_CAP_AH", i)
+        return 1.0 - self.ap.batt_consumed_mah[i] / capacity_mah if capacity_mah > 0 else 1.0
 
     def _battery_status(self, i: int) -> bytes:
-        voltage_mv, current_ca, consumed_mah, energy_hj, remaining = self._battery_fields(i)
+        voltage_mv, current_ca, consumed_mah, energy_hj = self._battery_fields(i)
         if self.flavour == FLAVOUR_PX4:
-            # As the recorded PX4: function ALL, type LIPO; its warning levels at PX4's
-            # default BAT_LOW_THR, BAT_CRIT_THR and BAT_EMERGEN_THR.
-            function, kind = 1, 1
-            state = next((c for c, below in _PX4_CHARGE_STATES if remaining < below), 1)
+            # As PX4: function ALL, type LIPO, no energy count (-1); its warning levels below
+            # the default BAT_LOW_THR, BAT_CRIT_THR and BAT_EMERGEN_THR fractions.
+            function, kind, energy_hj = 1, 1, -1
+            left = self._px4_fraction_left(i)
+            state = next((c for c, below in _PX4_CHARGE_STATES if left < below), 1)
+            remaining = self._battery_remaining(i, round)
         else:  # as the recorded ArduPlane: unknown function and type; OK, LOW, CRITICAL
             function, kind = 0, 0
             state = 1 + int(self.ap.batt_failsafe[i])
+            remaining = self.ap.battery_remaining_pct(i)
         return self.framers[i].pack(
             mavlink.MAVLink_battery_status_message, consumed_mah, energy_hj, 32767,
             voltage_mv, *([65535] * 9), current_ca, 0, function, kind, remaining, 0, state,

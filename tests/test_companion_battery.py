@@ -48,5 +48,5 @@ def test_a_low_battery_rtl_is_left_alone_and_logged_by_the_companion(tmp_path):
     assert modes == {RTL}, modes
     assert status["phase"] == "OVERRIDE" and status["decisions"] == decisions
     said = [e for e in _events(tmp_path / "run" / "uav0.mcap") if e["event"] == "autopilot says"]
-    assert [e["text"] for e in said if e["text"].startswith("Battery")] == [text], said
-    assert said[0]["severity"] == 4
+    battery = [e for e in said if e["text"].startswith("Battery")]
+    assert [(e["text"], e["severity"]) for e in battery] == [(text, 4)], said

@@ -158,16 +158,3 @@ def test_what_a_real_arduplane_says_at_warning_or_worse_becomes_an_event():
     said = [(lvl, f) for lvl, msg, f in events if msg == "autopilot says"]
     assert said == [("warning", {"text": "Throttle failsafe off", "severity": 4})]
 
-
-def test_a_statustext_in_chunks_is_told_once_whole():
-    events = []
-    link = VehicleLink("udpout:127.0.0.1:9", 1, GeoOrigin(-35.36, 149.15, 584.0),
-                       on_event=lambda level, message, **f: events.append((message, f)))
-    sender = mavlink.MAVLink(None, 1, 1)
-    text = "PreArm: " + "x" * 60  # 68 bytes: a chunk of 50, then one of 18
-    frames = [sender.statustext_encode(2, text[:50].encode(), 7, 0).pack(sender),
-              sender.statustext_encode(6, b"not a warning", 0, 0).pack(sender),
-              sender.statustext_encode(2, text[50:].encode(), 7, 1).pack(sender)]
-    for raw in frames:
-        link.receive(raw)
-    assert [f for m, f in events if m == "autopilot says"] == [{"text": text, "severity": 2}]

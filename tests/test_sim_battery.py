@@ -11,7 +11,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_vehicle import battery, params
-from sim_vehicle.autopilot import Autopilot, Mode
+from sim_vehicle.autopilot import Autopilot, Mode, Result
 from sim_vehicle.params import ParamError, ParamTable
 from sim_vehicle.telemetry import TelemetryEncoder
 from sim_vehicle.testing import (
@@ -91,7 +91,7 @@ def test_resting_voltage_falls_with_the_charge_to_the_lipo_knee() -> None:
     v = battery.resting_voltage_v(soc, 12.6)
     assert v[0] == pytest.approx(12.6) and v[-1] == pytest.approx(9.0)
     assert np.all(np.diff(v) < 0)
-    # ArduPilot's default BATT_LOW_VOLT (10.5 V) is passed near empty, not half way.
+    # A BATT_LOW_VOLT of 10.5 V (Copter's default; Plane's is 0, off) is passed near empty.
     assert battery.resting_voltage_v(np.array([0.5]), 12.6)[0] > 11.0
     assert battery.resting_voltage_v(np.array([0.08]), 12.6)[0] < 10.6
 
@@ -104,6 +104,9 @@ def test_a_parked_vehicle_draws_nothing_and_flight_counts_the_mah() -> None:
     assert ap.batt_current_a[0] == 0.0 and ap.battery_remaining_pct(0) == 100
     assert ap.batt_voltage_v[0] == pytest.approx(12.6)
     airborne(ap)
+    # SITL's unlimited pack (SIM_BATT_CAP_AH 0) rests full: only the sag shows.
+    sag_v = 0.035 * ap.batt_current_a[0]
+    assert ap.batt_voltage_v[0] == pytest.approx(12.6 - sag_v)
     used0, currents = ap.batt_consumed_mah[0], []
     for _ in range(round(30 / DT)):
         ap.step(DT)
@@ -112,7 +115,9 @@ def test_a_parked_vehicle_draws_nothing_and_flight_counts_the_mah() -> None:
     assert ap.batt_consumed_mah[0] - used0 == pytest.approx(np.sum(currents) * DT / 3.6)
     left = 100.0 * (3300.0 - ap.batt_consumed_mah[0]) / 3300.0
     assert ap.battery_remaining_pct(0) == int(left)  # rounded down, as ArduPilot
-    assert make(1, BATT_CAPACITY=0).battery_remaining_pct(0) == -1
+    for capacity in (0, 10):  # ArduPilot reports no percentage for 10 mAh or less
+        assert make(1, BATT_CAPACITY=capacity).battery_remaining_pct(0) == -1
+    assert make(1, BATT_CAPACITY=11).battery_remaining_pct(0) == 100
 
 
 def test_low_then_critical_by_capacity_each_said_once_and_acted_on() -> None:
@@ -176,10 +181,59 @@ def test_no_battery_failsafe_while_disarmed_nor_on_px4() -> None:
 
 def test_actions_that_are_not_simulated_are_refused_by_name() -> None:
     table = ParamTable(1)
+    assert table.value("BATT_LOW_VOLT", 0) == 0.0  # Plane's default: off
     for name in ("BATT_FS_LOW_ACT", "BATT_FS_CRT_ACT"):
-        with pytest.raises(ParamError, match=name):
-            table.set(0, name, 3)
-        table.set(0, name, 2)
+        for value in (3, 4, 5, 6):
+            with pytest.raises(ParamError, match=f"{name}={value} rejected: only"):
+                table.set(0, name, value)
+        for value in (0, 1, 2, 7):
+            table.set(0, name, value)
+
+
+def test_a_zero_timer_turns_the_voltage_checks_off() -> None:
+    ap = airborne(make(1, BATT_LOW_TIMER=0))
+    ap.params.set(0, "BATT_LOW_VOLT", 20.0)
+    fly(ap, 30)
+    assert ap.batt_failsafe[0] == 0 and not battery_events(ap)
+
+
+def test_critical_by_voltage_straight_away_is_one_message_and_its_action() -> None:
+    ap = airborne(make(1, BATT_LOW_TIMER=2, BATT_FS_LOW_ACT=0, BATT_FS_CRT_ACT=7))
+    battery_events(ap)
+    ap.params.set(0, "BATT_LOW_VOLT", 20.0)
+    ap.params.set(0, "BATT_CRT_VOLT", 19.0)  # both below at once: critical outranks low
+    fly(ap, 2.5)
+    (event,) = battery_events(ap)
+    assert event.data["level"] == "critical" and event.text.startswith("Battery 1 is critical")
+    assert ap.batt_failsafe[0] == 2 and ap.mode[0] == Mode.RTL  # 7: AUTOLAND or RTL
+
+
+def test_an_action_ranked_below_the_last_one_is_not_run() -> None:
+    ap = airborne(make(1, BATT_FS_LOW_ACT=2, BATT_FS_CRT_ACT=1))  # Land, then RTL
+    ap.params.set(0, "BATT_LOW_MAH", 3300 - ap.batt_consumed_mah[0] + 1)
+    fly(ap, DT * 2)
+    assert ap.mode[0] == Mode.RTL
+    assert ap.set_mode(0, Mode.GUIDED).ok  # the operator takes it back
+    ap.params.set(0, "BATT_CRT_MAH", 3300 - ap.batt_consumed_mah[0] + 1)
+    fly(ap, DT * 2)
+    assert [e.data["level"] for e in battery_events(ap)] == ["low", "critical"]
+    assert ap.mode[0] == Mode.GUIDED  # RTL ranks below Land: told, not run
+
+
+def test_arming_is_refused_while_a_battery_check_fails() -> None:
+    cases = ({"BATT_LOW_MAH": 4000}, {"BATT_CRT_VOLT": 13.0, "BATT_LOW_VOLT": 14.0},
+             {"BATT_LOW_MAH": 500, "BATT_CRT_MAH": 600})
+    problems = ("low capacity failsafe", "low voltage failsafe",
+                "capacity failsafe critical >= low")
+    for params_, problem in zip(cases, problems, strict=True):
+        ap = make(1, **params_)
+        fly(ap, 1.1)
+        outcome = ap.arm(0)
+        assert outcome.result == Result.FAILED and f"Battery 1 {problem}" in outcome.reason
+        assert not ap.prearm_ok()[0]
+    ap = make(1, BATT_LOW_MAH=500, BATT_CRT_MAH=200, BATT_LOW_VOLT=10.5, BATT_CRT_VOLT=10.0)
+    fly(ap, 1.1)
+    assert ap.prearm_ok()[0] and ap.arm(0).ok
 
 
 # --- telemetry -----------------------------------------------------------------------------
@@ -194,11 +248,12 @@ def test_sys_status_and_battery_status_report_the_monitor() -> None:
     ap = airborne(make(1, BATT_FS_LOW_ACT=1))
     enc = TelemetryEncoder(ap, [Framer(1, 1)], "ardupilot", 0.0)
     status, sys_status = _decoded(enc, "BATTERY_STATUS"), _decoded(enc, "SYS_STATUS")
-    assert status.voltages[0] == round(ap.batt_voltage_v[0] * 1000)
+    # Cut to integers, as ArduPilot's casts do.
+    assert status.voltages[0] == int(ap.batt_voltage_v[0] * 1000)
     assert status.voltages[1:] == [65535] * 9 and status.temperature == 32767
-    assert status.current_battery == round(ap.batt_current_a[0] * 100)
-    assert status.current_consumed == round(ap.batt_consumed_mah[0])
-    assert status.energy_consumed == round(ap.batt_energy_wh[0] * 36)  # hJ
+    assert status.current_battery == int(ap.batt_current_a[0] * 100)
+    assert status.current_consumed == int(ap.batt_consumed_mah[0])
+    assert status.energy_consumed == int(ap.batt_energy_wh[0] * 36)  # hJ
     assert status.battery_remaining == sys_status.battery_remaining == \
         ap.battery_remaining_pct(0)
     assert status.charge_state == mav.MAV_BATTERY_CHARGE_STATE_OK
@@ -218,13 +273,28 @@ def test_px4_battery_status_charge_states_follow_its_thresholds() -> None:
     fly(ap, 1.1)
     enc = TelemetryEncoder(ap, [Framer(1, 1)], "px4", 0.0)
     seen = []
-    for used_mah, state in ((0, 1), (860, 2), (940, 3), (960, 4)):
+    # Below 0.15, 0.07 and 0.05 left, strictly (Battery::determineWarning).
+    for used_mah, state in ((0, 1), (849, 1), (851, 2), (929, 2), (931, 3), (949, 3),
+                            (951, 4)):
         ap.batt_consumed_mah[0] = used_mah
         ap.step(DT)
         msg = _decoded(enc, "BATTERY_STATUS")
         assert (msg.battery_function, msg.type) == (1, 1)  # ALL, LIPO, as recorded
-        seen.append((msg.battery_remaining, msg.charge_state))
+        assert msg.energy_consumed == -1  # PX4 counts no energy
+        seen.append((used_mah, msg.charge_state))
         assert msg.charge_state == state, seen
+    # PX4 rounds the percentage in BATTERY_STATUS and rounds it up in SYS_STATUS.
+    ap.batt_consumed_mah[0] = 506.0
+    ap.step(DT)
+    assert _decoded(enc, "BATTERY_STATUS").battery_remaining == 49
+    assert _decoded(enc, "SYS_STATUS").battery_remaining == 50
+    # An unlimited pack (SIM_BATT_CAP_AH 0, the default) reads full, as PX4's voltage-based
+    # estimate of a pack at full voltage would.
+    full = make(1, flavour="px4")
+    full.batt_consumed_mah[0] = 5000.0
+    full.step(DT)
+    assert _decoded(TelemetryEncoder(full, [Framer(1, 1)], "px4", 0.0),
+                    "BATTERY_STATUS").battery_remaining == 100
 
 
 # --- over the wire -------------------------------------------------------------------------
@@ -254,7 +324,7 @@ def test_a_low_battery_in_guided_flight_is_said_and_flown_home_on_the_wire() -> 
              and m.custom_mode == RTL)
         low = recv(conn, "BATTERY_STATUS", 10,
                    lambda m: m.charge_state == mav.MAV_BATTERY_CHARGE_STATE_LOW)
-        assert 3300 - low.current_consumed < reserve
+        assert 3300 - low.current_consumed <= reserve  # (mAh cut to an integer)
         health = recv(conn, "SYS_STATUS").onboard_control_sensors_health
         assert not health & mav.MAV_SYS_STATUS_SENSOR_BATTERY
 
@@ -262,13 +332,13 @@ def test_a_low_battery_in_guided_flight_is_said_and_flown_home_on_the_wire() -> 
 def test_a_pack_sized_for_a_flight_lasts_it_with_the_reserve_left() -> None:
     flight_s = 3660.0
     pack = params.pack_parameters(flight_s, 20.0)
-    ap = airborne(make(1, **pack))
+    ap = airborne(make(1, BATT_LOW_VOLT=10.5, **pack))
     while ap.t_s < flight_s:
         ap.step(0.5)
     # About the 30 % reserve: the takeoff climb drew more than level flight, the capacity
     # was rounded up to 0.1 Ah and sized at the half-charged pack's voltage.
     assert 27 <= ap.battery_remaining_pct(0) <= 35
-    assert ap.batt_failsafe[0] == 0  # the default BATT_LOW_VOLT (10.5 V) not reached
-    assert ap.batt_voltage_v[0] > 10.5
-    # SITL's own 3.3 Ah pack would have been flown flat.
-    assert pack["SIM_BATT_CAP_AH"] > 3.3 * flight_s / (23 * 60)
+    assert ap.batt_failsafe[0] == 0  # a BATT_LOW_VOLT of 10.5 V not reached
+    assert 10.5 < ap.batt_voltage_v[0] < 11.6  # the pack has discharged (rest 11.7 V at 30 %)
+    # The default BATT_CAPACITY (3300 mAh) would have counted down to 0 % on the way.
+    assert pack["BATT_CAPACITY"] > 3300 * flight_s / (23 * 60)

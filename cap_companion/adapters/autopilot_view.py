@@ -39,6 +39,19 @@ FLAVOUR_OF_AUTOPILOT = {mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: modes.FLAVOUR_ARDUP
                         mavlink.MAV_AUTOPILOT_PX4: modes.FLAVOUR_PX4}
 PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 STATUSTEXT_CHUNK_BYTES = 50  # a full chunk: more of the same text follows
+STATUSTEXT_CHUNK_WAIT_S = 1.0  # vehicle seconds after which a text ends on a full chunk
+
+
+@dataclass
+class _ChunkedText:
+    """A STATUSTEXT arriving in chunks: its id, severity, when it started (vehicle time),
+    the chunk_seq expected next and the parts so far."""
+
+    text_id: int
+    severity: int
+    t_s: float
+    next_seq: int = 0
+    parts: list[str] = field(default_factory=list)
 REBOOT_BACKSTEP_S = 10.0
 NULL_ISLAND_E7 = 100_000  # 0.01 deg
 # HEARTBEAT types that are not an autopilot (pymavlink's wait_heartbeat skips the same).
@@ -140,7 +153,7 @@ class AutopilotView:
     # What the autopilot said at WARNING or worse (a failsafe, a refusal): (MAV_SEVERITY,
     # text), for the runtime to log, then clear; `_chunks` joins MAVLink 2 multi-part texts.
     said: list[tuple[int, str]] = field(default_factory=list)
-    _chunks: dict[int, list[str]] = field(default_factory=dict)
+    _pending: _ChunkedText | None = None
 
     def is_autopilot(self, msg: Any) -> bool:
         return msg.get_srcSystem() == self.target_system and msg.get_srcComponent() == 1
@@ -277,20 +290,36 @@ class AutopilotView:
         return out
 
     def take_said(self) -> list[tuple[int, str]]:
+        pending = self._pending
+        if pending is not None and self.telemetry is not None \
+                and self.telemetry.t_s - pending.t_s > STATUSTEXT_CHUNK_WAIT_S:
+            self._flush_text()  # a last chunk that was full: nothing more is coming
         out, self.said = self.said, []
         return out
 
     def _on_statustext(self, msg: Any) -> bool:
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
+        text_id, seq = getattr(msg, "id", 0), getattr(msg, "chunk_seq", 0)
+        pending = self._pending
+        if pending is not None and (text_id != pending.text_id or seq != pending.next_seq):
+            self._flush_text()  # another text, or a chunk lost: tell what arrived
         if msg.severity > mavlink.MAV_SEVERITY_WARNING:
             return False
-        text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
-        text_id = getattr(msg, "id", 0)
-        if text_id:  # MAVLink 2: a text longer than 50 bytes comes in chunks of one id
-            parts = self._chunks.setdefault(text_id, [])
-            parts.append(text)
-            if len(text.encode("utf-8")) >= STATUSTEXT_CHUNK_BYTES:
-                return False
-            del self._chunks[text_id]
-            text = "".join(parts)
-        self.said.append((int(msg.severity), text))
+        if not text_id:  # a whole text
+            self.said.append((int(msg.severity), text))
+            return True
+        # MAVLink 2: a text longer than 50 bytes comes as chunks of one id, chunk_seq 0, 1,
+        # ...; a chunk shorter than 50 bytes is the last. PX4 numbers every text.
+        if self._pending is None:
+            t_s = self.telemetry.t_s if self.telemetry is not None else 0.0
+            self._pending = _ChunkedText(text_id, int(msg.severity), t_s)
+        self._pending.parts.append(text)
+        self._pending.next_seq = seq + 1
+        if len(text.encode("utf-8")) < STATUSTEXT_CHUNK_BYTES:
+            self._flush_text()
         return True
+
+    def _flush_text(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            self.said.append((pending.severity, "".join(pending.parts)))

@@ -1,15 +1,20 @@
 """The battery monitor, as ArduPlane's (AP_BattMonitor): the pack's current integrated into
-mAh and Wh used, the remaining percentage against BATT_CAPACITY, and the low and critical
-battery failsafes with their actions. The pack itself is `sim_vehicle.battery`.
+mAh and Wh used, the remaining percentage against BATT_CAPACITY, the battery pre-arm checks,
+and the low and critical battery failsafes with their actions. The pack itself is
+`sim_vehicle.battery`.
 
 ArduPilot flavour, as AP_BattMonitor::check_failsafe and Plane::handle_battery_failsafe:
 only while armed; a level is reached when the voltage has stayed below BATT_LOW_VOLT
-(BATT_CRT_VOLT) for BATT_LOW_TIMER seconds, or at once when less than BATT_LOW_MAH
-(BATT_CRT_MAH) remains of BATT_CAPACITY (a threshold of 0 is off); critical outranks low
-and a level once reached stays. Each new level says "Battery 1 is low|critical <V>V used
-<mAh> mAh" (WARNING) and runs BATT_FS_LOW_ACT (BATT_FS_CRT_ACT): 0 nothing more, 1 RTL,
-2 Land, which with no landing sequence in the mission is RTL too. The PX4 flavour reports
-its battery but has no battery failsafe here (COM_LOW_BAT_ACT is not simulated).
+(BATT_CRT_VOLT) for longer than BATT_LOW_TIMER seconds (a timer of 0 turns the voltage
+checks off), or at once when less than BATT_LOW_MAH (BATT_CRT_MAH) remains of BATT_CAPACITY
+(a threshold of 0 is off); critical outranks low and a level once reached stays. Each new
+level says "Battery 1 is low|critical <V>V used <mAh> mAh" (WARNING) and runs
+BATT_FS_LOW_ACT (BATT_FS_CRT_ACT) if that action ranks at least as high as the last one run
+(Plane's order: Land, AUTOLAND or RTL, RTL, none): 0 nothing more; 1 RTL; 2 Land and 7
+AUTOLAND-or-RTL, which with no landing sequence or AUTOLAND simulated are RTL too. Arming
+is refused while a low or critical condition holds or a critical threshold is not below its
+low one (AP_BattMonitor_Backend::arming_checks). The PX4 flavour reports its battery but
+has no battery failsafe here (COM_LOW_BAT_ACT is not simulated).
 """
 
 from __future__ import annotations
@@ -26,21 +31,26 @@ from .state import NAV_PARKED, AutopilotState
 
 LEVEL_NONE, LEVEL_LOW, LEVEL_CRITICAL = 0, 1, 2
 _LEVEL_NAMES = {LEVEL_LOW: "low", LEVEL_CRITICAL: "critical"}
-# BATT_FS_*_ACT values the simulator flies: 1 RTL, 2 Land (RTL without a landing sequence).
-_RTL_ACTIONS = (1, 2)
+# BATT_FS_*_ACT values the simulator flies, highest priority first (Plane's
+# _failsafe_priorities less Terminate, Parachute and the QuadPlane landings): 2 Land and
+# 7 AUTOLAND or RTL fly RTL here; 0 does nothing more.
+ACTION_PRIORITY = (2, 7, 1, 0)
+_RTL_ACTIONS = (1, 2, 7)
+# capacity_remaining_pct: ArduPilot reports no percentage for a capacity this small or less.
+MIN_CAPACITY_MAH = 10.0
 
 
 class BatteryMixin(AutopilotState):
-    """The pack drawn by the flight each step, and the battery failsafe."""
+    """The pack drawn by the flight each step, its checks and the battery failsafe."""
 
     def _step_battery(self, dt_s: float) -> None:
         p = self.params
         st = self.state
         flying = self.armed & (self.nav != NAV_PARKED)
         power_w = np.where(flying, battery.flight_power_w(st.airspeed_m_s, st.climb_m_s), 0.0)
-        capacity_mah = p.array("SIM_BATT_CAP_AH") * 1000.0
-        soc = 1.0 - self.batt_consumed_mah / np.maximum(capacity_mah, 1e-9)
-        rest_v = battery.resting_voltage_v(soc, p.array("SIM_BATT_VOLTAGE"))
+        rest_v = battery.pack_resting_voltage_v(self.batt_consumed_mah,
+                                                p.array("SIM_BATT_CAP_AH"),
+                                                p.array("SIM_BATT_VOLTAGE"))
         current_a, voltage_v = battery.draw(power_w, rest_v, p.array("SIM_BATT_RES_OHM"))
         self.batt_current_a = current_a
         self.batt_voltage_v = voltage_v
@@ -49,9 +59,9 @@ class BatteryMixin(AutopilotState):
 
     def battery_remaining_pct(self, i: int) -> int:
         """Whole percent of BATT_CAPACITY vehicle i has left, rounded down as ArduPilot
-        does; -1 when no capacity is set."""
+        does; -1 when no capacity (10 mAh or less) is set."""
         capacity = self.params.value("BATT_CAPACITY", i)
-        if capacity <= 0:
+        if capacity <= MIN_CAPACITY_MAH:
             return -1
         left = math.floor(100.0 * (capacity - self.batt_consumed_mah[i]) / capacity)
         return min(max(left, 0), 100)
@@ -71,21 +81,58 @@ class BatteryMixin(AutopilotState):
                         f"Battery 1 is {name} {voltage:.2f}V used {used:.0f} mAh",
                         Severity.WARNING, level=name, voltage_v=voltage, consumed_mah=used)
             act = "BATT_FS_CRT_ACT" if level[i] == LEVEL_CRITICAL else "BATT_FS_LOW_ACT"
-            if int(self.params.value(act, i)) in _RTL_ACTIONS and self.mode[i] != Mode.RTL:
+            action = int(self.params.value(act, i))
+            rank = ACTION_PRIORITY.index(action)
+            if rank > self.batt_action_rank[i]:
+                continue  # a higher-ranked action ran already
+            self.batt_action_rank[i] = rank
+            if action in _RTL_ACTIONS and self.mode[i] != Mode.RTL:
                 self._enter(i, Mode.RTL, "battery failsafe")
 
     def _battery_below(self, volt_param: str, mah_param: str, since_s: np.ndarray
                        ) -> np.ndarray:
-        """(N,) this level is reached: the voltage below `volt_param` for BATT_LOW_TIMER
-        seconds (`since_s` keeps when it went below, NaN while above), or less than
-        `mah_param` left of BATT_CAPACITY."""
+        """(N,) this level is reached: the voltage below `volt_param` for longer than
+        BATT_LOW_TIMER seconds (`since_s` keeps when it went below, NaN while above), or
+        less than `mah_param` left of BATT_CAPACITY."""
         p = self.params
-        threshold_v = p.array(volt_param)
-        under = (threshold_v > 0) & (self.batt_voltage_v < threshold_v)
+        timer_s = p.array("BATT_LOW_TIMER")
+        under = (timer_s > 0) & self._below_voltage(volt_param)
         since_s[~under] = np.nan
         since_s[under & np.isnan(since_s)] = self.t_s
-        by_voltage = under & (self.t_s - since_s > p.array("BATT_LOW_TIMER"))
-        capacity, reserve = p.array("BATT_CAPACITY"), p.array(mah_param)
-        by_capacity = (capacity > 0) & (reserve > 0) & (
-            capacity - self.batt_consumed_mah < reserve)
-        return by_voltage | by_capacity
+        return (under & (self.t_s - since_s > timer_s)) | self._below_capacity(mah_param)
+
+    def _below_voltage(self, volt_param: str) -> np.ndarray:
+        threshold_v = self.params.array(volt_param)
+        return (threshold_v > 0) & (self.batt_voltage_v < threshold_v)
+
+    def _below_capacity(self, mah_param: str) -> np.ndarray:
+        p = self.params
+        reserve = p.array(mah_param)
+        return (reserve > 0) & (p.array("BATT_CAPACITY") - self.batt_consumed_mah < reserve)
+
+    def _battery_arming_checks(self) -> list[tuple[np.ndarray, str]]:
+        """AP_BattMonitor_Backend::arming_checks, per vehicle: (fails (N,), problem)."""
+        p = self.params
+        low_mah, crt_mah = p.array("BATT_LOW_MAH"), p.array("BATT_CRT_MAH")
+        low_v, crt_v = p.array("BATT_LOW_VOLT"), p.array("BATT_CRT_VOLT")
+        return [
+            (self._below_voltage("BATT_LOW_VOLT"), "low voltage failsafe"),
+            (self._below_capacity("BATT_LOW_MAH"), "low capacity failsafe"),
+            (self._below_voltage("BATT_CRT_VOLT"), "critical voltage failsafe"),
+            (self._below_capacity("BATT_CRT_MAH"), "critical capacity failsafe"),
+            ((low_mah > 0) & (low_mah <= crt_mah), "capacity failsafe critical >= low"),
+            ((low_v > 0) & (low_v <= crt_v), "voltage failsafe critical >= low"),
+        ]
+
+    def battery_prearm_ok(self) -> np.ndarray:
+        """(N,) no battery pre-arm check fails (always, on the PX4 flavour)."""
+        if self.flavour == FLAVOUR_PX4:
+            return np.ones(self.n, dtype=bool)
+        return ~np.any([fails for fails, _ in self._battery_arming_checks()], axis=0)
+
+    def battery_prearm_failures(self, i: int) -> list[str]:
+        """Why vehicle i's battery refuses arming, each as "Battery 1 <problem>"."""
+        if self.flavour == FLAVOUR_PX4:
+            return []
+        return [f"Battery 1 {problem}" for fails, problem in self._battery_arming_checks()
+                if fails[i]]

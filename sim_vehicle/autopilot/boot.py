@@ -58,7 +58,7 @@ class BootMixin(AutopilotState):
     def prearm_ok(self) -> np.ndarray:
         """(N,) pre-arm checks pass (the SYS_STATUS PREARM_CHECK health bit); ARMING_CHECK
         0 skips them."""
-        ok = np.full(self.n, self.t_s >= self.boot_s)
+        ok = np.full(self.n, self.t_s >= self.boot_s) & self.battery_prearm_ok()
         if self.fence is not None or self._any_zones:
             ok &= ~self.fence_enabled() | ~self._outside_fence(self.state.pos_enu_m)
         return ok | (self.params.array("ARMING_CHECK") == 0)
@@ -71,6 +71,7 @@ class BootMixin(AutopilotState):
             problems.append("waiting for GPS and AHRS to settle")
         if not self.inside_fence(self.state.pos_enu_m[i], i):
             problems.append("vehicle outside the fence")
+        problems += self.battery_prearm_failures(i)
         return problems
 
     def flying(self) -> np.ndarray:

@@ -121,6 +121,8 @@ class AutopilotState:
         self.batt_low_since_s = np.full(n, np.nan)  # voltage below BATT_LOW_VOLT since
         self.batt_crt_since_s = np.full(n, np.nan)
         self.batt_failsafe = np.zeros(n, dtype=np.int64)  # 0 none, 1 low, 2 critical
+        # Rank (battery.ACTION_PRIORITY) of the last battery action run; none yet: any.
+        self.batt_action_rank = np.full(n, np.iinfo(np.int64).max, dtype=np.int64)
         self.stat_flying_s = np.zeros(n)  # flight statistics (stats.py)
         self._events: list[Event] = []
 
