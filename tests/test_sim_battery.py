@@ -23,11 +23,10 @@ from sim_vehicle.testing import (
     take_off,
 )
 from sim_vehicle.wire import Framer
-from swarm_shared.geo import GeoOrigin
+from tests.test_sim_autopilot import DT, GEO, fly
+from tests.test_sim_autopilot import airborne as airborne_after_takeoff
 
 mav = mavutil.mavlink
-GEO = GeoOrigin(-35.36, 149.16, 500.0)
-DT = 0.05
 GUIDED, RTL = 15, 11
 
 
@@ -37,19 +36,12 @@ def make(n: int = 1, flavour: str = "ardupilot", **params: float) -> Autopilot:
     return Autopilot(table, GEO, homes, np.full(n, 500.0), 0.0, flavour=flavour, boot_s=1.0)
 
 
-def fly(ap: Autopilot, seconds: float) -> None:
-    for _ in range(round(seconds / DT)):
-        ap.step(DT)
-
-
 def airborne(ap: Autopilot) -> Autopilot:
-    fly(ap, 1.1)
-    for i in range(ap.n):
-        assert ap.set_mode(i, Mode.TAKEOFF).ok and ap.arm(i).ok
-    fly(ap, 40)
+    """Taken off, then level in GUIDED at the cruise airspeed."""
+    airborne_after_takeoff(ap)
     for i in range(ap.n):
         assert ap.set_mode(i, Mode.GUIDED).ok
-    fly(ap, 20)  # level at the cruise airspeed
+    fly(ap, 20)
     return ap
 
 
