@@ -23,6 +23,9 @@ BATT_LOW_VOLT / BATT_CRT_VOLT failsafes are set against.
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 P_LEVEL_W = 102.0  # electrical power in level flight at V_LEVEL_M_S (8.3 A at 12.3 V)
@@ -35,41 +38,83 @@ CELL_FULL_V = 4.2
 _SOC = np.array([0.0, 0.05, 0.10, 0.20, 0.30, 0.40, 0.50, 0.60, 0.70, 0.80, 0.90, 1.0])
 _CELL_V = np.array([3.00, 3.40, 3.55, 3.66, 3.72, 3.76, 3.80, 3.85, 3.90, 3.97, 4.05, 4.20])
 
+# Every vehicle's pack is stepped each physics step: one compiled pass over scalar row
+# functions (a dozen numpy calls with their error-state guards cost more than the
+# autopilot's whole step at 200 vehicles); the array functions below run the same rows.
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def power_one(airspeed_m_s: float, climb_m_s: float) -> float:
+    level = P_LEVEL_W * (airspeed_m_s / V_LEVEL_M_S) ** 3
+    return max(level + CLIMB_W_PER_M_S * climb_m_s, IDLE_FRACTION * level)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def resting_voltage_one(state_of_charge: float, full_v: float) -> float:
+    soc = min(max(state_of_charge, 0.0), 1.0)
+    k = 1
+    while k < _SOC.shape[0] - 1 and _SOC[k] < soc:
+        k += 1
+    frac = (soc - _SOC[k - 1]) / (_SOC[k] - _SOC[k - 1])
+    return (_CELL_V[k - 1] + frac * (_CELL_V[k] - _CELL_V[k - 1])) * (full_v / CELL_FULL_V)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def pack_resting_voltage_one(consumed_mah: float, capacity_ah: float, full_v: float) -> float:
+    if capacity_ah <= 0.0:  # SITL's unlimited pack (SIM_BATT_CAP_AH 0): always full
+        return full_v
+    return resting_voltage_one(1.0 - consumed_mah / (capacity_ah * 1000.0), full_v)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def draw_one(power_w: float, rest_v: float, resistance_ohm: float) -> tuple[float, float]:
+    """(current A, terminal voltage V): the lower root of R I^2 - V_rest I + P = 0, written
+    2P / (V + sqrt(V^2 - 4RP)) so that R = 0 works; a power beyond V_rest^2 / 4R is capped
+    there (the pack delivers what it can)."""
+    p = max(power_w, 0.0)
+    if rest_v <= 0.0:
+        return 0.0, rest_v
+    if resistance_ohm > 0.0:
+        p = min(p, rest_v * rest_v / (4.0 * resistance_ohm))
+    disc = math.sqrt(max(rest_v * rest_v - 4.0 * resistance_ohm * p, 0.0))
+    current = 2.0 * p / (rest_v + disc)
+    return current, rest_v - resistance_ohm * current
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def step_packs(drawing, airspeed_m_s, climb_m_s, capacity_ah, full_v, resistance_ohm,
+               dt_s, consumed_mah, energy_wh, current_a, voltage_v) -> None:
+    """One step of every vehicle's pack, in place: the power its flight draws (none where
+    not `drawing`), the current and voltage that takes, the mAh and Wh used."""
+    for i in range(consumed_mah.shape[0]):
+        power = power_one(airspeed_m_s[i], climb_m_s[i]) if drawing[i] else 0.0
+        rest = pack_resting_voltage_one(consumed_mah[i], capacity_ah[i], full_v[i])
+        current, voltage = draw_one(power, rest, resistance_ohm[i])
+        current_a[i], voltage_v[i] = current, voltage
+        consumed_mah[i] += current * dt_s / 3.6
+        energy_wh[i] += voltage * current * dt_s / 3600.0
+
 
 def flight_power_w(airspeed_m_s: np.ndarray, climb_m_s: np.ndarray) -> np.ndarray:
     """Electrical power (W) a vehicle flying at this airspeed and climb rate draws."""
-    level = P_LEVEL_W * (np.asarray(airspeed_m_s, np.float64) / V_LEVEL_M_S) ** 3
-    return np.maximum(level + CLIMB_W_PER_M_S * np.asarray(climb_m_s, np.float64),
-                      IDLE_FRACTION * level)
+    a, c = np.broadcast_arrays(np.asarray(airspeed_m_s, np.float64),
+                               np.asarray(climb_m_s, np.float64))
+    return np.array([power_one(x, y) for x, y in zip(a.ravel(), c.ravel(), strict=True)]
+                    ).reshape(a.shape)
 
 
-def resting_voltage_v(state_of_charge: np.ndarray, full_v: np.ndarray | float) -> np.ndarray:
+def resting_voltage_v(state_of_charge: np.ndarray, full_v: float) -> np.ndarray:
     """Open-circuit voltage of the pack at this state of charge (clipped to 0..1)."""
-    soc = np.clip(np.asarray(state_of_charge, np.float64), 0.0, 1.0)
-    return np.interp(soc, _SOC, _CELL_V) * (np.asarray(full_v, np.float64) / CELL_FULL_V)
+    soc = np.asarray(state_of_charge, np.float64)
+    return np.array([resting_voltage_one(x, float(full_v)) for x in soc.ravel()]
+                    ).reshape(soc.shape)
 
 
-def pack_resting_voltage_v(consumed_mah: np.ndarray, capacity_ah: np.ndarray,
-                           full_v: np.ndarray) -> np.ndarray:
-    """Resting voltage of packs of `capacity_ah` with `consumed_mah` drawn; a capacity of 0
-    is SITL's unlimited pack (SIM_BATT_CAP_AH 0, its default), which stays full."""
-    capacity_mah = np.asarray(capacity_ah, np.float64) * 1000.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        soc = np.where(capacity_mah > 0, 1.0 - np.asarray(consumed_mah) / capacity_mah, 1.0)
-    return resting_voltage_v(soc, full_v)
-
-
-def draw(power_w: np.ndarray, rest_v: np.ndarray, resistance_ohm: np.ndarray | float
+def draw(power_w: np.ndarray, rest_v: np.ndarray, resistance_ohm: float
          ) -> tuple[np.ndarray, np.ndarray]:
-    """(current A, terminal voltage V) of a pack at `rest_v` with internal resistance R
-    delivering `power_w`: the lower root of R I^2 - V_rest I + P = 0. A power beyond what
-    the pack can give (V_rest^2 / 4R) is capped there: the pack delivers what it can."""
-    p = np.maximum(np.asarray(power_w, np.float64), 0.0)
-    v = np.asarray(rest_v, np.float64)
-    r = np.broadcast_to(np.asarray(resistance_ohm, np.float64), np.broadcast(p, v).shape)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        p = np.minimum(p, np.where(r > 0, v * v / (4.0 * r), np.inf))
-        disc = np.sqrt(np.maximum(v * v - 4.0 * r * p, 0.0))
-        # (V - sqrt(V^2 - 4RP)) / 2R, written as 2P / (V + sqrt(...)) so that R = 0 works.
-        current = np.where(v > 0, 2.0 * p / (v + disc), 0.0)
-    return current, v - r * current
+    """(current A, terminal voltage V) of packs at `rest_v` delivering `power_w`."""
+    p, v = np.broadcast_arrays(np.asarray(power_w, np.float64), np.asarray(rest_v, np.float64))
+    rows = [draw_one(x, y, float(resistance_ohm)) for x, y in zip(p.ravel(), v.ravel(),
+                                                                  strict=True)]
+    current = np.array([r[0] for r in rows]).reshape(p.shape)
+    return current, np.array([r[1] for r in rows]).reshape(p.shape)

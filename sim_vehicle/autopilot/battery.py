@@ -44,18 +44,12 @@ class BatteryMixin(AutopilotState):
     """The pack drawn by the flight each step, its checks and the battery failsafe."""
 
     def _step_battery(self, dt_s: float) -> None:
-        p = self.params
-        st = self.state
-        flying = self.armed & (self.nav != NAV_PARKED)
-        power_w = np.where(flying, battery.flight_power_w(st.airspeed_m_s, st.climb_m_s), 0.0)
-        rest_v = battery.pack_resting_voltage_v(self.batt_consumed_mah,
-                                                p.array("SIM_BATT_CAP_AH"),
-                                                p.array("SIM_BATT_VOLTAGE"))
-        current_a, voltage_v = battery.draw(power_w, rest_v, p.array("SIM_BATT_RES_OHM"))
-        self.batt_current_a = current_a
-        self.batt_voltage_v = voltage_v
-        self.batt_consumed_mah = self.batt_consumed_mah + current_a * dt_s / 3.6
-        self.batt_energy_wh = self.batt_energy_wh + voltage_v * current_a * dt_s / 3600.0
+        p, st = self.params, self.state
+        battery.step_packs(self.armed & (self.nav != NAV_PARKED), st.airspeed_m_s,
+                           st.climb_m_s, p.array("SIM_BATT_CAP_AH"),
+                           p.array("SIM_BATT_VOLTAGE"), p.array("SIM_BATT_RES_OHM"),
+                           float(dt_s), self.batt_consumed_mah, self.batt_energy_wh,
+                           self.batt_current_a, self.batt_voltage_v)
 
     def battery_remaining_pct(self, i: int) -> int:
         """Whole percent of BATT_CAPACITY vehicle i has left, rounded down as ArduPilot
@@ -67,7 +61,13 @@ class BatteryMixin(AutopilotState):
         return min(max(left, 0), 100)
 
     def _check_battery_failsafe(self) -> None:
-        if self.flavour == FLAVOUR_PX4 or not self.armed.any():
+        if self.flavour == FLAVOUR_PX4:
+            return
+        if not (self.armed.any() and self._battery_thresholds_set()):
+            # Nothing can be reached (the default: every threshold 0), or nobody flies: no
+            # voltage has been below a threshold since.
+            self.batt_low_since_s[:] = np.nan
+            self.batt_crt_since_s[:] = np.nan
             return
         low = self._battery_below("BATT_LOW_VOLT", "BATT_LOW_MAH", self.batt_low_since_s)
         critical = self._battery_below("BATT_CRT_VOLT", "BATT_CRT_MAH", self.batt_crt_since_s)
@@ -88,6 +88,20 @@ class BatteryMixin(AutopilotState):
             self.batt_action_rank[i] = rank
             if action in _RTL_ACTIONS and self.mode[i] != Mode.RTL:
                 self._enter(i, Mode.RTL, "battery failsafe")
+
+    def _battery_thresholds_set(self) -> bool:
+        """Any vehicle has a battery failsafe threshold that can be reached (cached per
+        parameter version: the step asks every time)."""
+        cached = self._batt_thresholds_cache
+        if cached is not None and cached[0] == self.params.version:
+            return cached[1]
+        p = self.params
+        timed = p.array("BATT_LOW_TIMER") > 0
+        on = bool(np.any((timed & ((p.array("BATT_LOW_VOLT") > 0)
+                                   | (p.array("BATT_CRT_VOLT") > 0)))
+                         | (p.array("BATT_LOW_MAH") > 0) | (p.array("BATT_CRT_MAH") > 0)))
+        self._batt_thresholds_cache = (self.params.version, on)
+        return on
 
     def _battery_below(self, volt_param: str, mah_param: str, since_s: np.ndarray
                        ) -> np.ndarray:

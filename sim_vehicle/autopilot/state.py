@@ -11,7 +11,7 @@ import numpy as np
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, FLAVOURS, Mode
 from swarm_shared.geo import GeoOrigin
 
-from .. import battery, dynamics
+from .. import dynamics
 from ..dynamics import G_M_S2, AirframeParams
 from ..guidance import GuidanceParams
 from ..params import ParamTable
@@ -114,8 +114,7 @@ class AutopilotState:
         self.fence_breach_t_s = np.zeros(n)
         # Battery (battery.py): the pack's draw and what the monitor integrated of it.
         self.batt_current_a = np.zeros(n)
-        self.batt_voltage_v = battery.resting_voltage_v(
-            np.ones(n), params.array("SIM_BATT_VOLTAGE"))
+        self.batt_voltage_v = params.array("SIM_BATT_VOLTAGE").copy()  # full, at rest
         self.batt_consumed_mah = np.zeros(n)
         self.batt_energy_wh = np.zeros(n)
         self.batt_low_since_s = np.full(n, np.nan)  # voltage below BATT_LOW_VOLT since
@@ -123,6 +122,7 @@ class AutopilotState:
         self.batt_failsafe = np.zeros(n, dtype=np.int64)  # 0 none, 1 low, 2 critical
         # Rank (battery.ACTION_PRIORITY) of the last battery action run; none yet: any.
         self.batt_action_rank = np.full(n, np.iinfo(np.int64).max, dtype=np.int64)
+        self._batt_thresholds_cache: tuple[int, bool] | None = None
         self.stat_flying_s = np.zeros(n)  # flight statistics (stats.py)
         self._events: list[Event] = []
 

@@ -1,7 +1,8 @@
-"""Flight statistics, as ArduPilot's AP_Stats keeps them: seconds flying (is_flying) and
-seconds since boot, saved to STAT_FLTTIME and STAT_RUNTIME every 31 s of vehicle time (the
-recorded ArduPlane saved at 30.5, 61.5, 92.5 s ...). ArduPilot tells every link of each
-save with an unsolicited PARAM_VALUE; the `stats` event is what the adapter sends them on."""
+"""Flight statistics, as ArduPilot's AP_Stats keeps them: seconds flying (is_flying, looked
+at once a second, as AP_Stats::update runs at 1 Hz) and seconds since boot, saved to
+STAT_FLTTIME and STAT_RUNTIME every 31 s of vehicle time (the recorded ArduPlane saved at
+30.5, 61.5, 92.5 s ...). ArduPilot tells every link of each save with an unsolicited
+PARAM_VALUE; the `stats` event is what the adapter sends them on."""
 
 from __future__ import annotations
 
@@ -19,8 +20,13 @@ class StatsMixin(AutopilotState):
     """STAT_FLTTIME and STAT_RUNTIME, counted each step and saved every 31 s."""
 
     def _step_stats(self, dt_s: float) -> None:
-        self.stat_flying_s += np.where(self.flying(), dt_s, 0.0)
-        saves_before = _saves_by(self.t_s - dt_s)
+        before_s = self.t_s - dt_s
+        # AP_Stats::update runs at 1 Hz: each second counts as flying if it ends flying.
+        seconds = math.floor(self.t_s) - math.floor(before_s)
+        if seconds and self.armed.any():  # (flying needs armed)
+            np.add(self.stat_flying_s, float(seconds), out=self.stat_flying_s,
+                   where=self.flying())
+        saves_before = _saves_by(before_s)
         if _saves_by(self.t_s) == saves_before:
             return
         for i in range(self.n):
