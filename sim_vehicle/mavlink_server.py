@@ -58,9 +58,10 @@ log = logging.getLogger("sim-vehicle")
 
 
 def _warm_up_kernels() -> None:
-    """Load the compiled guidance and dynamics loops before the clock starts: loading them
-    on the first tick would cost the clock a stall (simulated seconds of lag at speedup)."""
-    from . import dynamics, guidance
+    """Load the compiled guidance, dynamics and battery loops before the clock starts:
+    loading them on the first tick would cost the clock a stall (simulated seconds of lag at
+    speedup)."""
+    from . import battery, dynamics, guidance
 
     state = dynamics.initial_state(np.zeros((1, 2)), 0.0, 20.0, 100.0)
     airframe, params = dynamics.AirframeParams(), guidance.GuidanceParams()
@@ -69,6 +70,9 @@ def _warm_up_kernels() -> None:
     guidance.bank_from_accel(np.zeros(1), airframe)
     dynamics.step(state, dynamics.VehicleCommand(np.zeros(1), np.full(1, 20.0),
                                                  np.full(1, 100.0)), 0.05, airframe)
+    one = np.ones(1)
+    battery.step_packs(np.ones(1, dtype=bool), one, one, one, one, one, 0.05, np.zeros(1),
+                       np.zeros(1), np.zeros(1), np.zeros(1))
 
 
 @dataclass(frozen=True)
