@@ -172,6 +172,11 @@ PACK_ERRORS = (struct.error, OverflowError, ValueError, TypeError)
 _F32_MAX = 3.4e38
 
 
+def _cut(value: float) -> int:
+    """A non-negative value cut to an integer as a C cast does, float noise rounded away."""
+    return int(round(float(value), 6))
+
+
 def _clipped_ints(fields: list[tuple[np.ndarray, tuple[int, int]]], n: int) -> list[list[int]]:
     """Each field rounded to an integer in its [lo, hi] (NaN as 0), so every integer fits
     its wire type; one batched pass over all fields."""
@@ -650,12 +655,13 @@ class TelemetryEncoder:
 
     def _battery_fields(self, i: int) -> tuple[int, int, int, int]:
         """(voltage mV, current cA, consumed mAh, energy hJ) of vehicle i's battery, cut to
-        integers as ArduPilot's casts do and kept within their wire types."""
+        integers as ArduPilot's casts do (after rounding away float noise: a full 12.6 V
+        pack is 12600 mV, not 12599) and kept within their wire types."""
         ap = self.ap
-        return (min(int(ap.batt_voltage_v[i] * 1000.0), 65534),
-                min(int(ap.batt_current_a[i] * 100.0), 32767),
-                min(int(ap.batt_consumed_mah[i]), 2**31 - 1),
-                min(int(ap.batt_energy_wh[i] * 36.0), 2**31 - 1))
+        return (min(_cut(ap.batt_voltage_v[i] * 1000.0), 65534),
+                min(_cut(ap.batt_current_a[i] * 100.0), 32767),
+                min(_cut(ap.batt_consumed_mah[i]), 2**31 - 1),
+                min(_cut(ap.batt_energy_wh[i] * 36.0), 2**31 - 1))
 
     def _battery_remaining(self, i: int, rounding: Callable[[float], int]) -> int:
         """Percent left: ArduPilot's monitor, of BATT_CAPACITY; PX4's estimate, of the pack

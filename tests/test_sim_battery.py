@@ -241,11 +241,11 @@ def test_sys_status_and_battery_status_report_the_monitor() -> None:
     enc = TelemetryEncoder(ap, [Framer(1, 1)], "ardupilot", 0.0)
     status, sys_status = _decoded(enc, "BATTERY_STATUS"), _decoded(enc, "SYS_STATUS")
     # Cut to integers, as ArduPilot's casts do.
-    assert status.voltages[0] == int(ap.batt_voltage_v[0] * 1000)
+    assert status.voltages[0] == int(round(ap.batt_voltage_v[0] * 1000, 6))
     assert status.voltages[1:] == [65535] * 9 and status.temperature == 32767
-    assert status.current_battery == int(ap.batt_current_a[0] * 100)
-    assert status.current_consumed == int(ap.batt_consumed_mah[0])
-    assert status.energy_consumed == int(ap.batt_energy_wh[0] * 36)  # hJ
+    assert status.current_battery == int(round(ap.batt_current_a[0] * 100, 6))
+    assert status.current_consumed == int(round(ap.batt_consumed_mah[0], 6))
+    assert status.energy_consumed == int(round(ap.batt_energy_wh[0] * 36, 6))  # hJ
     assert status.battery_remaining == sys_status.battery_remaining == \
         ap.battery_remaining_pct(0)
     assert status.charge_state == mav.MAV_BATTERY_CHARGE_STATE_OK
@@ -258,6 +258,15 @@ def test_sys_status_and_battery_status_report_the_monitor() -> None:
     status, sys_status = _decoded(enc, "BATTERY_STATUS"), _decoded(enc, "SYS_STATUS")
     assert status.charge_state == mav.MAV_BATTERY_CHARGE_STATE_LOW
     assert not sys_status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_SENSOR_BATTERY
+
+
+def test_a_full_pack_reads_its_voltage_to_the_millivolt() -> None:
+    for capacity_ah in (0.0, 13.4):  # unlimited, and at the top of the LiPo curve
+        ap = make(1, SIM_BATT_CAP_AH=capacity_ah)
+        ap.step(DT)
+        enc = TelemetryEncoder(ap, [Framer(1, 1)], "ardupilot", 0.0)
+        assert _decoded(enc, "BATTERY_STATUS").voltages[0] == 12600
+        assert _decoded(enc, "SYS_STATUS").voltage_battery == 12600
 
 
 def test_px4_battery_status_charge_states_follow_its_thresholds() -> None:
