@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -170,11 +169,6 @@ _I32 = (-(2**31), 2**31 - 1)
 # keeps every field in range).
 PACK_ERRORS = (struct.error, OverflowError, ValueError, TypeError)
 _F32_MAX = 3.4e38
-
-
-def _cut(value: float) -> int:
-    """A non-negative value cut to an integer as a C cast does, float noise rounded away."""
-    return int(round(float(value), 6))
 
 
 def _clipped_ints(fields: list[tuple[np.ndarray, tuple[int, int]]], n: int) -> list[list[int]]:
@@ -479,6 +473,7 @@ class TelemetryEncoder:
             "home_lat": (hlat * 1e7, i32), "home_lon": (hlon * 1e7, i32),
             "home_alt_mm": (ap.home_alt_amsl_m * 1000, i32),
             "target_lat": (tlat * 1e7, i32), "target_lon": (tlon * 1e7, i32),
+            **self._battery_ints(),
         }
         reals = {
             # VFR_HUD and AHRS2 altitude: 0 before the fix too (recorded: -0.23 m, then AMSL).
@@ -496,6 +491,35 @@ class TelemetryEncoder:
         self._skip = self._unavailable()
         self._snap_t = ap.t_s
         return self._snap
+
+    def _battery_ints(self) -> dict[str, tuple[np.ndarray, tuple[int, int]]]:
+        """The battery's integer fields for the snapshot: voltage mV, current cA, mAh, hJ
+        cut as ArduPilot's casts cut them (float noise rounded away first); the percentage
+        left (ArduPilot: of BATT_CAPACITY, rounded down; PX4: of the pack itself, full when
+        unlimited, rounded in BATTERY_STATUS and up in SYS_STATUS, as the recording shows 50
+        beside 51) and PX4's charge state by the fraction left."""
+        ap = self.ap
+
+        def cut(values: np.ndarray) -> np.ndarray:
+            return np.floor(np.round(values, 6))
+
+        out = {"batt_mv": (cut(ap.batt_voltage_v * 1000.0), (0, 65534)),
+               "batt_ca": (cut(ap.batt_current_a * 100.0), (0, 32767)),
+               "batt_mah": (cut(ap.batt_consumed_mah), (0, 2**31 - 1)),
+               "batt_hj": (cut(ap.batt_energy_wh * 36.0), (0, 2**31 - 1))}
+        if self.flavour != FLAVOUR_PX4:
+            pct = ap.battery_remaining_pcts().astype(np.float64)
+            return {**out, "batt_pct": (pct, (-1, 100)), "batt_pct_sys": (pct, (-1, 100)),
+                    "batt_state": (1.0 + ap.batt_failsafe, (1, 3))}
+        capacity_mah = 1000.0 * ap.params.array("SIM_BATT_CAP_AH")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            left = np.where(capacity_mah > 0, 1.0 - ap.batt_consumed_mah / capacity_mah, 1.0)
+        state = np.ones(ap.n)
+        for charge_state, below in reversed(_PX4_CHARGE_STATES):  # the lowest level wins
+            state = np.where(left < below, charge_state, state)
+        return {**out, "batt_pct": (np.round(100.0 * left), (0, 100)),
+                "batt_pct_sys": (np.ceil(100.0 * left), (0, 100)),
+                "batt_state": (state, (1, 4))}
 
     # --- stream output ----------------------------------------------------------------------
 
@@ -648,50 +672,20 @@ class TelemetryEncoder:
                 enabled |= SENSOR_GEOFENCE
             if not (self._fence_on[i] and self.ap.fence_breached[i]):
                 health |= SENSOR_GEOFENCE
-        voltage_mv, current_ca, _, _ = self._battery_fields(i)
         return self.framers[i].pack(
-            mavlink.MAVLink_sys_status_message, present, enabled, health, 100, voltage_mv,
-            current_ca, 0, 0, 0, 0, 0, 0, self._battery_remaining(i, math.ceil), 0, 0, 0)
-
-    def _battery_fields(self, i: int) -> tuple[int, int, int, int]:
-        """(voltage mV, current cA, consumed mAh, energy hJ) of vehicle i's battery, cut to
-        integers as ArduPilot's casts do (after rounding away float noise: a full 12.6 V
-        pack is 12600 mV, not 12599) and kept within their wire types."""
-        ap = self.ap
-        return (min(_cut(ap.batt_voltage_v[i] * 1000.0), 65534),
-                min(_cut(ap.batt_current_a[i] * 100.0), 32767),
-                min(_cut(ap.batt_consumed_mah[i]), 2**31 - 1),
-                min(_cut(ap.batt_energy_wh[i] * 36.0), 2**31 - 1))
-
-    def _battery_remaining(self, i: int, rounding: Callable[[float], int]) -> int:
-        """Percent left: ArduPilot's monitor, of BATT_CAPACITY; PX4's estimate, of the pack
-        itself (full for an unlimited one), `rounding` as PX4 rounds it for the message
-        (BATTERY_STATUS to nearest, SYS_STATUS up, as the recording shows 50 beside 51)."""
-        if self.flavour != FLAVOUR_PX4:
-            return self.ap.battery_remaining_pct(i)
-        return min(max(rounding(100.0 * self._px4_fraction_left(i)), 0), 100)
-
-    def _px4_fraction_left(self, i: int) -> float:
-        capacity_mah = 1000.0 * self.ap.params.value("SIM_BATT_CAP_AH", i)
-        return 1.0 - self.ap.batt_consumed_mah[i] / capacity_mah if capacity_mah > 0 else 1.0
+            mavlink.MAVLink_sys_status_message, present, enabled, health, 100,
+            s["batt_mv"][i], s["batt_ca"][i], 0, 0, 0, 0, 0, 0, s["batt_pct_sys"][i], 0, 0, 0)
 
     def _battery_status(self, i: int) -> bytes:
-        voltage_mv, current_ca, consumed_mah, energy_hj = self._battery_fields(i)
-        if self.flavour == FLAVOUR_PX4:
-            # As PX4: function ALL, type LIPO, no energy count (-1); its warning levels below
-            # the default BAT_LOW_THR, BAT_CRIT_THR and BAT_EMERGEN_THR fractions.
+        s = self._snap
+        if self.flavour == FLAVOUR_PX4:  # as PX4: function ALL, type LIPO, no energy count
             function, kind, energy_hj = 1, 1, -1
-            left = self._px4_fraction_left(i)
-            state = next((c for c, below in _PX4_CHARGE_STATES if left < below), 1)
-            remaining = self._battery_remaining(i, round)
-        else:  # as the recorded ArduPlane: unknown function and type; OK, LOW, CRITICAL
-            function, kind = 0, 0
-            state = 1 + int(self.ap.batt_failsafe[i])
-            remaining = self.ap.battery_remaining_pct(i)
+        else:  # as the recorded ArduPlane: unknown function and type
+            function, kind, energy_hj = 0, 0, s["batt_hj"][i]
         return self.framers[i].pack(
-            mavlink.MAVLink_battery_status_message, consumed_mah, energy_hj, 32767,
-            voltage_mv, *([65535] * 9), current_ca, 0, function, kind, remaining, 0, state,
-            0, 0, 0, 0, 0, 0)
+            mavlink.MAVLink_battery_status_message, s["batt_mah"][i], energy_hj, 32767,
+            s["batt_mv"][i], *([65535] * 9), s["batt_ca"][i], 0, function, kind,
+            s["batt_pct"][i], 0, s["batt_state"][i], 0, 0, 0, 0, 0, 0)
 
     def _gps_raw_int(self, i: int) -> bytes:
         s = self._snap

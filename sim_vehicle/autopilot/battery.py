@@ -19,8 +19,6 @@ has no battery failsafe here (COM_LOW_BAT_ACT is not simulated).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from mavlink_vocab.modes import FLAVOUR_PX4, Mode
@@ -51,19 +49,22 @@ class BatteryMixin(AutopilotState):
                            float(dt_s), self.batt_consumed_mah, self.batt_energy_wh,
                            self.batt_current_a, self.batt_voltage_v)
 
+    def battery_remaining_pcts(self) -> np.ndarray:
+        """(N,) whole percent of BATT_CAPACITY each vehicle has left, rounded down as
+        ArduPilot does; -1 where no capacity (10 mAh or less) is set."""
+        capacity = self.params.array("BATT_CAPACITY")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            left = np.floor(100.0 * (capacity - self.batt_consumed_mah) / capacity)
+        return np.where(capacity > MIN_CAPACITY_MAH, np.clip(left, 0, 100), -1).astype(
+            np.int64)
+
     def battery_remaining_pct(self, i: int) -> int:
-        """Whole percent of BATT_CAPACITY vehicle i has left, rounded down as ArduPilot
-        does; -1 when no capacity (10 mAh or less) is set."""
-        capacity = self.params.value("BATT_CAPACITY", i)
-        if capacity <= MIN_CAPACITY_MAH:
-            return -1
-        left = math.floor(100.0 * (capacity - self.batt_consumed_mah[i]) / capacity)
-        return min(max(left, 0), 100)
+        return int(self.battery_remaining_pcts()[i])
 
     def _check_battery_failsafe(self) -> None:
         if self.flavour == FLAVOUR_PX4:
             return
-        if not (self.armed.any() and self._battery_thresholds_set()):
+        if not (self.armed.any() and self._battery_thresholds()[0]):
             # Nothing can be reached (the default: every threshold 0), or nobody flies: no
             # voltage has been below a threshold since.
             self.batt_low_since_s[:] = np.nan
@@ -89,19 +90,20 @@ class BatteryMixin(AutopilotState):
             if action in _RTL_ACTIONS and self.mode[i] != Mode.RTL:
                 self._enter(i, Mode.RTL, "battery failsafe")
 
-    def _battery_thresholds_set(self) -> bool:
-        """Any vehicle has a battery failsafe threshold that can be reached (cached per
-        parameter version: the step asks every time)."""
+    def _battery_thresholds(self) -> tuple[bool, bool]:
+        """(a failsafe can be reached, any threshold is set) over all vehicles, cached per
+        parameter version: the step and every telemetry snapshot ask. Plane's defaults
+        (every threshold 0) give (False, False), and the checks cost nothing."""
         cached = self._batt_thresholds_cache
         if cached is not None and cached[0] == self.params.version:
             return cached[1]
         p = self.params
-        timed = p.array("BATT_LOW_TIMER") > 0
-        on = bool(np.any((timed & ((p.array("BATT_LOW_VOLT") > 0)
-                                   | (p.array("BATT_CRT_VOLT") > 0)))
-                         | (p.array("BATT_LOW_MAH") > 0) | (p.array("BATT_CRT_MAH") > 0)))
-        self._batt_thresholds_cache = (self.params.version, on)
-        return on
+        volts = (p.array("BATT_LOW_VOLT") > 0) | (p.array("BATT_CRT_VOLT") > 0)
+        mahs = (p.array("BATT_LOW_MAH") > 0) | (p.array("BATT_CRT_MAH") > 0)
+        flags = (bool(np.any((volts & (p.array("BATT_LOW_TIMER") > 0)) | mahs)),
+                 bool(np.any(volts | mahs)))
+        self._batt_thresholds_cache = (self.params.version, flags)
+        return flags
 
     def _battery_below(self, volt_param: str, mah_param: str, since_s: np.ndarray
                        ) -> np.ndarray:
@@ -140,7 +142,7 @@ class BatteryMixin(AutopilotState):
 
     def battery_prearm_ok(self) -> np.ndarray:
         """(N,) no battery pre-arm check fails (always, on the PX4 flavour)."""
-        if self.flavour == FLAVOUR_PX4:
+        if self.flavour == FLAVOUR_PX4 or not self._battery_thresholds()[1]:
             return np.ones(self.n, dtype=bool)
         return ~np.any([fails for fails, _ in self._battery_arming_checks()], axis=0)
 

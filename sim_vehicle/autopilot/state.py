@@ -122,7 +122,7 @@ class AutopilotState:
         self.batt_failsafe = np.zeros(n, dtype=np.int64)  # 0 none, 1 low, 2 critical
         # Rank (battery.ACTION_PRIORITY) of the last battery action run; none yet: any.
         self.batt_action_rank = np.full(n, np.iinfo(np.int64).max, dtype=np.int64)
-        self._batt_thresholds_cache: tuple[int, bool] | None = None
+        self._batt_thresholds_cache: tuple[int, tuple[bool, bool]] | None = None
         self.stat_flying_s = np.zeros(n)  # flight statistics (stats.py)
         self._events: list[Event] = []
 
