@@ -95,9 +95,10 @@ STREAMS: tuple[Stream, ...] = (
     Stream("EXTENDED_SYS_STATE", mavlink.MAVLink_extended_sys_state_message, "MAV1_EXTRA3"),
     # PX4 streams HOME_POSITION at 0.5 Hz on every link.
     Stream("HOME_POSITION", mavlink.MAVLink_home_position_message, "MAV1_EXTRA3", px4_hz=0.5),
-    # ArduPilot's EXTRA3 messages the simulator can fill truthfully (ArduPlane streams them by
-    # default; PX4 has neither).
-    Stream("AHRS2", mavlink.MAVLink_ahrs2_message, "MAV1_EXTRA3", px4_hz=0.0),
+    # ArduPlane streams that the simulator can fill truthfully, in ArduPlane's groups
+    # (STREAM_EXTRA1_msgs: ATTITUDE, SIMSTATE, AHRS2, ...; STREAM_EXTRA3_msgs: ... WIND ...);
+    # PX4 has neither.
+    Stream("AHRS2", mavlink.MAVLink_ahrs2_message, "MAV1_EXTRA1", px4_hz=0.0),
     Stream("WIND", mavlink.MAVLink_wind_message, "MAV1_EXTRA3", px4_hz=0.0),
     # TIMESYNC requests (tc1 = 0) on every link: ArduPilot every 10 s, PX4 at 10 Hz (both
     # as recorded); not a stream either of them lets a client configure.

@@ -22,10 +22,20 @@ from tests.test_sim_px4 import GEO
 STREAM_MIN_HZ = 0.4  # below this a type is an event or a reply, not a default stream
 # Intended differences, also in docs/sim_vehicle.md:
 # - the MAV1_* defaults are 2/4/4/2/1 Hz for a companion; ArduPlane SITL streams 1/2/1/1/1
-RATE_FACTOR = {"SYS_STATUS": 2, "GPS_RAW_INT": 2, "MISSION_CURRENT": 2,
-               "GLOBAL_POSITION_INT": 2, "ATTITUDE": 4, "VFR_HUD": 2}
 ARDUPLANE_SITL_RATES = {"MAV1_EXT_STAT": 1, "MAV1_POSITION": 2, "MAV1_EXTRA1": 1,
                         "MAV1_EXTRA2": 1, "MAV1_EXTRA3": 1}
+# ArduPlane's stream groups (ArduPlane/GCS_Mavlink.cpp, STREAM_*_msgs) of the recorded
+# default streams the simulator sends: the rate of each is its group's MAV1_* rate. The
+# recording alone cannot tell the groups apart, as SITL runs them all at 1 Hz but POSITION.
+ARDUPLANE_STREAM_GROUPS = {
+    "SYS_STATUS": "MAV1_EXT_STAT", "GPS_RAW_INT": "MAV1_EXT_STAT",
+    "MISSION_CURRENT": "MAV1_EXT_STAT", "GLOBAL_POSITION_INT": "MAV1_POSITION",
+    "ATTITUDE": "MAV1_EXTRA1", "AHRS2": "MAV1_EXTRA1", "VFR_HUD": "MAV1_EXTRA2",
+    "SYSTEM_TIME": "MAV1_EXTRA3", "WIND": "MAV1_EXTRA3", "BATTERY_STATUS": "MAV1_EXTRA3",
+}
+# The simulator's defaults against SITL's, per stream.
+RATE_FACTOR = {name: ParamTable(1).value(group, 0) / ARDUPLANE_SITL_RATES[group]
+               for name, group in ARDUPLANE_STREAM_GROUPS.items()}
 # - streamed by the simulator, not by ArduPlane by default: MAVSDK waits for HOME_POSITION
 #   and EXTENDED_SYS_STATE; FENCE_STATUS because the simulator's fence is on
 SIM_ONLY = {"HOME_POSITION", "EXTENDED_SYS_STATE", "FENCE_STATUS"}
@@ -109,6 +119,11 @@ def test_the_real_arduplane_keeps_stream_rates_per_channel() -> None:
         assert serial1[name] > 0.9  # SERIAL1 kept its default ...
         want = 0.0 if us < 0 else 1e6 / us
         assert abs(serial0.get(name, 0.0) - want) < 0.1 * max(want, 1), name  # ... SERIAL0 not
+
+
+def test_each_stream_is_in_arduplanes_group() -> None:
+    groups = {s.name: s.group for s in STREAMS}
+    assert {name: groups[name] for name in ARDUPLANE_STREAM_GROUPS} == ARDUPLANE_STREAM_GROUPS
 
 
 def test_default_streams_match_the_recorded_arduplane() -> None:
