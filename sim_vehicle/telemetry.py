@@ -108,6 +108,10 @@ STREAMS: tuple[Stream, ...] = (
     # as recorded). Last, so that adding it moved no other stream's phase.
     Stream("BATTERY_STATUS", mavlink.MAVLink_battery_status_message, "MAV1_EXTRA3",
            px4_hz=0.5),
+    # ArduPlane's navigation controller, in its extended status group, in every mode but
+    # MANUAL (the recorded PX4 sent none).
+    Stream("NAV_CONTROLLER_OUTPUT", mavlink.MAVLink_nav_controller_output_message,
+           "MAV1_EXT_STAT", px4_hz=0.0),
 )
 STREAM_INDEX = {s.msg_class.id: k for k, s in enumerate(STREAMS)}
 # The MAV1_* stream groups, in the order of their first stream.
@@ -152,6 +156,8 @@ _WIRE_ORDER = {
                                    "vz", "afx", "afy", "afz", "yaw", "yaw_rate", "type_mask",
                                    "coordinate_frame"],
     "TIMESYNC": ["tc1", "ts1"],
+    "NAV_CONTROLLER_OUTPUT": ["nav_roll", "nav_pitch", "alt_error", "aspd_error",
+                              "xtrack_error", "nav_bearing", "target_bearing", "wp_dist"],
     "BATTERY_STATUS": ["current_consumed", "energy_consumed", "temperature", "voltages",
                        "current_battery", "id", "battery_function", "type",
                        "battery_remaining", "time_remaining", "charge_state", "voltages_ext",
@@ -413,6 +419,7 @@ class TelemetryEncoder:
             "AHRS2": self._ahrs2, "WIND": self._wind,
             "POSITION_TARGET_GLOBAL_INT": self._position_target, "TIMESYNC": self._timesync,
             "BATTERY_STATUS": self._battery_status,
+            "NAV_CONTROLLER_OUTPUT": self._nav_controller_output,
         }
         self._stream_packers = [self._packers[s.name] for s in STREAMS]
 
@@ -458,6 +465,7 @@ class TelemetryEncoder:
         fixed = 1.0 if ap.gps_fixed else 0.0
         target_enu, target_alt = ap.position_targets()
         tlat, tlon = ap.geo.to_lat_lon_deg(target_enu)
+        wp_dist, wp_bearing, xtrack, alt_error = ap.nav_controller_errors()
         # Every field within its wire type, whatever the state holds (an absurd home
         # altitude must cost a wrong number, never the process): all integer fields are
         # clipped in one (fields, N) array, all float fields in another.
@@ -475,6 +483,7 @@ class TelemetryEncoder:
             "home_alt_mm": (ap.home_alt_amsl_m * 1000, i32),
             "target_lat": (tlat * 1e7, i32), "target_lon": (tlon * 1e7, i32),
             **self._battery_ints(),
+            "wp_dist": (wp_dist, (0, 65535)), "wp_bearing": (wp_bearing, (-180, 180)),
         }
         reals = {
             # VFR_HUD and AHRS2 altitude: 0 before the fix too (recorded: -0.23 m, then AMSL).
@@ -482,6 +491,10 @@ class TelemetryEncoder:
             "yaw": np.arctan2(np.sin(heading), np.cos(heading)), "body_p": body_p,
             "body_q": body_q, "body_r": body_r, "airspeed": airspeed, "climb": st.climb_m_s,
             "target_alt_m": ap.home_alt_amsl_m + target_alt,
+            "nav_roll_deg": np.degrees(ap.bank_command_rad), "nav_pitch_deg": np.degrees(pitch),
+            "alt_error_m": alt_error, "xtrack_m": xtrack,
+            # ArduPlane sends its airspeed error (m/s) times 100.
+            "aspd_error": 100.0 * (ap.airspeed_target_m_s() - airspeed),
         }
         snap = dict(zip(ints, _clipped_ints(list(ints.values()), ap.n), strict=True))
         snap.update(zip(reals, _clipped_reals(list(reals.values()), ap.n), strict=True))
@@ -635,7 +648,8 @@ class TelemetryEncoder:
                 # ArduPlane streams its second AHRS once its EKF has a position (recorded:
                 # first on each link one stream period after the fix was).
                 _ROW["AHRS2"]: [not ap.ekf_has_position] * ap.n,
-                _ROW["POSITION_TARGET_GLOBAL_INT"]: no_target.tolist()}
+                _ROW["POSITION_TARGET_GLOBAL_INT"]: no_target.tolist(),
+                _ROW["NAV_CONTROLLER_OUTPUT"]: no_target.tolist()}
 
     @property
     def _time_boot_ms(self) -> int:
@@ -765,6 +779,13 @@ class TelemetryEncoder:
             mavlink.MAVLink_position_target_global_int_message, self._time_boot_ms,
             s["target_lat"][i], s["target_lon"][i], s["target_alt_m"][i], 0.0, 0.0, 0.0, 0.0,
             0.0, 0.0, 0.0, 0.0, ARDUPLANE_TARGET_TYPE_MASK, FRAME_GLOBAL)
+
+    def _nav_controller_output(self, i: int) -> bytes:
+        s = self._snap
+        return self.framers[i].pack(
+            mavlink.MAVLink_nav_controller_output_message, s["nav_roll_deg"][i],
+            s["nav_pitch_deg"][i], s["alt_error_m"][i], s["aspd_error"][i], s["xtrack_m"][i],
+            s["wp_bearing"][i], s["wp_bearing"][i], s["wp_dist"][i])
 
     def _timesync(self, i: int) -> bytes:
         # A request (tc1 = 0) stamped with the simulated clock in ns.

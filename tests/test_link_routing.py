@@ -34,9 +34,10 @@ NOT_STREAMS = frozenset({
     "COMMAND_ACK", "STATUSTEXT", "PARAM_VALUE", "MESSAGE_INTERVAL", "TIMESYNC",
     "AUTOPILOT_VERSION", "MISSION_ITEM_REACHED", "MISSION_ACK", "MISSION_COUNT",
     "MISSION_ITEM_INT", "MISSION_REQUEST_INT", "FILE_TRANSFER_PROTOCOL",
-    # A stream whose presence depends on the flight, not on the rates: ArduPlane sends its
-    # navigation target in every mode but MANUAL, i.e. only once the companion has it fly.
-    "POSITION_TARGET_GLOBAL_INT",
+    # Streams whose presence depends on the flight, not on the rates: ArduPlane sends its
+    # navigation target and controller in every mode but MANUAL, i.e. only once the
+    # companion has it fly.
+    "POSITION_TARGET_GLOBAL_INT", "NAV_CONTROLLER_OUTPUT",
 })
 
 

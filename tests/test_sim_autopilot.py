@@ -376,3 +376,34 @@ def test_one_home_spreads_vehicles_across_the_takeoff_direction() -> None:
     # Heading east: the line runs south (to the right of the heading), 25 m apart.
     assert np.allclose(enu, [[0, 0], [0, -25], [0, -50]], atol=1e-6)
     assert alts.tolist() == [100.0, 100.0, 100.0]
+
+
+def test_nav_controller_output_reports_the_navigation() -> None:
+    ap = airborne(make(1, WP_LOITER_RAD=80))
+    assert ap.reposition(0, np.array([0.0, 2000.0]), 80.0, change_mode=True).ok
+    fly(ap, 5)
+    enc = TelemetryEncoder(ap, [Framer(1, 1)], "ardupilot", 0.0)
+    parser = mavlink.MAVLink(None, 255, 190)
+    (msg,) = parser.parse_buffer(enc.pack("NAV_CONTROLLER_OUTPUT", 0))
+    dist, bearing, xtrack, alt_error = ap.nav_controller_errors()
+    target, _ = ap.position_targets()
+    assert msg.wp_dist == round(float(np.hypot(*(target[0] - ap.state.pos_enu_m[0]))))
+    assert msg.target_bearing == msg.nav_bearing == round(float(bearing[0]))
+    assert msg.nav_roll == pytest.approx(math.degrees(ap.bank_command_rad[0]), abs=1e-3)
+    assert msg.alt_error == pytest.approx(float(alt_error[0]), abs=1e-3)
+    fly(ap, 200)  # circling the target: about the loiter radius from it, on the circle
+    dist, _, xtrack, alt_error = ap.nav_controller_errors()
+    assert dist[0] == pytest.approx(80.0, abs=5.0) and abs(xtrack[0]) < 5.0
+    assert abs(alt_error[0]) < 1.0
+    # Streamed in the extended status group, except in MANUAL, as ArduPlane.
+    schedule = StreamSchedule(ap)
+    schedule.open("link", 0)
+    for mode, expected in ((Mode.GUIDED, True), (Mode.MANUAL, False)):
+        assert ap.set_mode(0, mode).ok
+        names = set()
+        for _ in range(round(3 / DT)):
+            ap.step(DT)
+            for data in enc.encode_links(schedule.due(ap.t_s), schedule.vehicle).values():
+                names.update(m.get_type() for m in parser.parse_buffer(data) or [])
+        assert "SYS_STATUS" in names
+        assert ("NAV_CONTROLLER_OUTPUT" in names) == expected, mode

@@ -41,13 +41,12 @@ PX4_HOLD, PX4_TAKEOFF, PX4_RTL = 0x03040000, 0x02040000, 0x05040000  # AUTO.LOIT
 
 # --- intended differences (docs/sim_vehicle.md, "Differences") ----------------------------
 # ArduPlane's default streams the simulator has nothing to fill with (sensors, servos, RC,
-# EKF internals, terrain) or does not model (navigation controller output, local
-# position), on either link.
+# EKF internals, terrain) or does not model (local position), on either link.
 ARDUPLANE_NOT_SIMULATED = {
     "AHRS", "POWER_STATUS", "MEMINFO", "SERVO_OUTPUT_RAW", "RC_CHANNELS", "RAW_IMU",
     "SCALED_IMU2", "SCALED_IMU3", "SCALED_PRESSURE", "SCALED_PRESSURE2", "SIMSTATE",
     "TERRAIN_REPORT", "TERRAIN_REQUEST", "VIBRATION", "AOA_SSA", "AIRSPEED",
-    "EKF_STATUS_REPORT", "ESC_TELEMETRY_1_TO_4", "LOCAL_POSITION_NED", "NAV_CONTROLLER_OUTPUT",
+    "EKF_STATUS_REPORT", "ESC_TELEMETRY_1_TO_4", "LOCAL_POSITION_NED",
 }
 # Streamed by the simulator only: MAVSDK waits for HOME_POSITION and EXTENDED_SYS_STATE
 # (on SERIAL1, which nobody quietened).
@@ -136,6 +135,10 @@ class Summary:
         default_factory=lambda: defaultdict(list))
     battery: dict[str, list[tuple[float, int, int]]] = field(
         default_factory=lambda: defaultdict(list))
+    # NAV_CONTROLLER_OUTPUT on the companion link, per phase: (wp_dist, xtrack_error,
+    # |nav_roll|, alt_error, nav_bearing - target_bearing).
+    nav_output: dict[str, list[tuple[float, float, float, float, float]]] = field(
+        default_factory=lambda: defaultdict(list))
 
 
 def _phase(hb, flavour: str) -> str:
@@ -221,6 +224,9 @@ def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
         elif name == "PARAM_VALUE" and msg.param_id.startswith("STAT_"):
             s.stats[msg.param_id].append((item.t_s, msg.param_value, msg.param_type,
                                           msg.param_index))
+        elif name == "NAV_CONTROLLER_OUTPUT":
+            s.nav_output[phase].append((msg.wp_dist, msg.xtrack_error, abs(msg.nav_roll),
+                                        msg.alt_error, msg.nav_bearing - msg.target_bearing))
         elif name == "BATTERY_STATUS":
             s.battery_kind.add((msg.battery_function, msg.type))
             s.battery[phase].append((msg.current_battery / 100.0, msg.current_consumed,
@@ -507,6 +513,16 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
         _, used_mah, left_pct = summary.battery["guided"][-1]
         assert used_mah > 100
         assert left_pct == pytest.approx(100.0 * (1.0 - used_mah / 3300.0), abs=1.0)
+    # NAV_CONTROLLER_OUTPUT while circling a GUIDED target and home: the distance to the
+    # circle's centre about WP_LOITER_RAD (80 m; the real plane's L1 loiter settles about
+    # 14 m outside it, the simulator's on it: recorded median 94 and 96 m, cross-track
+    # +9 and +11 m), no altitude error, and the navigation bearing the target's.
+    for summary in (rec, sim):
+        for phase in ("guided", "rtl"):
+            wp_dist, xtrack, _, alt_error, bearing_diff = (
+                statistics.median(c) for c in zip(*summary.nav_output[phase], strict=True))
+            assert 75 <= wp_dist <= 110 and -3 <= xtrack <= 15, (phase, wp_dist, xtrack)
+            assert abs(alt_error) < 2.0 and bearing_diff == 0, (phase, alt_error)
     # Flight statistics saved every 31 s, each save told unasked on the link: STAT_RUNTIME
     # the seconds since boot, STAT_FLTTIME those flying (fewer), both INT32, index 65535.
     for summary in (rec, sim):

@@ -36,6 +36,7 @@ class NavigationMixin(AutopilotState):
         self._check_fence()
         self._advance_navigation()
         command = self._command()
+        self.bank_command_rad = command.bank_rad
         prev = self.state
         new = dynamics.step(prev, command, dt_s, self.airframe)
         self.prev_state = prev
@@ -125,6 +126,26 @@ class NavigationMixin(AutopilotState):
             self._item_done(i)
             return
         self._loiter(i, self.target_enu_m[i].copy(), float(self.alt_target_m[i]))
+
+    def nav_controller_errors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(N,) what ArduPlane's NAV_CONTROLLER_OUTPUT reports of the navigation: distance
+        (m) and bearing (deg, -180..180) to the position target (`position_targets`), the
+        cross-track error (m: right of the line origin -> target while tracking, outside
+        the circle while loitering, else 0) and the altitude error (m, target - current)."""
+        st = self.state
+        target, target_alt = self.position_targets()
+        d = target - st.pos_enu_m
+        dist = np.hypot(d[:, 0], d[:, 1])
+        bearing = np.degrees(np.arctan2(d[:, 0], d[:, 1]))
+        line = self.target_enu_m - self.origin_enu_m
+        length = np.maximum(np.hypot(line[:, 0], line[:, 1]), 1e-9)
+        off = st.pos_enu_m - self.origin_enu_m
+        right_of_line = (off[:, 0] * line[:, 1] - off[:, 1] * line[:, 0]) / length
+        from_centre = np.hypot(*(st.pos_enu_m - self.center_enu_m).T)
+        xtrack = np.where(self.nav == NAV_TRACK, right_of_line,
+                          np.where(self.nav == NAV_LOITER,
+                                   from_centre - self.loiter_radius_m(), 0.0))
+        return dist, bearing, xtrack, target_alt - st.alt_m
 
     def _command(self) -> VehicleCommand:
         st = self.state

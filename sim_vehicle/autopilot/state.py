@@ -67,6 +67,7 @@ class AutopilotState:
         self.ekf_origin_enu_m: np.ndarray | None = None
         self.ekf_origin_alt_amsl_m: np.ndarray | None = None
         self.state = dynamics.initial_state(home, heading_rad, 0.0, 0.0)
+        self.bank_command_rad = np.zeros(n)  # the last step's bank demand (nav_roll)
         self.prev_state = self.state
 
         # ArduPlane boots into MANUAL (its INITIAL_MODE); the recorded PX4 plane stood
