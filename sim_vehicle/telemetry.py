@@ -676,6 +676,9 @@ class TelemetryEncoder:
         if self.ap.batt_failsafe[i]:  # ArduPilot: unhealthy once a battery failsafe ran
             health &= ~SENSOR_BATTERY
         present = enabled = _SENSORS | SENSOR_PREARM_CHECK
+        if not self.ap.gps_detected:  # as ArduPilot: a GPS not found yet is not present
+            present &= ~SENSOR_GPS
+            enabled &= ~SENSOR_GPS
         # As ArduPilot (GCS_MAVLINK::update_sensor_status_flags): the geofence is present
         # while a fence is loaded or on, enabled while on, and healthy unless breached, also
         # when there is none (MAVProxy says "fence breach" whenever the health bit is clear).
@@ -704,10 +707,11 @@ class TelemetryEncoder:
 
     def _gps_raw_int(self, i: int) -> bytes:
         s = self._snap
-        if not self.ap.gps_fixed:  # detected, no fix yet: no position, no satellites
+        if not self.ap.gps_fixed:  # no position, no satellites: no GPS yet, or no fix
+            fix_type = 1 if self.ap.gps_detected else 0
             return self.framers[i].pack(
                 mavlink.MAVLink_gps_raw_int_message, int(self.ap.t_s * 1e6), 0, 0, 0, 65535,
-                65535, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0)
+                65535, 0, 0, fix_type, 0, 0, 0, 0, 0, 0, 0)
         return self.framers[i].pack(
             mavlink.MAVLink_gps_raw_int_message, int(self.ap.t_s * 1e6), s["lat"][i],
             s["lon"][i], s["alt_mm"][i], 121, 200, s["gs_cm"][i], s["cog_cdeg"][i], 3, 12,

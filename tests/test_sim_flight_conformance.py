@@ -286,8 +286,12 @@ def _boot_order(seen: list[Seen]) -> dict[str, float]:
             out.setdefault(f"companion_{name.lower()}", item.t_s)
         if item.link != "observer":
             continue
+        if name == "GPS_RAW_INT":
+            out.setdefault(f"fix_type_{min(item.msg.fix_type, 3)}", item.t_s)
         if name == "GPS_RAW_INT" and item.msg.fix_type >= 3:
             out.setdefault("fix", item.t_s)
+        elif name == "SYS_STATUS" and item.msg.onboard_control_sensors_present & 0x20:
+            out.setdefault("gps_present", item.t_s)
         elif name == "HOME_POSITION":
             out.setdefault("home", item.t_s)
         elif name == "VFR_HUD" and "fix" not in out:
@@ -545,6 +549,9 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
         assert boot["home"] >= boot["fix"] and boot["first_time"] >= boot["fix"], boot
         assert boot["last_no_time"] < boot["fix"], boot
         assert boot["hud_alt_before_fix_m"] < 1.0, boot  # no AMSL altitude before the fix
+        # The GPS found (fix type 0 -> 1, the GPS sensor present) before its fix.
+        assert boot["fix_type_0"] < boot["fix_type_1"] < boot["fix_type_3"] == boot["fix"]
+        assert boot["fix_type_0"] < boot["gps_present"] <= boot["fix_type_1"] + 1.0, boot
         # AHRS2 streams once the EKF has a position, when home is first told (recorded: the
         # first home 1 s after the fix, the first AHRS2 1 s after that, both on SERIAL0).
         assert boot["fix"] < boot["companion_home_position"] <= boot["companion_ahrs2"], boot

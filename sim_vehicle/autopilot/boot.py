@@ -17,6 +17,9 @@ from .state import AutopilotState
 INIT_FRACTION = 0.25  # of boot_s spent INITIALISING ...
 INIT_MAX_S = 1.0  # ... but never longer than this
 GPS_FIX_FRACTION = 0.41  # of boot_s until the GPS has a 3-D fix (9.7 s of 23.7 s recorded)
+# Recorded: the GPS was detected ("GPS 1: detected u-blox", GPS_RAW_INT fix type 0 -> 1, the
+# SYS_STATUS GPS sensor present) one second before its fix.
+GPS_DETECTED_BEFORE_FIX_S = 1.0
 # ArduPlane, recorded: its EKF has a position 1 s after the GPS fix; the first home
 # (HOME_POSITION on every link) is told then, and AHRS2 streams from then on.
 EKF_POSITION_AFTER_FIX_S = 1.0
@@ -40,6 +43,11 @@ class BootMixin(AutopilotState):
     @property
     def gps_fix_s(self) -> float:
         return GPS_FIX_FRACTION * self.boot_s
+
+    @property
+    def gps_detected(self) -> bool:
+        """The autopilot has found its GPS (no fix yet before `gps_fixed`)."""
+        return self.t_s >= self.gps_fix_s - GPS_DETECTED_BEFORE_FIX_S
 
     @property
     def gps_fixed(self) -> bool:
