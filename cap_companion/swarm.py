@@ -287,8 +287,9 @@ PACK_MARGIN_S = 600.0
 def write_airframe_parm(cfg: LiveConfig, out_dir: Path) -> Path:
     """out_dir/airframe.parm: the airframe the batch simulator flies (bank limit, loiter
     radius, speeds), for sim-vehicle's --defaults, so the live swarm flies it too rather than
-    ArduPlane's defaults (65 deg bank); and a pack that lasts the mission with 30 % left
-    (SITL's 3.3 Ah would be empty 23 minutes into it at 20 m/s)."""
+    ArduPlane's defaults (65 deg bank); and a pack, with the monitor's BATT_CAPACITY, that
+    lasts the mission with 30 % left (the default 3300 mAh counts down to 0 % about 23
+    minutes into it at 20 m/s)."""
     values = params.airframe_parameters(dynamics.AirframeParams(), guidance.GuidanceParams(),
                                         cfg.speed_m_s)
     flight_s = cfg.mission.start_s + cfg.mission.duration_s + PACK_MARGIN_S

@@ -60,10 +60,17 @@ def resting_voltage_one(state_of_charge: float, full_v: float) -> float:
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def state_of_charge_one(consumed_mah: float, capacity_ah: float) -> float:
+    """Fraction of the pack left (below 0 when overdrawn); a capacity of 0 is SITL's
+    unlimited pack (SIM_BATT_CAP_AH 0, its default), which stays full."""
+    if capacity_ah <= 0.0:
+        return 1.0
+    return 1.0 - consumed_mah / (capacity_ah * 1000.0)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def pack_resting_voltage_one(consumed_mah: float, capacity_ah: float, full_v: float) -> float:
-    if capacity_ah <= 0.0:  # SITL's unlimited pack (SIM_BATT_CAP_AH 0): always full
-        return full_v
-    return resting_voltage_one(1.0 - consumed_mah / (capacity_ah * 1000.0), full_v)
+    return resting_voltage_one(state_of_charge_one(consumed_mah, capacity_ah), full_v)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -101,6 +108,16 @@ def flight_power_w(airspeed_m_s: np.ndarray, climb_m_s: np.ndarray) -> np.ndarra
                                np.asarray(climb_m_s, np.float64))
     return np.array([power_one(x, y) for x, y in zip(a.ravel(), c.ravel(), strict=True)]
                     ).reshape(a.shape)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def state_of_charge(consumed_mah: np.ndarray, capacity_ah: np.ndarray) -> np.ndarray:
+    """(N,) fraction of each pack left, as `state_of_charge_one` (PX4's telemetry reads it
+    every snapshot)."""
+    out = np.empty(consumed_mah.shape[0])
+    for i in range(out.shape[0]):
+        out[i] = state_of_charge_one(consumed_mah[i], capacity_ah[i])
+    return out
 
 
 def resting_voltage_v(state_of_charge: np.ndarray, full_v: float) -> np.ndarray:

@@ -73,6 +73,7 @@ def _warm_up_kernels() -> None:
     one = np.ones(1)
     battery.step_packs(np.ones(1, dtype=bool), one, one, one, one, one, 0.05, np.zeros(1),
                        np.zeros(1), np.zeros(1), np.zeros(1))
+    battery.state_of_charge(one, one)
 
 
 @dataclass(frozen=True)

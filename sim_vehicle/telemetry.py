@@ -26,6 +26,7 @@ from mavlink_vocab.modes import (
     custom_mode,
 )
 
+from . import battery
 from .autopilot import NAV_PARKED, Autopilot
 from .dynamics import G_M_S2, course_rad_of
 from .missions import FRAME_GLOBAL, FRAME_GLOBAL_INT
@@ -465,7 +466,8 @@ class TelemetryEncoder:
         fixed = 1.0 if ap.gps_fixed else 0.0
         target_enu, target_alt = ap.position_targets()
         tlat, tlon = ap.geo.to_lat_lon_deg(target_enu)
-        wp_dist, wp_bearing, xtrack, alt_error = ap.nav_controller_errors()
+        wp_dist, wp_bearing, xtrack, alt_error = ap.nav_controller_errors(
+            (target_enu, target_alt))
         # Every field within its wire type, whatever the state holds (an absurd home
         # altitude must cost a wrong number, never the process): all integer fields are
         # clipped in one (fields, N) array, all float fields in another.
@@ -525,9 +527,7 @@ class TelemetryEncoder:
             pct = ap.battery_remaining_pcts().astype(np.float64)
             return {**out, "batt_pct": (pct, (-1, 100)), "batt_pct_sys": (pct, (-1, 100)),
                     "batt_state": (1.0 + ap.batt_failsafe, (1, 3))}
-        capacity_mah = 1000.0 * ap.params.array("SIM_BATT_CAP_AH")
-        with np.errstate(divide="ignore", invalid="ignore"):
-            left = np.where(capacity_mah > 0, 1.0 - ap.batt_consumed_mah / capacity_mah, 1.0)
+        left = battery.state_of_charge(ap.batt_consumed_mah, ap.params.array("SIM_BATT_CAP_AH"))
         state = np.ones(ap.n)
         for charge_state, below in reversed(_PX4_CHARGE_STATES):  # the lowest level wins
             state = np.where(left < below, charge_state, state)

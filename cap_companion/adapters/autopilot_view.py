@@ -40,18 +40,6 @@ FLAVOUR_OF_AUTOPILOT = {mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: modes.FLAVOUR_ARDUP
 PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 STATUSTEXT_CHUNK_BYTES = 50  # a full chunk: more of the same text follows
 STATUSTEXT_CHUNK_WAIT_S = 1.0  # vehicle seconds after which a text ends on a full chunk
-
-
-@dataclass
-class _ChunkedText:
-    """A STATUSTEXT arriving in chunks: its id, severity, when it started (vehicle time),
-    the chunk_seq expected next and the parts so far."""
-
-    text_id: int
-    severity: int
-    t_s: float
-    next_seq: int = 0
-    parts: list[str] = field(default_factory=list)
 REBOOT_BACKSTEP_S = 10.0
 NULL_ISLAND_E7 = 100_000  # 0.01 deg
 # HEARTBEAT types that are not an autopilot (pymavlink's wait_heartbeat skips the same).
@@ -129,6 +117,18 @@ class ViewCounts:
 
 
 @dataclass
+class _ChunkedText:
+    """A STATUSTEXT arriving in chunks: its id, severity, when it started (vehicle time),
+    the chunk_seq expected next and the parts so far."""
+
+    text_id: int
+    severity: int
+    t_s: float
+    next_seq: int = 0
+    parts: list[str] = field(default_factory=list)
+
+
+@dataclass
 class AutopilotView:
     """State of one autopilot (system `target_system`, component 1) as its messages tell it."""
 
@@ -151,7 +151,8 @@ class AutopilotView:
     counts: ViewCounts = field(default_factory=ViewCounts)
     warnings: list[str] = field(default_factory=list)  # for the runtime to log, then clear
     # What the autopilot said at WARNING or worse (a failsafe, a refusal): (MAV_SEVERITY,
-    # text), for the runtime to log, then clear; `_chunks` joins MAVLink 2 multi-part texts.
+    # text), for the runtime to log, then clear; `_pending` gathers a MAVLink 2 text that
+    # comes in chunks.
     said: list[tuple[int, str]] = field(default_factory=list)
     _pending: _ChunkedText | None = None
 

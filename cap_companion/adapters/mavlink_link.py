@@ -213,8 +213,9 @@ class VehicleLink:
             log.warning("autopilot %d: %s", self.target_system, text)
             self.on_event("warning", "autopilot", problem=text)
         for severity, text in self.view.take_said():
-            # Its failsafes and refusals, in its words ("Battery 1 is low ...").
-            log.warning("autopilot %d says: %s", self.target_system, text)
+            # Its failsafes and refusals, in its words ("Battery 1 is low ..."); quoted in
+            # the log, so a text from the wire cannot start a log line of its own.
+            log.warning("autopilot %d says: %r", self.target_system, text)
             self.on_event("warning", "autopilot says", text=text, severity=severity)
         if changed == "HEARTBEAT":
             self.last_heartbeat_wall = time.monotonic()

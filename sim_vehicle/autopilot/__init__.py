@@ -27,8 +27,8 @@ arrays of `state.AutopilotState`: `boot` (INITIALISING, GPS fix, pre-arm checks,
 flying test), `modes` (mode changes, arming), `guided` (reposition and the other in-flight
 commands), `takeoff`, `mission` (AUTO), `failsafe` (link loss and the geofence),
 `battery` (the battery monitor and its failsafe), `stats` (flight statistics),
-`navigation` (the step). `outcomes` and
-`mission_items` hold the vocabulary the MAVLink adapter shares with it.
+`navigation` (the step). `outcomes` and `mission_items` hold the vocabulary the MAVLink
+adapter shares with it.
 """
 
 from __future__ import annotations

@@ -127,13 +127,16 @@ class NavigationMixin(AutopilotState):
             return
         self._loiter(i, self.target_enu_m[i].copy(), float(self.alt_target_m[i]))
 
-    def nav_controller_errors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def nav_controller_errors(
+        self, targets: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(N,) what ArduPlane's NAV_CONTROLLER_OUTPUT reports of the navigation: distance
-        (m) and bearing (deg, -180..180) to the position target (`position_targets`), the
-        cross-track error (m: right of the line origin -> target while tracking, outside
-        the circle while loitering, else 0) and the altitude error (m, target - current)."""
+        (m) and bearing (deg, -180..180) to the position target, the cross-track error (m:
+        right of the line origin -> target while tracking, outside the circle while
+        loitering, else 0) and the altitude error (m, target - current). `targets`: what
+        `position_targets` gives now, if the caller has it already."""
         st = self.state
-        target, target_alt = self.position_targets()
+        target, target_alt = self.position_targets() if targets is None else targets
         d = target - st.pos_enu_m
         dist = np.hypot(d[:, 0], d[:, 1])
         bearing = np.degrees(np.arctan2(d[:, 0], d[:, 1]))
