@@ -204,6 +204,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hold the simulated clock while a client that answers TIMESYNC is "
                         "more than S simulated seconds behind (a loaded host then runs "
                         "slower instead of its clients lagging); default: never hold")
+    p.add_argument("--wait-for-client", action="store_true",
+                   help="keep the clock at zero until every vehicle's SERIAL0 has a client, "
+                        "as ArduPilot SITL's default tcp:0:wait (that client sees the whole "
+                        "boot); default: run from the start")
     p.add_argument("--duration-s", type=_positive, default=math.inf,
                    help="stop after this many simulated seconds")
     p.add_argument("--defaults", metavar="FILE.parm", action="append", default=[],
@@ -287,7 +291,8 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         bind_host=args.bind, outs=tuple(args.out),
         serials=args.serials, px4_udp=args.px4_udp,
         fence=fence, log_dir=args.log, truth_hz=args.truth_hz, duration_s=args.duration_s,
-        boot_s=args.boot_s, params=params, pace_max_lag_s=args.pace_max_lag_s)
+        boot_s=args.boot_s, params=params, pace_max_lag_s=args.pace_max_lag_s,
+        wait_for_client=args.wait_for_client)
 
 
 
@@ -305,7 +310,7 @@ def _recorder(cfg: SimConfig, args: argparse.Namespace) -> SimRecorder:
             "serials": cfg.serials, "px4_udp": cfg.px4_udp,
             "fence": None if cfg.fence is None else vars(cfg.fence).copy(),
             "truth_hz": cfg.truth_hz, "boot_s": cfg.boot_s, "params": cfg.params,
-            "pace_max_lag_s": cfg.pace_max_lag_s,
+            "pace_max_lag_s": cfg.pace_max_lag_s, "wait_for_client": cfg.wait_for_client,
             "defaults_files": list(args.defaults),
             "argv": sys.argv[1:],
         }

@@ -6,6 +6,10 @@ moment, a garbage collection) is caught up by running steps back to back, but wh
 falls further behind than `catchup_wall_s` the pacing is re-anchored: the clock slows down
 instead of bursting, and the simulated time that could not be delivered is added to `lag_s`.
 Wall times come in as arguments, so the pacing is testable without sleeping.
+
+A clock made `waiting` stands at zero until start(): ArduPilot SITL's SERIAL0 is "tcp:0:wait"
+by default, so a real SITL does not boot until a client has connected, and that client sees
+every boot state from the first.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from __future__ import annotations
 
 class SimClock:
     def __init__(self, step_s: float, speedup: float, wall_now_s: float,
-                 catchup_wall_s: float = 0.1) -> None:
+                 catchup_wall_s: float = 0.1, waiting: bool = False) -> None:
         if not step_s > 0:
             raise ValueError("clock step must be positive")
         if not speedup > 0:
@@ -28,6 +32,15 @@ class SimClock:
         self._anchor_t_s = 0.0
         self.held_wall_s = 0.0  # wall seconds the clock stood still for a client (pacing)
         self._held_since: float | None = None
+        self.waiting = waiting
+
+    def start(self, wall_now_s: float) -> None:
+        """Begin simulated time now (a clock made `waiting`); the wait is no lag."""
+        if not self.waiting:
+            return
+        self.waiting = False
+        self.wall_start_s = self._anchor_wall_s = wall_now_s
+        self._anchor_t_s = self.t_s
 
     @property
     def held(self) -> bool:
@@ -56,9 +69,12 @@ class SimClock:
         return self._anchor_wall_s + (self.t_s + self.step_s - self._anchor_t_s) / self.speedup
 
     def due(self, wall_now_s: float) -> bool:
-        return self._held_since is None and wall_now_s >= self.next_due_wall_s()
+        return (not self.waiting and self._held_since is None
+                and wall_now_s >= self.next_due_wall_s())
 
     def wait_s(self, wall_now_s: float) -> float:
+        if self.waiting:
+            return 0.05  # a connection ends the wait; the selector wakes for it anyway
         if self._held_since is not None:
             return 0.005  # look at the sockets again soon: the answer releases the clock
         return max(0.0, self.next_due_wall_s() - wall_now_s)
@@ -76,6 +92,8 @@ class SimClock:
     def lag_s(self, wall_now_s: float) -> float:
         """Simulated seconds behind an ideal clock running `speedup` x wall time (held
         time is not lag: the clock waited on purpose)."""
+        if self.waiting:
+            return 0.0
         if self._held_since is not None:
             wall_now_s = self._held_since
         ideal = self._anchor_t_s + (wall_now_s - self._anchor_wall_s) * self.speedup

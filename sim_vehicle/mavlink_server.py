@@ -132,6 +132,9 @@ class SimConfig:
     # Pacing (sim_vehicle/pacing.py): hold the clock while a client that answers TIMESYNC
     # is more than this many simulated seconds behind. None: run at the speedup regardless.
     pace_max_lag_s: float | None = None
+    # ArduPilot SITL's "tcp:0:wait": the clock stands at zero until every vehicle's SERIAL0
+    # has had a client, so that client sees the boot from its first state.
+    wait_for_client: bool = False
 
     def sysid(self, i: int) -> int:
         return self.instance + i + 1
@@ -241,6 +244,7 @@ class SimServer:
         self._stop = False
         self._last_flush = 0.0
         self.clock: SimClock | None = None
+        self._serial0_clients: set[int] = set()  # vehicles whose SERIAL0 has had a client
         self.pacer = Pacer(cfg.pace_max_lag_s) if cfg.pace_max_lag_s is not None else None
         self._holder: Link | None = None
 
@@ -376,8 +380,17 @@ class SimServer:
         self.schedule.open(link, vehicle, channel=(vehicle, serial))
         self.selector.register(sock, selectors.EVENT_READ, ("link", link))
         self.note(vehicle, "info", f"client {link.peer} connected on SERIAL{serial}")
+        if serial == 0:
+            self._serial0_clients.add(vehicle)
+            self._start_clock_once_connected()
         # Greet at once so a client's wait_heartbeat does not wait for the next second.
         link.queue(self.telemetry.pack("HEARTBEAT", vehicle))
+
+    def _start_clock_once_connected(self) -> None:
+        clock = self.clock
+        if clock is not None and clock.waiting and len(self._serial0_clients) == self.cfg.count:
+            clock.start(time.monotonic())
+            self._log("info", "every SERIAL0 has a client: the clock starts")
 
     def _close_link(self, link: Link, why: str) -> None:
         if link.closed:
@@ -593,18 +606,20 @@ class SimServer:
         cfg = self.cfg
         _warm_up_kernels()
         wall0 = time.monotonic()
-        self.clock = SimClock(1.0 / cfg.rate_hz, cfg.speedup, wall0)
+        self.clock = SimClock(1.0 / cfg.rate_hz, cfg.speedup, wall0,
+                              waiting=cfg.wait_for_client)
         ports = ", ".join(
             f"system {sid} tcp:{cfg.bind_host}:"
             + ",".join(str(cfg.serial_port(i, s)) for s in range(cfg.serials))
             for i, sid in enumerate(self.sysids))
         self._log("info", f"ready: {cfg.count} vehicle(s), {cfg.flavour}, speedup "
-                  f"{cfg.speedup:g}x, {cfg.rate_hz:g} Hz physics; {ports}")
+                  f"{cfg.speedup:g}x, {cfg.rate_hz:g} Hz physics; {ports}"
+                  + ("; waiting for a client on every SERIAL0" if cfg.wait_for_client else ""))
         last_report = wall0
         report = (wall0, 0.0, 0.0)  # wall, simulated t, lag at the last report
         while not self._stop and self.ap.t_s < cfg.duration_s:
             now = time.monotonic()
-            if self.pacer is not None:
+            if self.pacer is not None and not self.clock.waiting:
                 self._pace(now)
             ticks = 0
             while self.clock.due(now) and ticks < MAX_TICKS_PER_LOOP:
@@ -631,7 +646,7 @@ class SimServer:
                 self.protocol.poll_uploads(now)
                 if self.recorder is not None:
                     self.recorder.maybe_flush()
-        self._finish(time.monotonic() - wall0)
+        self._finish(time.monotonic() - self.clock.wall_start_s)
         return 0
 
     def _report_clock(self, now: float, report: tuple[float, float, float]

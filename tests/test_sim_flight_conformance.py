@@ -410,7 +410,11 @@ def _fly_sim(flavour: str, recorded: list[Seen], sim_args: tuple[str, ...],
     setup, takeoff, search, rtl = _split(_recorded_commands(recorded), flavour)
     # ArduPlane: boot as recorded (pre-arm at 23.7 s); the recorded PX4 was booted already.
     boot_s = 23.7 if flavour == FLAVOUR_ARDUPILOT else 2.0
-    with Sim(speedup=SPEEDUP, boot_s=boot_s, args=("--flavour", flavour, *sim_args)) as sim:
+    # ArduPlane SITL waits for its SERIAL0 client (tcp:0:wait), so the recorded companion saw
+    # the boot from INITIALISING on, however long it took to connect: the simulator too.
+    wait = ("--wait-for-client",) if flavour == FLAVOUR_ARDUPILOT else ()
+    with Sim(speedup=SPEEDUP, boot_s=boot_s, args=("--flavour", flavour, *wait,
+                                                   *sim_args)) as sim:
         links = [Link("companion", sim.port(), (sim.sysid(), COMPANION))]
         if observer:
             links.append(Link("observer", sim.port(serial=1), (255, 190)))
