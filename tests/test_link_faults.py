@@ -112,6 +112,12 @@ def _wait_vehicle_s(relay, span_s: float, also=lambda: None, timeout_s: float = 
         time.sleep(0.02)
 
 
+def _accepted_repositions(relay, since_t_s: float) -> int:
+    """DO_REPOSITION ACKs with MAV_RESULT_ACCEPTED from the simulator since a vehicle time."""
+    return sum(f.vehicle_t_s >= since_t_s and f.msg.command == 192 and f.msg.result == 0
+               for f in relay.watch.of("COMMAND_ACK", from_sim=True))
+
+
 def _read(path: Path) -> list[tuple[str, object]]:
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -194,11 +200,16 @@ def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
             # The companion sees the link go and keeps trying (twice: not a single attempt
             # that happened to be under way).
             wait_for(lambda: relay.refused >= 2, 30, "the companion retrying the cut link")
+            stale_t_s = relay.vehicle_t_s  # the last position before the cut
             relay.restore()
             wait_for(lambda: relay.accepted >= 2, 30, "the companion reconnecting")
+            wait_for(lambda: relay.vehicle_t_s > stale_t_s, 30, "positions after the reconnect")
+            reconnected_t_s = relay.vehicle_t_s
             before = comp.poll()["decisions"]
             wait_for(lambda: comp.poll().get("decisions", 0) >= before + 3, 60,
                      "decisions after the reconnect")
+            wait_for(lambda: _accepted_repositions(relay, reconnected_t_s) >= 4, 60,
+                     "repositions accepted after the reconnect")
             # The autopilot dies: SIGTERM still ends the companion within a second.
             relay.cut()
             sim.proc.kill()
@@ -236,7 +247,12 @@ def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
     assert any(o["superseded"] for o in gotos)
     # Bounded retry, and once the ACKs come in time again, gotos are accepted at once.
     assert all(o["attempts"] <= ATTEMPTS for o in outcomes)
-    assert sum(o["result"] == 0 and o["attempts"] == 1 for o in gotos[-5:]) >= 3
+    # Judged on the gotos accepted after the reconnect: those in flight at the last cut
+    # end unanswered, whatever the link did before.
+    accepted = [o for o in gotos if o["t_s"] >= reconnected_t_s and o["result"] == 0]
+    at_once = [o for o in accepted if o["attempts"] == 1]
+    assert len(at_once) >= 3 and len(at_once) >= 0.75 * len(accepted), [
+        (o["t_s"], o["attempts"], o["superseded"]) for o in accepted]
     # How late a goto's ACK came, in vehicle seconds from the position it was decided on
     # (what the batch's command_delay_s models): ACKs held 2.5 s of wall time at speedup
     # 10 make it ten vehicle seconds and more; a prompt link takes a fraction of one.
@@ -244,6 +260,5 @@ def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
             if o["result"] == 0 and o["attempts"] > 1 and not o["superseded"]]
     assert late and max(late) >= 8.0, [(o["acked_after_vehicle_s"], o["latency_s"])
                                        for o in gotos if o["attempts"] > 1]
-    prompt = [o["acked_after_vehicle_s"] for o in gotos[-5:]
-              if o["result"] == 0 and o["attempts"] == 1]
+    prompt = [o["acked_after_vehicle_s"] for o in at_once]
     assert prompt and min(prompt) < 5.0, prompt
