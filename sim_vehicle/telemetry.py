@@ -25,6 +25,7 @@ from mavlink_vocab.modes import (
     base_mode,
     custom_mode,
 )
+from swarm_shared.geo import ardupilot_north_east_m
 
 from . import battery
 from .autopilot import NAV_PARKED, Autopilot
@@ -113,6 +114,11 @@ STREAMS: tuple[Stream, ...] = (
     # MANUAL (the recorded PX4 sent none).
     Stream("NAV_CONTROLLER_OUTPUT", mavlink.MAVLink_nav_controller_output_message,
            "MAV1_EXT_STAT", px4_hz=0.0),
+    # ArduPlane's local position from its EKF origin, in its POSITION group with
+    # GLOBAL_POSITION_INT (STREAM_POSITION_msgs). PX4 streams it at 30 Hz on its onboard link
+    # (recorded); the PX4 flavour sends its ArduPilot-like set without it.
+    Stream("LOCAL_POSITION_NED", mavlink.MAVLink_local_position_ned_message, "MAV1_POSITION",
+           px4_hz=0.0),
 )
 STREAM_INDEX = {s.msg_class.id: k for k, s in enumerate(STREAMS)}
 # The MAV1_* stream groups, in the order of their first stream.
@@ -159,6 +165,7 @@ _WIRE_ORDER = {
     "TIMESYNC": ["tc1", "ts1"],
     "NAV_CONTROLLER_OUTPUT": ["nav_roll", "nav_pitch", "alt_error", "aspd_error",
                               "xtrack_error", "nav_bearing", "target_bearing", "wp_dist"],
+    "LOCAL_POSITION_NED": ["time_boot_ms", "x", "y", "z", "vx", "vy", "vz"],
     "BATTERY_STATUS": ["current_consumed", "energy_consumed", "temperature", "voltages",
                        "current_battery", "id", "battery_function", "type",
                        "battery_remaining", "time_remaining", "charge_state", "voltages_ext",
@@ -421,6 +428,7 @@ class TelemetryEncoder:
             "POSITION_TARGET_GLOBAL_INT": self._position_target, "TIMESYNC": self._timesync,
             "BATTERY_STATUS": self._battery_status,
             "NAV_CONTROLLER_OUTPUT": self._nav_controller_output,
+            "LOCAL_POSITION_NED": self._local_position_ned,
         }
         self._stream_packers = [self._packers[s.name] for s in STREAMS]
 
@@ -468,6 +476,14 @@ class TelemetryEncoder:
         tlat, tlon = ap.geo.to_lat_lon_deg(target_enu)
         wp_dist, wp_bearing, xtrack, alt_error = ap.nav_controller_errors(
             (target_enu, target_alt))
+        # North, east, down from the EKF origin (none before the fix: not sent then), from
+        # the latitude and longitude sent, as ArduPilot's flat earth has them.
+        if ap.ekf_origin_enu_m is None:
+            local_ned = np.zeros((3, ap.n))
+        else:
+            olat, olon = ap.geo.to_lat_lon_deg(ap.ekf_origin_enu_m)
+            north, east = ardupilot_north_east_m(lat, lon, olat, olon)
+            local_ned = np.stack([north, east, ap.ekf_origin_alt_amsl_m - alt_amsl])
         # Every field within its wire type, whatever the state holds (an absurd home
         # altitude must cost a wrong number, never the process): all integer fields are
         # clipped in one (fields, N) array, all float fields in another.
@@ -497,6 +513,8 @@ class TelemetryEncoder:
             "alt_error_m": alt_error, "xtrack_m": xtrack,
             # ArduPlane sends its airspeed error (m/s) times 100.
             "aspd_error": 100.0 * (ap.airspeed_target_m_s() - airspeed),
+            "local_n": local_ned[0], "local_e": local_ned[1], "local_d": local_ned[2],
+            "vn": vel[:, 1], "ve": vel[:, 0], "vd": -st.climb_m_s,
         }
         snap = dict(zip(ints, _clipped_ints(list(ints.values()), ap.n), strict=True))
         snap.update(zip(reals, _clipped_reals(list(reals.values()), ap.n), strict=True))
@@ -648,6 +666,8 @@ class TelemetryEncoder:
                 # ArduPlane streams its second AHRS once its EKF has a position (recorded:
                 # first on each link one stream period after the fix was).
                 _ROW["AHRS2"]: [not ap.ekf_has_position] * ap.n,
+                # The local position needs the EKF's (recorded: from the first home on).
+                _ROW["LOCAL_POSITION_NED"]: [not ap.ekf_has_position] * ap.n,
                 _ROW["POSITION_TARGET_GLOBAL_INT"]: no_target.tolist(),
                 _ROW["NAV_CONTROLLER_OUTPUT"]: no_target.tolist()}
 
@@ -801,6 +821,12 @@ class TelemetryEncoder:
         return self.framers[i].pack(
             mavlink.MAVLink_ahrs2_message, s["roll"][i], s["pitch"][i], s["yaw"][i],
             s["alt_m"][i], s["lat"][i], s["lon"][i])
+
+    def _local_position_ned(self, i: int) -> bytes:
+        s = self._snap
+        return self.framers[i].pack(
+            mavlink.MAVLink_local_position_ned_message, self._time_boot_ms, s["local_n"][i],
+            s["local_e"][i], s["local_d"][i], s["vn"][i], s["ve"][i], s["vd"][i])
 
     def _wind(self, i: int) -> bytes:
         # The constant simulated wind: direction it blows from, as ArduPilot reports it.

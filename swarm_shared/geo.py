@@ -44,3 +44,20 @@ class GeoOrigin:
         lat = self.lat_deg + np.degrees(pos[..., 1] / r_n)
         lon = self.lon_deg + np.degrees(pos[..., 0] / (r_e * math.cos(math.radians(self.lat_deg))))
         return lat, lon
+
+
+# ArduPilot's flat earth (AP_Common/Location: RADIUS_OF_EARTH, LOCATION_SCALING_FACTOR): a
+# sphere, not WGS-84, so its local NED positions stand 0.3 % apart from ours at mid latitudes
+# (3 m at 1 km north of the origin); LOCAL_POSITION_NED relates to GLOBAL_POSITION_INT by it.
+ARDUPILOT_EARTH_RADIUS_M = 6378100.0
+
+
+def ardupilot_north_east_m(lat_deg: np.ndarray, lon_deg: np.ndarray, origin_lat_deg: np.ndarray,
+                           origin_lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """North and east metres of points from an origin as ArduPilot measures them
+    (Location::get_distance_NE: longitude scaled by the cosine of the mean latitude)."""
+    lat, olat = np.asarray(lat_deg, np.float64), np.asarray(origin_lat_deg, np.float64)
+    dlon = (np.asarray(lon_deg, np.float64) - origin_lon_deg + 180.0) % 360.0 - 180.0
+    north = np.radians(lat - olat) * ARDUPILOT_EARTH_RADIUS_M
+    east = np.radians(dlon) * ARDUPILOT_EARTH_RADIUS_M * np.cos(np.radians((lat + olat) / 2))
+    return north, east

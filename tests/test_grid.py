@@ -10,7 +10,7 @@ from cap_companion.core.grid import (
     heading_bin,
     in_grid,
 )
-from swarm_shared.geo import GeoOrigin
+from swarm_shared.geo import GeoOrigin, ardupilot_north_east_m
 
 GRID = GridSpec()
 
@@ -58,6 +58,20 @@ def test_geo_round_trip_is_centimetre_accurate():
     assert np.allclose(origin.to_enu_m(lat, lon), pos, atol=0.01)
     # One degree of latitude is about 111 km there.
     assert 110_000 < 6000.0 / (lat[1] - origin.lat_deg) < 112_000
+
+
+def test_ardupilots_flat_earth_is_a_sphere_a_third_of_a_percent_off_wgs84_at_cmac():
+    # ArduPilot's LOCATION_SCALING_FACTOR: 0.011131884502145034 m per 1e-7 degree.
+    north, east = ardupilot_north_east_m(-35.0 + 1e-7, 149.0, -35.0, 149.0)
+    assert north == pytest.approx(0.011131884502145034, rel=1e-6) and east == 0.0
+    # East: scaled by the cosine of the mean latitude, across the antimeridian too.
+    north, east = ardupilot_north_east_m(-35.0, -179.99, -35.0, 179.99)
+    assert east == pytest.approx(0.02 * 111318.84502145034 * np.cos(np.radians(35.0)))
+    # 1 km north of CMAC on WGS-84 is 3.3 m further on ArduPilot's sphere.
+    origin = GeoOrigin(lat_deg=-35.363261, lon_deg=149.165230)
+    lat, lon = origin.to_lat_lon_deg(np.array([0.0, 1000.0]))
+    north, east = ardupilot_north_east_m(lat, lon, origin.lat_deg, origin.lon_deg)
+    assert north - 1000.0 == pytest.approx(3.3, abs=0.1) and abs(east) < 1e-6
 
 
 def test_bad_grid_is_rejected():

@@ -1,9 +1,13 @@
 """sim-vehicle's default streams held to a real ArduPlane 4.7's (the recording in traces/).
 
 The companion on SERIAL0 changed some intervals at once (its SET_MESSAGE_INTERVALs are in the
-recording), so those messages' defaults come from the untouched observer on SERIAL1: the
-types neither link touched stream at the same rate on both, i.e. the channels share their
-defaults, and the real autopilot applied the companion's intervals to SERIAL0 only."""
+recording), so those messages' defaults come from the observer on SERIAL1: the types neither
+link touched stream at the same rate on both, i.e. the channels share their defaults, and the
+real autopilot applied the companion's intervals to SERIAL0 only. The observer's tlog holds
+no messages of its own, but it asked for GLOBAL_POSITION_INT at 2 Hz all the same:
+LOCAL_POSITION_NED, in the same ArduPlane group, streams at 1 Hz on both links with the very
+same timestamps (buckets set up together at boot), while GLOBAL_POSITION_INT runs at 2 Hz on
+each link at its own phase (set per link, at different times)."""
 
 from __future__ import annotations
 
@@ -21,18 +25,20 @@ from tests.test_sim_px4 import GEO
 
 STREAM_MIN_HZ = 0.4  # below this a type is an event or a reply, not a default stream
 # Intended differences, also in docs/sim_vehicle.md:
-# - the MAV1_* defaults are 2/4/4/2/1 Hz for a companion; ArduPlane SITL streams 1/2/1/1/1
-ARDUPLANE_SITL_RATES = {"MAV1_EXT_STAT": 1, "MAV1_POSITION": 2, "MAV1_EXTRA1": 1,
+# - the MAV1_* defaults are 2/4/4/2/1 Hz for a companion; ArduPlane SITL streams 1 Hz
+ARDUPLANE_SITL_RATES = {"MAV1_EXT_STAT": 1, "MAV1_POSITION": 1, "MAV1_EXTRA1": 1,
                         "MAV1_EXTRA2": 1, "MAV1_EXTRA3": 1}
+# What the recorded observer set for itself (see above): message -> Hz.
+OBSERVER_INTERVALS_HZ = {"GLOBAL_POSITION_INT": 2.0}
 # ArduPlane's stream groups (ArduPlane/GCS_Mavlink.cpp, STREAM_*_msgs) of the recorded
 # default streams the simulator sends: the rate of each is its group's MAV1_* rate. The
-# recording alone cannot tell the groups apart, as SITL runs them all at 1 Hz but POSITION.
+# recording alone cannot tell the groups apart, as SITL runs them all at 1 Hz.
 ARDUPLANE_STREAM_GROUPS = {
     "SYS_STATUS": "MAV1_EXT_STAT", "GPS_RAW_INT": "MAV1_EXT_STAT",
     "MISSION_CURRENT": "MAV1_EXT_STAT", "GLOBAL_POSITION_INT": "MAV1_POSITION",
     "ATTITUDE": "MAV1_EXTRA1", "AHRS2": "MAV1_EXTRA1", "VFR_HUD": "MAV1_EXTRA2",
     "SYSTEM_TIME": "MAV1_EXTRA3", "WIND": "MAV1_EXTRA3", "BATTERY_STATUS": "MAV1_EXTRA3",
-    "NAV_CONTROLLER_OUTPUT": "MAV1_EXT_STAT",
+    "NAV_CONTROLLER_OUTPUT": "MAV1_EXT_STAT", "LOCAL_POSITION_NED": "MAV1_POSITION",
 }
 # The simulator's defaults against SITL's, per stream.
 RATE_FACTOR = {name: ParamTable(1).value(group, 0) / ARDUPLANE_SITL_RATES[group]
@@ -41,14 +47,14 @@ RATE_FACTOR = {name: ParamTable(1).value(group, 0) / ARDUPLANE_SITL_RATES[group]
 #   and EXTENDED_SYS_STATE; FENCE_STATUS because the simulator's fence is on
 SIM_ONLY = {"HOME_POSITION", "EXTENDED_SYS_STATE", "FENCE_STATUS"}
 # - ArduPlane's default streams the simulator has no meaningful data for (sensors, servos,
-#   RC, EKF internals, terrain) or does not model (local position); and the navigation
+#   RC, EKF internals, terrain); and the navigation
 #   controller and target, which ArduPlane sends in every mode but MANUAL, where this
 #   test's vehicle stays (the recorded one flew: test_sim_flight_conformance compares them)
 NOT_SIMULATED = {"AHRS", "POWER_STATUS", "MEMINFO", "SERVO_OUTPUT_RAW", "RC_CHANNELS",
                  "RAW_IMU", "SCALED_IMU2", "SCALED_IMU3", "SCALED_PRESSURE",
                  "SCALED_PRESSURE2", "SIMSTATE", "TERRAIN_REPORT", "TERRAIN_REQUEST",
                  "VIBRATION", "AOA_SSA", "AIRSPEED", "EKF_STATUS_REPORT",
-                 "ESC_TELEMETRY_1_TO_4", "LOCAL_POSITION_NED", "POSITION_TARGET_GLOBAL_INT",
+                 "ESC_TELEMETRY_1_TO_4", "POSITION_TARGET_GLOBAL_INT",
                  "NAV_CONTROLLER_OUTPUT"}
 
 
@@ -135,10 +141,13 @@ def test_default_streams_match_the_recorded_arduplane() -> None:
     assert _streams(sim) - defaults == SIM_ONLY
     assert defaults - _streams(sim) == NOT_SIMULATED
     assert {s.name for s in STREAMS} >= defaults - NOT_SIMULATED
+    # ArduPlane's defaults, less what the observer set for itself.
+    default_hz = {**recorded, **{name: recorded[name] * ARDUPLANE_SITL_RATES[
+        ARDUPLANE_STREAM_GROUPS[name]] / hz for name, hz in OBSERVER_INTERVALS_HZ.items()}}
     for name in defaults & _streams(sim):
-        want = recorded[name] * RATE_FACTOR.get(name, 1)
+        want = default_hz[name] * RATE_FACTOR.get(name, 1)
         assert abs(sim[name] - want) < 0.1 * want, (name, sim[name], want)
-    # With ArduPlane SITL's stream rates the rates are the recorded ones.
+    # With ArduPlane SITL's stream rates the rates are ArduPlane's defaults.
     as_arduplane = _sim_rates(**ARDUPLANE_SITL_RATES)
     for name in defaults & _streams(sim):
-        assert abs(as_arduplane[name] - recorded[name]) < 0.1 * recorded[name], name
+        assert abs(as_arduplane[name] - default_hz[name]) < 0.1 * default_hz[name], name

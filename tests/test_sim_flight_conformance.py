@@ -22,12 +22,14 @@ import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, decode_px4_custom, mode_name
 from sim_vehicle.testing import Sim
+from swarm_shared.geo import ardupilot_north_east_m
 from tests.recordings import mavlink_header, recorded_frames, trace_path
 
 STREAM_MIN_HZ = 0.4  # below this a type is an event or a reply, not a stream
@@ -41,12 +43,12 @@ PX4_HOLD, PX4_TAKEOFF, PX4_RTL = 0x03040000, 0x02040000, 0x05040000  # AUTO.LOIT
 
 # --- intended differences (docs/sim_vehicle.md, "Differences") ----------------------------
 # ArduPlane's default streams the simulator has nothing to fill with (sensors, servos, RC,
-# EKF internals, terrain) or does not model (local position), on either link.
+# EKF internals, terrain), on either link.
 ARDUPLANE_NOT_SIMULATED = {
     "AHRS", "POWER_STATUS", "MEMINFO", "SERVO_OUTPUT_RAW", "RC_CHANNELS", "RAW_IMU",
     "SCALED_IMU2", "SCALED_IMU3", "SCALED_PRESSURE", "SCALED_PRESSURE2", "SIMSTATE",
     "TERRAIN_REPORT", "TERRAIN_REQUEST", "VIBRATION", "AOA_SSA", "AIRSPEED",
-    "EKF_STATUS_REPORT", "ESC_TELEMETRY_1_TO_4", "LOCAL_POSITION_NED",
+    "EKF_STATUS_REPORT", "ESC_TELEMETRY_1_TO_4",
 }
 # Streamed by the simulator only: MAVSDK waits for HOME_POSITION and EXTENDED_SYS_STATE
 # (on SERIAL1, which nobody quietened).
@@ -139,6 +141,8 @@ class Summary:
     # |nav_roll|, alt_error, nav_bearing - target_bearing).
     nav_output: dict[str, list[tuple[float, float, float, float, float]]] = field(
         default_factory=lambda: defaultdict(list))
+    # LOCAL_POSITION_NED against GLOBAL_POSITION_INT (_local_against_global).
+    local_position: list[tuple[float, float]] = field(default_factory=list)
 
 
 def _phase(hb, flavour: str) -> str:
@@ -264,12 +268,42 @@ def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
             intervals += 1
             with_reached += any(t0 <= t < t1 for t in reached_t)
     s.echoes, s.reached = (echoed, checked), (with_reached, intervals)
+    s.local_position = _local_against_global(seen)
     if len(timesync_t) > 2:  # mean period (vehicle times are as coarse as the positions)
         s.timesync_period_s = (timesync_t[-1] - timesync_t[0]) / (len(timesync_t) - 1)
     said = sum(any(t0 - 0.01 <= t <= t0 + 1.0 and text == f"Set airspeed {int(v)} m/s"
                    for t, text in texts) for t0, v in speed_acks)
     s.speed_texts = (said, len(speed_acks))
     return s
+
+
+def _local_against_global(seen: list[Seen]) -> list[tuple[float, float]]:
+    """Each LOCAL_POSITION_NED of the companion link against GLOBAL_POSITION_INT
+    interpolated to its time_boot_ms, north, east and down from GPS_GLOBAL_ORIGIN as
+    ArduPilot's flat earth has them: (position difference m, velocity difference m/s)."""
+    origin, globals_, locals_ = None, [], []
+    for item in seen:
+        msg, name = item.msg, _name(item.msg)
+        if item.outgoing or item.link != "companion" or msg.get_srcComponent() != 1:
+            continue
+        if name == "GPS_GLOBAL_ORIGIN" and origin is None:
+            origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
+        elif name == "GLOBAL_POSITION_INT" and origin is not None:
+            north, east = ardupilot_north_east_m(msg.lat / 1e7, msg.lon / 1e7, *origin[:2])
+            globals_.append((msg.time_boot_ms / 1000.0, north, east,
+                             origin[2] - msg.alt / 1000.0, msg.vx / 100.0, msg.vy / 100.0,
+                             msg.vz / 100.0))
+        elif name == "LOCAL_POSITION_NED" and origin is not None:
+            locals_.append((msg.time_boot_ms / 1000.0, msg.x, msg.y, msg.z, msg.vx, msg.vy,
+                            msg.vz))
+    if len(globals_) < 2:
+        return []
+    g, lo = np.array(globals_), np.array(locals_)
+    lo = lo[(lo[:, 0] > g[0, 0]) & (lo[:, 0] < g[-1, 0])]
+    at = np.stack([np.interp(lo[:, 0], g[:, 0], g[:, k]) for k in range(1, 7)], axis=1)
+    diff = at - lo[:, 1:]
+    return list(zip(np.linalg.norm(diff[:, :3], axis=1).tolist(),
+                    np.linalg.norm(diff[:, 3:], axis=1).tolist(), strict=True))
 
 
 def _boot_order(seen: list[Seen]) -> dict[str, float]:
@@ -282,7 +316,8 @@ def _boot_order(seen: list[Seen]) -> dict[str, float]:
         if item.outgoing or math.isnan(item.t_s):
             continue
         name = _name(item.msg)
-        if item.link == "companion" and name in ("HOME_POSITION", "AHRS2"):
+        if item.link == "companion" and name in ("HOME_POSITION", "AHRS2",
+                                                 "LOCAL_POSITION_NED"):
             out.setdefault(f"companion_{name.lower()}", item.t_s)
         if item.link != "observer":
             continue
@@ -420,6 +455,12 @@ def _fly_sim(flavour: str, recorded: list[Seen], sim_args: tuple[str, ...],
             links.append(Link("observer", sim.port(serial=1), (255, 190)))
         flight = Flight(sim, links, flavour)
         flight.until(lambda: "HEARTBEAT" in flight.companion.last, "first HEARTBEAT")
+        if observer and flavour == FLAVOUR_ARDUPILOT:
+            # The recorded observer asked for GLOBAL_POSITION_INT at 2 Hz (test_sim_conformance
+            # says how the recording shows it; its tlog holds only what it received).
+            links[1].send(mavlink.MAVLink_command_long_message(
+                sim.sysid(), 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 500_000, 0, 0, 0, 0, 0))
         for _, msg in setup:
             msg.target_system = sim.sysid()
             flight.companion.send(msg)
@@ -471,7 +512,7 @@ def _compare_rates(recorded: Summary, simulated: Summary, link: str, phase: str,
 # --- the tests --------------------------------------------------------------------------
 
 ARDUPLANE_HOME = (-35.363262, 149.165237, 584.09)
-ARDUPLANE_SITL_RATES = ("MAV1_EXT_STAT=1", "MAV1_POSITION=2", "MAV1_EXTRA1=1", "MAV1_EXTRA2=1",
+ARDUPLANE_SITL_RATES = ("MAV1_EXT_STAT=1", "MAV1_POSITION=1", "MAV1_EXTRA1=1", "MAV1_EXTRA2=1",
                         "MAV1_EXTRA3=1")
 
 
@@ -543,6 +584,16 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
         assert all(abs(v - t) <= 1.0 for t, v, _, _ in runtime), runtime[:3]
         assert all(0 < f < r for (_, f, _, _), (_, r, _, _) in zip(flttime, runtime,
                                                                  strict=False))
+    # LOCAL_POSITION_NED is GLOBAL_POSITION_INT's position and velocity, north, east and
+    # down from the EKF origin (GPS_GLOBAL_ORIGIN) on ArduPilot's spherical flat earth
+    # (recorded: 2.5 cm median, 6 cm at the 95th percentile; the WGS-84 radii would put
+    # them 1.8 and 5.8 m apart). The simulator sends the two half a period apart, so the
+    # interpolation across a turn takes a few tenths of a metre there.
+    for summary in (rec, sim):
+        assert len(summary.local_position) >= 200
+        position_m, velocity_m_s = (statistics.quantiles(c, n=20)[-1]
+                                    for c in zip(*summary.local_position, strict=True))
+        assert position_m < 0.5 and velocity_m_s < 0.5, (position_m, velocity_m_s)
     # ATTITUDE's rates are body rates: in a banked turn pitchspeed / yawspeed = tan(roll).
     for summary in (rec, sim):
         assert len(summary.turn_rate_ratios) >= 20
@@ -559,6 +610,8 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
         # AHRS2 streams once the EKF has a position, when home is first told (recorded: the
         # first home 1 s after the fix, the first AHRS2 1 s after that, both on SERIAL0).
         assert boot["fix"] < boot["companion_home_position"] <= boot["companion_ahrs2"], boot
+        # So does the local position (recorded: on each link with the first AHRS2).
+        assert boot["companion_home_position"] <= boot["companion_local_position_ned"], boot
 
 
 PX4_HOME = (47.3977399, 8.5455927, 489.379)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 
 import pytest
@@ -21,6 +22,7 @@ from sim_vehicle.testing import (  # noqa: E402
     sim_span,
     wait_for,
 )
+from swarm_shared.geo import ardupilot_north_east_m  # noqa: E402
 
 HOME = (-35.3632621, 149.1652374, 584.0)
 
@@ -42,6 +44,13 @@ def test_mavsdk_connects_streams_arms_flies_goto_and_moves_missions() -> None:
                     fixes.append(pos)
 
             telemetry.subscribe_position(on_position)
+            local = []  # LOCAL_POSITION_NED, as MAVSDK's position_velocity_ned
+
+            def on_local(pvn, _user_data) -> None:
+                with lock:
+                    local.append(pvn)
+
+            telemetry.subscribe_position_velocity_ned(on_local)
             wait_for(lambda: len(fixes) >= 5, 10, "telemetry.position updates")
             first = fixes[0]
             assert distance_m(first.latitude_deg, first.longitude_deg, *HOME[:2]) < 1
@@ -79,13 +88,23 @@ def test_mavsdk_connects_streams_arms_flies_goto_and_moves_missions() -> None:
             # ArduPlane does), then 30 s of loiter.
             sim_span(clock, 30)
             with lock:
-                start = len(fixes)
+                start, start_local = len(fixes), len(local)
             sim_span(clock, 30)
             with lock:
                 around = [distance_m(p.latitude_deg, p.longitude_deg, *target)
                           for p in fixes[start:]]
+                circling = local[start_local:]
             assert min(around) > 60 and max(around) < 100  # WP_LOITER_RAD 80
             assert fixes[-1].relative_altitude_m == pytest.approx(90, abs=8)
+            # The same circle in the local frame: north, east and down from the EKF origin
+            # (home at the GPS fix), on ArduPilot's flat earth, at the speed flown.
+            north, east = ardupilot_north_east_m(*target, *HOME[:2])
+            around = [math.hypot(p.position.north_m - north, p.position.east_m - east)
+                      for p in circling]
+            assert len(around) >= 60 and min(around) > 60 and max(around) < 100
+            assert circling[-1].position.down_m == pytest.approx(-90, abs=8)
+            speed = math.hypot(circling[-1].velocity.north_m_s, circling[-1].velocity.east_m_s)
+            assert 15 < speed < 30
         finally:
             sdk.destroy()
         assert sim.alive()
