@@ -380,6 +380,27 @@ def test_get_message_interval_answers_before_its_ack(flavour):
     assert replies[0].interval_us > 0 and replies[1].result == 0
 
 
+@pytest.mark.parametrize(("flavour", "msg_id", "interval_us", "result"), [
+    # ArduPilot: a message it can schedule but is not sending is disabled (-1) ...
+    (FLAVOUR_ARDUPILOT, mavlink.MAVLINK_MSG_ID_RAW_IMU, -1, mavlink.MAV_RESULT_ACCEPTED),
+    # ... one it cannot schedule is not available (0) and the command FAILED.
+    (FLAVOUR_ARDUPILOT, mavlink.MAVLINK_MSG_ID_HIL_STATE, 0, mavlink.MAV_RESULT_FAILED),
+    (FLAVOUR_ARDUPILOT, 70_000, 0, mavlink.MAV_RESULT_FAILED),
+    # PX4: 0 for any stream it does not have, ACCEPTED.
+    (FLAVOUR_PX4, mavlink.MAVLINK_MSG_ID_RAW_IMU, 0, mavlink.MAV_RESULT_ACCEPTED),
+    (FLAVOUR_PX4, mavlink.MAVLINK_MSG_ID_HIL_STATE, 0, mavlink.MAV_RESULT_ACCEPTED),
+])
+def test_get_message_interval_of_what_is_not_streamed(flavour, msg_id, interval_us, result):
+    rig = Rig(flavour)
+    rig.run(2.0)
+    rig.sink.sent.clear()
+    rig.send(mavlink.MAVLink_command_long_message(
+        SYSID, 1, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 0, msg_id, 0, 0, 0, 0, 0, 0))
+    reply, ack = (m for m in rig.sink.sent if m.get_type() in ("MESSAGE_INTERVAL", "COMMAND_ACK"))
+    assert (reply.message_id, reply.interval_us, ack.result) == (msg_id & 0xFFFF, interval_us,
+                                                                 result)
+
+
 def test_arduplane_sends_its_ekf_origin_on_request_once_it_has_one():
     rig = Rig(FLAVOUR_ARDUPILOT)
     origin_id = mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN

@@ -237,12 +237,22 @@ class CommandsMixin(ProtocolBase):
         if not 0 <= msg_id < 2**24:  # MAVLink 2 message ids are 24 bits
             return Outcome(Result.DENIED, f"message id {cmd.params[0]:g} does not exist")
         interval = self.schedule.interval_of(link, i, msg_id, self.ap.t_s)
-        # 0 = not available, -1 = disabled
+        # 0 = not available, -1 = disabled. ArduPilot (handle_command_get_message_interval):
+        # an id it cannot schedule is not available and FAILED; one it can schedule but is
+        # not sending (here: none the simulator sends) is disabled. PX4: 0 for any stream it
+        # does not have, ACCEPTED.
+        result = ACCEPTED
+        if interval is None and self.flavour != FLAVOUR_PX4:
+            if msg_id in ARDUPILOT_SCHEDULABLE:
+                interval = math.inf
+            else:
+                result = Outcome(Result.FAILED, f"no ap_message for mavlink id ({msg_id})")
         us = 0 if interval is None else -1 if math.isinf(interval) else round(interval * 1e6)
         # Sent from within the handler, so before the ACK, as ArduPilot's
-        # handle_command_get_message_interval and PX4's get_message_interval do.
-        self._reply(i, link, mavlink.MAVLink_message_interval_message(max(msg_id, 0), us))
-        return ACCEPTED
+        # handle_command_get_message_interval and PX4's get_message_interval do; the field
+        # is 16 bits, which both autopilots' C cuts an id to.
+        self._reply(i, link, mavlink.MAVLink_message_interval_message(msg_id & 0xFFFF, us))
+        return result
 
     def _cmd_capabilities(self, i: int, link: object, cmd: Command) -> Outcome:
         self._later(lambda: self.telemetry.autopilot_version(i))
