@@ -608,9 +608,11 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
         assert boot["fix_type_0"] < boot["fix_type_1"] < boot["fix_type_3"] == boot["fix"]
         assert boot["fix_type_0"] < boot["gps_present"] <= boot["fix_type_1"] + 1.0, boot
         # AHRS2 streams once the EKF has a position, when home is first told (recorded: the
-        # first home 1 s after the fix, the first AHRS2 1 s after that, both on SERIAL0).
-        assert boot["fix"] < boot["companion_home_position"] <= boot["companion_ahrs2"], boot
-        # So does the local position (recorded: on each link with the first AHRS2).
+        # first home 1 s after the fix, the first AHRS2 1 s after that, both on SERIAL0),
+        # and so does the local position (recorded: on each link with the first AHRS2).
+        # Compared on one link: the observer's fix comes with its 1 Hz GPS_RAW_INT, up to a
+        # second late, at a phase that depends on when the observer connected.
+        assert boot["companion_home_position"] <= boot["companion_ahrs2"], boot
         assert boot["companion_home_position"] <= boot["companion_local_position_ned"], boot
 
 
