@@ -11,12 +11,13 @@ a `sim`-scope parameter (speedup, wind) is one value shared by every vehicle of 
 process, so setting it on any vehicle sets it on all of them.
 
 The PX4 flavour offers PX4's names instead (NAV_LOITER_RAD, NAV_ACC_RAD, MIS_TAKEOFF_ALT,
-RTL_RETURN_ALT, NAV_DLL_ACT, COM_DL_LOSS_T, FW_AIRSPD_*, FW_R_LIM, GF_ACTION, MAV_SYS_ID)
-with PX4's defaults and types (INT32 or REAL32 only): each is a view onto the same columns
-the ArduPlane names drive (NAV_LOITER_RAD reads and writes the WP_LOITER_RAD column, which
-the guidance flies), so both flavours fly one autopilot. On the wire a vehicle offers only
-its flavour's names (`offers`); at start-up (--defaults, --param) either flavour's names
-are accepted.
+RTL_RETURN_ALT, NAV_DLL_ACT, COM_DL_LOSS_T, FW_AIRSPD_*, FW_R_LIM, GF_ACTION, MAV_SYS_ID,
+and the battery failsafe's BAT_*_THR, COM_LOW_BAT_ACT, COM_FAIL_ACT_T, which are PX4's own)
+with PX4's defaults and types (INT32 or REAL32 only): each but PX4's own is a view onto the
+same columns the ArduPlane names drive (NAV_LOITER_RAD reads and writes the WP_LOITER_RAD
+column, which the guidance flies), so both flavours fly one autopilot. On the wire a vehicle
+offers only its flavour's names (`offers`); at start-up (--defaults, --param) either
+flavour's names are accepted.
 
 Pure: no I/O. The MAVLink adapter maps PARAM_SET / PARAM_REQUEST_* onto `ParamTable`.
 """
@@ -230,8 +231,22 @@ PX4_SPECS: tuple[ParamSpec, ...] = (
     _px4("GF_ACTION", 2, 0, 5, MAV_PARAM_TYPE_INT32, "",
          "geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return (4 Terminate, 5 Land "
          "are not simulated)", "FENCE_ACTION"),
+    # The battery failsafe (autopilot/battery.py), PX4's own: no ArduPlane column to view.
+    _px4("BAT_LOW_THR", 0.15, 0.12, 0.5, MAV_PARAM_TYPE_REAL32, "",
+         "low battery: less than this fraction of the pack left", ""),
+    _px4("BAT_CRIT_THR", 0.07, 0.05, 0.5, MAV_PARAM_TYPE_REAL32, "",
+         "critical battery: less than this fraction left", ""),
+    _px4("BAT_EMERGEN_THR", 0.05, 0.03, 0.5, MAV_PARAM_TYPE_REAL32, "",
+         "emergency battery: less than this fraction left", ""),
+    _px4("COM_LOW_BAT_ACT", 0, 0, 3, MAV_PARAM_TYPE_INT32, "",
+         "battery failsafe: 0 warning, 2 Land, 3 Return at critical and Land at emergency "
+         "(1 Return, deprecated; Land is flown as Return: no landing is simulated)", ""),
+    _px4("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, MAV_PARAM_TYPE_REAL32, "s",
+         "failsafe action delay: Hold this long first (0: act at once)", ""),
     *_SIM_KNOBS,
 )
+# PX4's parameters that drive no ArduPlane column have columns of their own.
+_PX4_OWN = tuple(s for s in PX4_SPECS if not s.target and s not in _SIM_KNOBS)
 _PX4_BY_NAME = {s.name: s for s in PX4_SPECS}
 
 _PX4_CONSTRAINTS: dict[str, Callable[[float], str | None]] = {
@@ -284,7 +299,8 @@ class ParamTable:
         if flavour != FLAVOUR_PX4:
             self._index.update({alias: self._index[name] for alias, name in ALIASES.items()})
         self._constraints = {**_CONSTRAINTS, **_PX4_CONSTRAINTS, **(constraints or {})}
-        self._values = {s.name: np.full(n_vehicles, float(s.default)) for s in SPECS}
+        self._values = {s.name: np.full(n_vehicles, float(s.default))
+                        for s in (*SPECS, *_PX4_OWN)}
         if sysids is not None:
             self._values["MAV_SYSID"][:] = np.asarray(sysids, dtype=np.float64)
         for alias, name in ALIASES.items():  # the same array under both names

@@ -49,10 +49,6 @@ _SENSORS = (0x01 | 0x02 | 0x04 | 0x08 | 0x10 | 0x20 | 0x400 | 0x800 | 0x1000 | 0
             | 0x4000 | 0x8000 | 0x200000 | 0x2000000)
 SENSOR_GPS = 0x20
 SENSOR_BATTERY = 0x2000000
-# PX4's MAV_BATTERY_CHARGE_STATE by the fraction left (Battery::determineWarning):
-# EMERGENCY (4) below 0.05, CRITICAL (3) below 0.07, LOW (2) below 0.15 (the defaults of
-# BAT_EMERGEN_THR, BAT_CRIT_THR, BAT_LOW_THR).
-_PX4_CHARGE_STATES = ((4, 0.05), (3, 0.07), (2, 0.15))
 SENSOR_GEOFENCE = 0x100000  # MAV_SYS_STATUS_GEOFENCE
 SENSOR_PREARM_CHECK = 0x10000000
 
@@ -414,6 +410,7 @@ class TelemetryEncoder:
         self._fence_on: list[bool] = []
         self._skip: dict[int, list[bool]] = {}
         self._flying: list[bool] = []
+        self._battery_critical: list[bool] = []
         self.faults: list[tuple[int, str, str]] = []
         self._snap_t = math.nan
         self._packers = {
@@ -522,6 +519,7 @@ class TelemetryEncoder:
         self._snap = snap
         self._fence_on = ap.fence_enabled().tolist()
         self._flying = ap.flying().tolist()
+        self._battery_critical = ap.battery_failsafe_holds().tolist()
         self._skip = self._unavailable()
         self._snap_t = ap.t_s
         return self._snap
@@ -546,9 +544,8 @@ class TelemetryEncoder:
             return {**out, "batt_pct": (pct, (-1, 100)), "batt_pct_sys": (pct, (-1, 100)),
                     "batt_state": (1.0 + ap.batt_failsafe, (1, 3))}
         left = battery.state_of_charge(ap.batt_consumed_mah, ap.params.array("SIM_BATT_CAP_AH"))
-        state = np.ones(ap.n)
-        for charge_state, below in reversed(_PX4_CHARGE_STATES):  # the lowest level wins
-            state = np.where(left < below, charge_state, state)
+        # MAV_BATTERY_CHARGE_STATE_OK (1), LOW, CRITICAL, EMERGENCY: PX4's live warning.
+        state = 1.0 + ap.px4_battery_levels()
         return {**out, "batt_pct": (np.round(100.0 * left), (0, 100)),
                 "batt_pct_sys": (np.ceil(100.0 * left), (0, 100)),
                 "batt_state": (state, (1, 4))}
@@ -647,7 +644,7 @@ class TelemetryEncoder:
         px4 = self.flavour == FLAVOUR_PX4
         if ap.initialising:
             return MAV_STATE_BOOT if px4 else MAV_STATE_CALIBRATING
-        if ap.fs_active[i]:
+        if ap.fs_active[i] or self._battery_critical[i]:
             return MAV_STATE_CRITICAL
         # flying() is per snapshot (it changes with the step); arming can change in between.
         active = ap.armed[i] if px4 else (self._flying[i] and ap.armed[i])

@@ -163,7 +163,7 @@ def test_a_voltage_back_above_the_threshold_restarts_the_timer() -> None:
     assert ap.batt_failsafe[0] == 1
 
 
-def test_no_battery_failsafe_while_disarmed_nor_on_px4() -> None:
+def test_no_battery_failsafe_while_disarmed_nor_on_px4_from_arduplanes_names() -> None:
     ap = make(1, BATT_LOW_MAH=4000, BATT_FS_LOW_ACT=1)  # below it from the start
     fly(ap, 5)
     assert ap.batt_failsafe[0] == 0 and not battery_events(ap)
@@ -296,6 +296,98 @@ def test_px4_battery_status_charge_states_follow_its_thresholds() -> None:
     full.step(DT)
     assert _decoded(TelemetryEncoder(full, [Framer(1, 1)], "px4", 0.0),
                     "BATTERY_STATUS").battery_remaining == 100
+
+
+# --- PX4's battery failsafe ------------------------------------------------------------------
+
+def _px4_events(ap: Autopilot) -> list[tuple[str, str, int, bool]]:
+    return [(e.kind, e.text, int(e.severity), e.statustext) for e in ap.drain_events()
+            if e.kind.startswith("battery_failsafe")]
+
+
+def _px4_at(ap: Autopilot, used_mah: float) -> None:
+    """The 10 Ah pack with `used_mah` used, then one step (flight draws about 2.5 mAh
+    a second: thresholds 200 mAh apart stay minutes apart)."""
+    ap.batt_consumed_mah[0] = used_mah
+    ap.step(DT)
+
+
+def test_px4_battery_failsafe_holds_then_returns_and_a_mode_change_takes_over() -> None:
+    ap = airborne(make(1, flavour="px4", SIM_BATT_CAP_AH=10.0, COM_LOW_BAT_ACT=3))
+    enc = TelemetryEncoder(ap, [Framer(1, 1)], "px4", 0.0)
+    _px4_events(ap)
+    _px4_at(ap, 8600)  # 14 % left: LOW warns only, as a PX4 event (not a STATUSTEXT)
+    assert _px4_events(ap) == [("battery_failsafe", "Low battery level, return advised",
+                                4, False)]
+    # (PX4 after its takeoff: Hold, which is also how GUIDED shows on PX4.)
+    assert ap.mode[0] == Mode.LOITER and not ap.batt_fs_active[0]
+    assert _decoded(enc, "HEARTBEAT").system_status == mav.MAV_STATE_ACTIVE
+    _px4_at(ap, 9350)  # 6.5 %: CRITICAL, action 3 returns after COM_FAIL_ACT_T of Hold
+    assert _px4_events(ap) == [
+        ("battery_failsafe", "Critical battery level, land now", 2, False),
+        ("battery_failsafe_hold", "Failsafe activated: entering Hold for 5 seconds\t", 2,
+         True)]
+    assert ap.mode[0] == Mode.LOITER and ap.batt_fs_due_s[0] == pytest.approx(ap.t_s + 5.0)
+    assert _decoded(enc, "HEARTBEAT").system_status == mav.MAV_STATE_CRITICAL
+    fly(ap, 4.8)
+    assert ap.mode[0] == Mode.LOITER and not _px4_events(ap)
+    fly(ap, 0.3)
+    assert ap.mode[0] == Mode.RTL
+    assert _px4_events(ap) == [("battery_failsafe_action", "Failsafe activated\t", 2, True)]
+    # A mode change from outside takes over: no failsafe until the level worsens.
+    assert ap.set_mode(0, Mode.GUIDED).ok
+    fly(ap, 10)
+    assert ap.mode[0] == Mode.GUIDED and not _px4_events(ap)
+    assert _decoded(enc, "HEARTBEAT").system_status == mav.MAV_STATE_ACTIVE
+    _px4_at(ap, 9600)  # 4 %: EMERGENCY, Land (flown as Return) after the Hold again
+    assert [k for k, *_ in _px4_events(ap)] == ["battery_failsafe", "battery_failsafe_hold"]
+    fly(ap, 5.1)
+    assert ap.mode[0] == Mode.RTL
+
+
+def test_px4_battery_failsafe_warns_only_by_default_and_refuses_arming_at_critical() -> None:
+    ap = airborne(make(1, flavour="px4", SIM_BATT_CAP_AH=10.0))
+    _px4_events(ap)
+    _px4_at(ap, 9600)
+    assert [(k, t) for k, t, *_ in _px4_events(ap)] == [
+        ("battery_failsafe", "Emergency battery level, land immediately")]
+    assert ap.mode[0] == Mode.LOITER and not ap.batt_fs_active[0]
+    # Levels only rise while armed; disarmed, the live level counts and arming is refused.
+    ground = make(1, flavour="px4", SIM_BATT_CAP_AH=10.0)
+    fly(ground, 1.1)
+    _px4_at(ground, 9350)
+    assert ground.batt_failsafe[0] == 2 and not ground.prearm_ok()[0]
+    refused = ground.arm(0)
+    assert refused.result == Result.FAILED
+    assert refused.reason == "PreArm: Critical battery level, land now"
+    _px4_at(ground, 9000)  # 10 % left: LOW only, armable
+    assert ground.batt_failsafe[0] == 1 and ground.arm(0).ok
+
+
+def test_px4_battery_failsafe_returns_at_once_without_a_delay_and_only_warns_in_return() -> None:
+    ap = airborne(make(1, flavour="px4", SIM_BATT_CAP_AH=10.0, COM_LOW_BAT_ACT=3,
+                       COM_FAIL_ACT_T=0))
+    _px4_events(ap)
+    _px4_at(ap, 9350)
+    assert ap.mode[0] == Mode.RTL
+    assert [k for k, *_ in _px4_events(ap)] == ["battery_failsafe", "battery_failsafe_action"]
+    returning = airborne(make(1, flavour="px4", SIM_BATT_CAP_AH=10.0, COM_LOW_BAT_ACT=3))
+    assert returning.set_mode(0, Mode.RTL).ok
+    _px4_events(returning)
+    _px4_at(returning, 9350)
+    assert [k for k, *_ in _px4_events(returning)] == ["battery_failsafe"]
+    assert returning.mode[0] == Mode.RTL and not returning.batt_fs_active[0]
+
+
+def test_arduplanes_heartbeat_is_critical_once_a_battery_failsafe_was_reached() -> None:
+    ap = airborne(make(1, BATT_LOW_MAH=1, BATT_FS_LOW_ACT=0))
+    enc = TelemetryEncoder(ap, [Framer(1, 1)], "ardupilot", 0.0)
+    assert _decoded(enc, "HEARTBEAT").system_status == mav.MAV_STATE_ACTIVE
+    ap.params.set(0, "BATT_LOW_MAH", 3300 - ap.batt_consumed_mah[0] + 1)
+    fly(ap, DT * 2)
+    # Plane::any_failsafe_triggered: battery.has_failsafed(), whatever the action.
+    assert ap.batt_failsafe[0] == 1 and ap.mode[0] == Mode.GUIDED
+    assert _decoded(enc, "HEARTBEAT").system_status == mav.MAV_STATE_CRITICAL
 
 
 # --- over the wire -------------------------------------------------------------------------

@@ -112,9 +112,10 @@ def test_mavsdk_connects_streams_arms_flies_goto_and_moves_missions() -> None:
 
 # --- parameters: PX4's byte-wise integers, ArduPilot's casts --------------------------------
 
-PX4_DEFAULT_INTS = {"NAV_DLL_ACT": 0, "COM_DL_LOSS_T": 10, "GF_ACTION": 2}
+PX4_DEFAULT_INTS = {"NAV_DLL_ACT": 0, "COM_DL_LOSS_T": 10, "GF_ACTION": 2, "COM_LOW_BAT_ACT": 0}
 PX4_DEFAULT_FLOATS = {"NAV_LOITER_RAD": 80.0, "NAV_ACC_RAD": 10.0, "MIS_TAKEOFF_ALT": 2.5,
-                      "RTL_RETURN_ALT": 60.0, "FW_AIRSPD_TRIM": 15.0, "FW_R_LIM": 50.0}
+                      "RTL_RETURN_ALT": 60.0, "FW_AIRSPD_TRIM": 15.0, "FW_R_LIM": 50.0,
+                      "BAT_LOW_THR": 0.15, "COM_FAIL_ACT_T": 5.0}
 
 
 def _sdk_system(sim: Sim):

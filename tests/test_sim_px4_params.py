@@ -42,7 +42,11 @@ def test_px4_table_offers_px4_names_with_px4_defaults_and_types() -> None:
     assert [table.value("MAV_SYS_ID", i) for i in range(2)] == [4, 5]
     types = {s.name: s.mav_type for s in PX4_SPECS}
     assert {n for n, t in types.items() if t != REAL32} == {
-        "MAV_SYS_ID", "NAV_DLL_ACT", "COM_DL_LOSS_T", "GF_ACTION"}
+        "MAV_SYS_ID", "NAV_DLL_ACT", "COM_DL_LOSS_T", "GF_ACTION", "COM_LOW_BAT_ACT"}
+    # PX4's battery failsafe parameters are its own columns, with PX4's defaults.
+    assert [table.value(n, 1) for n in ("BAT_LOW_THR", "BAT_CRIT_THR", "BAT_EMERGEN_THR",
+                                        "COM_LOW_BAT_ACT", "COM_FAIL_ACT_T")] == pytest.approx(
+        [0.15, 0.07, 0.05, 0, 5.0])
     assert set(types.values()) == {INT32, REAL32}  # PX4 has no other types
     assert table.names == tuple(types)
     for name in ("WP_LOITER_RAD", "FS_GCS_ENABL", "MAV1_POSITION", "SYSID_THISMAV"):

@@ -13,8 +13,19 @@ BATT_FS_LOW_ACT (BATT_FS_CRT_ACT) if that action ranks at least as high as the l
 (Plane's order: Land, AUTOLAND or RTL, RTL, none): 0 nothing more; 1 RTL; 2 Land and 7
 AUTOLAND-or-RTL, which with no landing sequence or AUTOLAND simulated are RTL too. Arming
 is refused while a low or critical condition holds or a critical threshold is not below its
-low one (AP_BattMonitor_Backend::arming_checks). The PX4 flavour reports its battery but
-has no battery failsafe here (COM_LOW_BAT_ACT is not simulated).
+low one (AP_BattMonitor_Backend::arming_checks).
+
+PX4 flavour, as Battery::determineWarning, commander's battery check and the failsafe
+framework (Failsafe::fromBatteryWarningActParam): the warning is LOW, CRITICAL or EMERGENCY
+below BAT_LOW_THR, BAT_CRIT_THR or BAT_EMERGEN_THR of the pack left, and while armed it only
+rises. COM_LOW_BAT_ACT: 0 warns only; 1 (Return), 2 (Land) and 3 (Return at critical, Land
+at emergency) act from CRITICAL on, Land flown as Return (no landing is simulated). The
+action holds the vehicle in Hold for COM_FAIL_ACT_T seconds ("Failsafe activated: entering
+Hold for N seconds"), then returns ("Failsafe activated"), at once when the delay is 0 or a
+battery action already holds; a vehicle already in Return only warns. A mode change asked
+for from outside takes over (the failsafe warns only until the level worsens). The levels
+themselves are PX4 events, not STATUSTEXTs: logged, not sent. Arming is refused at
+CRITICAL or worse.
 """
 
 from __future__ import annotations
@@ -36,6 +47,15 @@ ACTION_PRIORITY = (2, 7, 1, 0)
 _RTL_ACTIONS = (1, 2, 7)
 # capacity_remaining_pct: ArduPilot reports no percentage for a capacity this small or less.
 MIN_CAPACITY_MAH = 10.0
+PX4_LEVEL_EMERGENCY = 3
+# PX4's warning texts (events, severity) per level (failsafe framework, notifyUser).
+_PX4_WARNINGS = {LEVEL_LOW: ("Low battery level, return advised", Severity.WARNING),
+                 LEVEL_CRITICAL: ("Critical battery level, land now", Severity.CRITICAL),
+                 PX4_LEVEL_EMERGENCY: ("Emergency battery level, land immediately",
+                                       Severity.EMERGENCY)}
+# PX4 ends these STATUSTEXTs with a tab.
+PX4_FAILSAFE_HOLD_TEXT = "Failsafe activated: entering Hold for {:.0f} seconds\t"
+PX4_FAILSAFE_TEXT = "Failsafe activated\t"
 
 
 class BatteryMixin(AutopilotState):
@@ -61,8 +81,63 @@ class BatteryMixin(AutopilotState):
     def battery_remaining_pct(self, i: int) -> int:
         return int(self.battery_remaining_pcts()[i])
 
+    def px4_battery_levels(self) -> np.ndarray:
+        """(N,) PX4's battery warning now, from the fraction of the pack left (an unlimited
+        pack is always full): 0 none, 1 low, 2 critical, 3 emergency."""
+        p = self.params
+        left = battery.state_of_charge(self.batt_consumed_mah, p.array("SIM_BATT_CAP_AH"))
+        return np.where(left < p.array("BAT_EMERGEN_THR"), PX4_LEVEL_EMERGENCY,
+                        np.where(left < p.array("BAT_CRIT_THR"), LEVEL_CRITICAL,
+                                 np.where(left < p.array("BAT_LOW_THR"), LEVEL_LOW,
+                                          LEVEL_NONE)))
+
+    def _check_px4_battery_failsafe(self) -> None:
+        now = self.px4_battery_levels()
+        armed = self.armed
+        rising = armed & (now > self.batt_failsafe)
+        self.batt_failsafe[~armed] = now[~armed]  # disarmed: the live level
+        for i in np.flatnonzero(rising):
+            level = int(now[i])
+            self.batt_failsafe[i] = level
+            text, severity = _PX4_WARNINGS[level]
+            self._event(i, "battery_failsafe", text, severity, statustext=False,
+                        level=level, consumed_mah=float(self.batt_consumed_mah[i]))
+            if level < LEVEL_CRITICAL or self.params.value("COM_LOW_BAT_ACT", i) == 0:
+                continue
+            if self.mode[i] == Mode.RTL:
+                continue  # returning already: a warning only
+            delay_s = self.params.value("COM_FAIL_ACT_T", i)
+            if delay_s > 0 and not self.batt_fs_active[i]:
+                self._enter(i, Mode.LOITER, "battery failsafe")
+                self.batt_fs_due_s[i] = self.t_s + delay_s
+                self._event(i, "battery_failsafe_hold", PX4_FAILSAFE_HOLD_TEXT.format(delay_s),
+                            Severity.CRITICAL)
+            else:
+                self._px4_battery_return(i)
+            self.batt_fs_active[i] = True
+        for i in np.flatnonzero(self.batt_fs_due_s <= self.t_s):
+            self._px4_battery_return(i)
+
+    def _px4_battery_return(self, i: int) -> None:
+        self.batt_fs_due_s[i] = np.nan
+        self._enter(i, Mode.RTL, "battery failsafe")
+        self._event(i, "battery_failsafe_action", PX4_FAILSAFE_TEXT, Severity.CRITICAL)
+
+    def _battery_takeover(self, i: int) -> None:
+        """PX4: a mode change from outside ends a battery failsafe's hold on the vehicle."""
+        self.batt_fs_active[i] = False
+        self.batt_fs_due_s[i] = np.nan
+
+    def battery_failsafe_holds(self) -> np.ndarray:
+        """(N,) a battery failsafe makes the HEARTBEAT CRITICAL: ArduPlane once any level
+        was reached (battery.has_failsafed()), PX4 while its action holds."""
+        if self.flavour == FLAVOUR_PX4:
+            return self.batt_fs_active
+        return self.batt_failsafe > LEVEL_NONE
+
     def _check_battery_failsafe(self) -> None:
         if self.flavour == FLAVOUR_PX4:
+            self._check_px4_battery_failsafe()
             return
         if not (self.armed.any() and self._battery_thresholds()[0]):
             # Nothing can be reached (the default: every threshold 0), or nobody flies: no
@@ -141,14 +216,17 @@ class BatteryMixin(AutopilotState):
         ]
 
     def battery_prearm_ok(self) -> np.ndarray:
-        """(N,) no battery pre-arm check fails (always, on the PX4 flavour)."""
-        if self.flavour == FLAVOUR_PX4 or not self._battery_thresholds()[1]:
+        """(N,) no battery pre-arm check fails (PX4: below its critical level)."""
+        if self.flavour == FLAVOUR_PX4:
+            return self.px4_battery_levels() < LEVEL_CRITICAL
+        if not self._battery_thresholds()[1]:
             return np.ones(self.n, dtype=bool)
         return ~np.any([fails for fails, _ in self._battery_arming_checks()], axis=0)
 
     def battery_prearm_failures(self, i: int) -> list[str]:
         """Why vehicle i's battery refuses arming, each as "Battery 1 <problem>"."""
         if self.flavour == FLAVOUR_PX4:
-            return []
+            level = int(self.px4_battery_levels()[i])
+            return [_PX4_WARNINGS[level][0]] if level >= LEVEL_CRITICAL else []
         return [f"Battery 1 {problem}" for fails, problem in self._battery_arming_checks()
                 if fails[i]]

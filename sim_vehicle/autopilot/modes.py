@@ -75,6 +75,8 @@ class ModesMixin(AutopilotState):
             return Outcome(Result.FAILED, "AUTO: mission is empty")
         if mode != Mode.TAKEOFF:
             self.takeoff_alt_request_m[i] = math.nan
+        if self.flavour == FLAVOUR_PX4:
+            self._battery_takeover(i)  # PX4: a mode change takes over from a failsafe
         if self.mode[i] == mode:
             return ACCEPTED
         if self.flavour == FLAVOUR_PX4 and custom_mode(mode, FLAVOUR_PX4) == custom_mode(
@@ -113,6 +115,7 @@ class ModesMixin(AutopilotState):
         self.armed[i] = False
         self.fs_active[i] = False
         self.fs_pending[i] = False
+        self._battery_takeover(i)
         if self.landed[i] != Landed.ON_GROUND:
             if flying:
                 self._event(i, "crash", "Disarmed in flight: vehicle down", Severity.CRITICAL)

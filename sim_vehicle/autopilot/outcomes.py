@@ -31,6 +31,8 @@ class Result(IntEnum):
 class Severity(IntEnum):
     """MAV_SEVERITY numbering."""
 
+    EMERGENCY = 0
+    ALERT = 1
     CRITICAL = 2
     ERROR = 3
     WARNING = 4

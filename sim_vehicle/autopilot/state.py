@@ -120,7 +120,12 @@ class AutopilotState:
         self.batt_energy_wh = np.zeros(n)
         self.batt_low_since_s = np.full(n, np.nan)  # voltage below BATT_LOW_VOLT since
         self.batt_crt_since_s = np.full(n, np.nan)
-        self.batt_failsafe = np.zeros(n, dtype=np.int64)  # 0 none, 1 low, 2 critical
+        # ArduPilot: 0 none, 1 low, 2 critical; PX4: its warning, 3 emergency too (latched).
+        self.batt_failsafe = np.zeros(n, dtype=np.int64)
+        # PX4: a battery failsafe action holds (Hold for COM_FAIL_ACT_T, then Return) until a
+        # mode change takes over, and when its Hold ends (NaN: no Hold running).
+        self.batt_fs_active = np.zeros(n, dtype=bool)
+        self.batt_fs_due_s = np.full(n, np.nan)
         # Rank (battery.ACTION_PRIORITY) of the last battery action run; none yet: any.
         self.batt_action_rank = np.full(n, np.iinfo(np.int64).max, dtype=np.int64)
         self._batt_thresholds_cache: tuple[int, tuple[bool, bool]] | None = None
