@@ -14,8 +14,10 @@ Flight flow (ArduPlane numbering; the link adapter maps modes for PX4):
                 common mission start time
   SEARCH        mode GUIDED; every CAP decision becomes a reposition command
   RTL           at the end of the mission
-  OVERRIDE      the mode was changed by someone else (pilot, ground station, failsafe):
-                no commands until the vehicle is handed back in a `resume_from` mode
+  OVERRIDE      the mode was changed by someone else (pilot, ground station, failsafe),
+                or the autopilot reports a failsafe (HEARTBEAT CRITICAL or EMERGENCY): no
+                commands until the vehicle is handed back in a `resume_from` mode with no
+                failsafe reported
   DONE          landed or home reached
 A companion that starts (or restarts) with its vehicle already armed and airborne in a
 `resume_from` mode (GUIDED by default) skips to HOLD / SEARCH: that is how a restarted
@@ -133,6 +135,10 @@ class VehicleStatus:
     bank_limit_deg: float | None = None
     # The link has read what it reads at connection (parameters): the flight may start.
     ready: bool = True
+    # The autopilot says it is in a failsafe (HEARTBEAT system_status CRITICAL or EMERGENCY
+    # while armed), whatever its mode: PX4 holds in a failsafe's delay in the very mode
+    # (AUTO.LOITER) a reposition flies, and a reposition would take the vehicle back.
+    failsafe: bool = False
 
 
 @dataclass(frozen=True)
@@ -353,6 +359,12 @@ class Companion:
             self._enter("TAKEOFF", tel, out, f"back on the ground ({tel.alt_m:.0f} m)")
             return
         if self.phase in ("HOLD", "SEARCH"):
+            if st.failsafe:
+                # Whatever the mode: the autopilot acts (or is about to) on a failsafe of its
+                # own, and a command now could cancel it (PX4 counts one as a takeover).
+                self._enter("OVERRIDE", tel, out, f"the autopilot reports a failsafe (in "
+                            f"{st.mode})")
+                return
             if st.mode == "GUIDED":
                 self._own_mode_seen = True
             elif self._own_mode_seen:
@@ -362,7 +374,7 @@ class Companion:
                             "autopilot or its operator")
                 return
         if self.phase == "OVERRIDE":
-            if st.mode in m.resume_from and airborne:
+            if st.mode in m.resume_from and airborne and not st.failsafe:
                 self._enter("HOLD" if tel.t_s < m.start_s else "SEARCH", tel, out,
                             f"handed back in {st.mode}")
             elif not st.armed:

@@ -166,6 +166,22 @@ def test_a_mode_changed_by_someone_else_is_respected_until_handed_back():
     assert c.phase == "SEARCH"
 
 
+def test_a_failsafe_the_autopilot_reports_is_respected_in_any_mode_while_it_lasts():
+    c = make()
+    st = VehicleStatus(connected=True, mode="GUIDED", armed=True, prearm_ok=True)
+    c.step(tel(120.0, alt=100), st)
+    c.step(tel(121.0, alt=100), st)
+    assert c.phase == "SEARCH"
+    # PX4's failsafe Hold is the companion's GUIDED: only the HEARTBEAT tells.
+    held = dataclasses.replace(st, failsafe=True)
+    assert kinds(c.step(tel(122.0, alt=100), held)) == [] and c.phase == "OVERRIDE"
+    for t in range(123, 160):  # handed back in GUIDED, but the failsafe still holds
+        assert kinds(c.step(tel(float(t), alt=100), held)) == []
+    assert c.phase == "OVERRIDE"
+    c.step(tel(160.0, alt=100), st)  # a takeover cleared it (PX4), or it was rebooted
+    assert c.phase == "SEARCH"
+
+
 def test_a_restarted_companion_leaves_a_vehicle_in_rtl_alone():
     c = make()
     st = VehicleStatus(connected=True, mode="RTL", armed=True, prearm_ok=True)

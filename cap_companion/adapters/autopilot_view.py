@@ -38,6 +38,9 @@ from ..companion import Telemetry, VehicleStatus
 FLAVOUR_OF_AUTOPILOT = {mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: modes.FLAVOUR_ARDUPILOT,
                         mavlink.MAV_AUTOPILOT_PX4: modes.FLAVOUR_PX4}
 PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+# HEARTBEAT system_status of an autopilot in a failsafe (ArduPlane: any failsafe triggered,
+# a battery failsafe from its first level on; PX4: while a failsafe action holds).
+FAILSAFE_STATES = (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY)
 STATUSTEXT_CHUNK_BYTES = 50  # a full chunk: more of the same text follows
 STATUSTEXT_CHUNK_WAIT_S = 1.0  # vehicle seconds after which a text ends on a full chunk
 REBOOT_BACKSTEP_S = 10.0
@@ -188,9 +191,10 @@ class AutopilotView:
         self.system_status = msg.system_status
         name, self.mode_label = mode_names(msg.custom_mode, self.flavour)
         px4 = self.flavour == modes.FLAVOUR_PX4
+        armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         self.status = dataclasses.replace(
-            self.status, connected=True, mode=name,
-            armed=bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
+            self.status, connected=True, mode=name, armed=armed,
+            failsafe=armed and msg.system_status in FAILSAFE_STATES,
             fixed_wing_autopilot=(msg.type == mavlink.MAV_TYPE_FIXED_WING
                                   and bool(self.heartbeat_flavour or self.configured_flavour)),
             flavour=self.flavour, arm_before_takeoff=px4, takeoff_ends_itself=px4)
