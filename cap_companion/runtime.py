@@ -77,6 +77,7 @@ class CompanionRuntime:
             maxlen=HELD_RECORDS_MAX)
         self.held_dropped = 0
         self._file_done = False
+        self.stop_requested_s: float | None = None  # host monotonic time of SIGTERM/SIGINT
         self.run_id = run_id
         # Everything between what this runtime is fed and what it logs and sends; its
         # inputs go to /uavK/input first, so that `cap-replay rerun` can feed it them again.
@@ -502,9 +503,14 @@ class CompanionRuntime:
                 self.t_s = tel.t_s
                 self._gps(tel)
         c = self.companion.counts
+        # Host seconds from the stop signal to this record: the shutdown's own share of the
+        # one second a process has to stop (the interpreter's exit comes on top).
+        stopping_s = (None if self.stop_requested_s is None
+                      else round(time.monotonic() - self.stop_requested_s, 3))
         with contextlib.suppress(Exception):
             co = self.core
-            self._event("info", "companion stop", counts=c, malformed_hellos=co.malformed,
+            self._event("info", "companion stop", stopping_s=stopping_s, counts=c,
+                        malformed_hellos=co.malformed,
                         inbox=dict(self.inbox.counts), link=self.link.counts,
                         held_dropped=self.held_dropped, security=dict(co.security.counts),
                         own_loopbacks=co.own_loopbacks, unclocked_hellos=co.unclocked,
@@ -525,10 +531,16 @@ def run_companion(cfg: LiveConfig, uav_id: int, mavlink_url: str, log_dir: Path,
     async def main() -> int:
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
         runtime = CompanionRuntime(cfg, uav_id, mavlink_url, log_dir, run_id,
                                    time_anchor_ns=time_anchor_ns, live_map=live_map)
+
+        def on_signal() -> None:
+            if runtime.stop_requested_s is None:
+                runtime.stop_requested_s = time.monotonic()
+            stop.set()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, on_signal)
         return await runtime.run(stop)
 
     return asyncio.run(main())

@@ -224,8 +224,16 @@ def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
             code = comp.stop()
             relay.stop()
     assert code == 0, comp.err_path.read_text()[-2000:]
-    assert exit_s < 1.0, exit_s
     records = _read(tmp_path / "run" / "uav0.mcap")  # finished, not salvaged
+    # Stopped within a second of SIGTERM: its shutdown (link, transport, the last records;
+    # measured by the companion from the signal) well inside it, and the whole process,
+    # interpreter exit and this test's wait included, inside it with a loaded host's slack
+    # (1.13 s seen in CI); a shutdown that waited on the dead link's connect timeout (3 s)
+    # or its reconnect backoff (up to 2 s) fails either bound.
+    events = [json.loads(r["message"]) for t, r in records if t == "/uav0/events"]
+    (stop,) = [e for e in events if e.get("event") == "companion stop"]
+    assert stop["stopping_s"] is not None and stop["stopping_s"] < 0.5, stop
+    assert exit_s < 2.0, exit_s
     origin = load_live_config(cfg_path).geo.origin()
     issued = [_target_ints(origin, r["target_enu_m"]) for t, r in records
               if t == "/uav0/command" and r["kind"] == "goto"]
