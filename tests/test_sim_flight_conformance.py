@@ -399,7 +399,10 @@ class Flight:
         self.until(lambda: self.t_s >= end, f"{seconds} vehicle seconds")
 
     def replay(self, commands: list[tuple[float, object]], limit_s: float = math.inf) -> None:
-        """Send commands at their recorded spacing in vehicle time."""
+        """Send commands at their recorded spacing in vehicle time, and after an ARM the
+        next only once a HEARTBEAT says armed, as the recorded companion did (PX4 tells
+        arming at its next 1 Hz beat: a loaded host that delays the ARM would otherwise let
+        the takeoff follow before any beat showed the vehicle armed in Hold)."""
         if not commands:
             return
         t0_rec, t0 = commands[0][0], self.t_s
@@ -409,6 +412,10 @@ class Flight:
             self.until(lambda t_rec=t_rec: self.t_s - t0 >= t_rec - t0_rec, "replay time")
             msg.target_system = self.sim.sysid()
             self.companion.send(msg)
+            if (msg.get_type() == "COMMAND_LONG" and msg.param1 == 1
+                    and msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM):
+                self.until(lambda: self.companion.last["HEARTBEAT"].base_mode
+                           & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, "an armed HEARTBEAT")
 
 
 def _recorded_commands(seen: list[Seen]) -> list[tuple[float, object]]:
