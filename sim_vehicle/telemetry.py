@@ -475,11 +475,10 @@ class TelemetryEncoder:
             (target_enu, target_alt))
         # North, east, down from the EKF origin (none before the fix: not sent then), from
         # the latitude and longitude sent, as ArduPilot's flat earth has them.
-        if ap.ekf_origin_enu_m is None:
+        if ap.ekf_origin_lat_lon_deg is None:
             local_ned = np.zeros((3, ap.n))
         else:
-            olat, olon = ap.geo.to_lat_lon_deg(ap.ekf_origin_enu_m)
-            north, east = ardupilot_north_east_m(lat, lon, olat, olon)
+            north, east = ardupilot_north_east_m(lat, lon, *ap.ekf_origin_lat_lon_deg)
             local_ned = np.stack([north, east, ap.ekf_origin_alt_amsl_m - alt_amsl])
         # Every field within its wire type, whatever the state holds (an absurd home
         # altitude must cost a wrong number, never the process): all integer fields are
@@ -545,7 +544,7 @@ class TelemetryEncoder:
                     "batt_state": (1.0 + ap.batt_failsafe, (1, 3))}
         left = battery.state_of_charge(ap.batt_consumed_mah, ap.params.array("SIM_BATT_CAP_AH"))
         # MAV_BATTERY_CHARGE_STATE_OK (1), LOW, CRITICAL, EMERGENCY: PX4's live warning.
-        state = 1.0 + ap.px4_battery_levels()
+        state = 1.0 + ap.px4_battery_levels(left)
         return {**out, "batt_pct": (np.round(100.0 * left), (0, 100)),
                 "batt_pct_sys": (np.ceil(100.0 * left), (0, 100)),
                 "batt_state": (state, (1, 4))}
@@ -863,9 +862,9 @@ class TelemetryEncoder:
         """GPS_GLOBAL_ORIGIN of vehicle i (its EKF origin); b"" before the GPS fix."""
         # Packed on demand, not in the per-step snapshot: it is sent only on events.
         ap = self.ap
-        if ap.ekf_origin_enu_m is None:
+        if ap.ekf_origin_lat_lon_deg is None:
             return b""
-        lat, lon = ap.geo.to_lat_lon_deg(ap.ekf_origin_enu_m[i:i + 1])
+        lat, lon = (a[i:i + 1] for a in ap.ekf_origin_lat_lon_deg)
         (lat_e7,), (lon_e7,), (alt_mm,) = _clipped_ints(
             [(lat * 1e7, _I32), (lon * 1e7, _I32),
              (ap.ekf_origin_alt_amsl_m[i:i + 1] * 1000, _I32)], 1)

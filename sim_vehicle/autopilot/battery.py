@@ -81,11 +81,13 @@ class BatteryMixin(AutopilotState):
     def battery_remaining_pct(self, i: int) -> int:
         return int(self.battery_remaining_pcts()[i])
 
-    def px4_battery_levels(self) -> np.ndarray:
+    def px4_battery_levels(self, left: np.ndarray | None = None) -> np.ndarray:
         """(N,) PX4's battery warning now, from the fraction of the pack left (an unlimited
-        pack is always full): 0 none, 1 low, 2 critical, 3 emergency."""
+        pack is always full; `left`: that fraction, if the caller has it already): 0 none,
+        1 low, 2 critical, 3 emergency."""
         p = self.params
-        left = battery.state_of_charge(self.batt_consumed_mah, p.array("SIM_BATT_CAP_AH"))
+        if left is None:
+            left = battery.state_of_charge(self.batt_consumed_mah, p.array("SIM_BATT_CAP_AH"))
         return np.where(left < p.array("BAT_EMERGEN_THR"), PX4_LEVEL_EMERGENCY,
                         np.where(left < p.array("BAT_CRIT_THR"), LEVEL_CRITICAL,
                                  np.where(left < p.array("BAT_LOW_THR"), LEVEL_LOW,

@@ -50,6 +50,7 @@ class NavigationMixin(AutopilotState):
             # The EKF origin: where home is when the GPS fix comes; it never moves after.
             self.ekf_origin_enu_m = self.home_enu_m.copy()
             self.ekf_origin_alt_amsl_m = self.home_alt_amsl_m.copy()
+            self.ekf_origin_lat_lon_deg = self.geo.to_lat_lon_deg(self.ekf_origin_enu_m)
         if self.t_s - dt_s < self.ekf_position_s <= self.t_s:
             for i in range(self.n):  # the first home, told as any later one is
                 self._event(i, "home", "Home set", statustext=False)

@@ -66,6 +66,8 @@ class AutopilotState:
         # The EKF origin (GPS_GLOBAL_ORIGIN), set at the GPS fix (navigation.step).
         self.ekf_origin_enu_m: np.ndarray | None = None
         self.ekf_origin_alt_amsl_m: np.ndarray | None = None
+        # ... and its latitude and longitude (deg), worked out once: it never moves.
+        self.ekf_origin_lat_lon_deg: tuple[np.ndarray, np.ndarray] | None = None
         self.state = dynamics.initial_state(home, heading_rad, 0.0, 0.0)
         self.bank_command_rad = np.zeros(n)  # the last step's bank demand (nav_roll)
         self.prev_state = self.state
