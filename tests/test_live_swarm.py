@@ -171,7 +171,15 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
         comps[2].proc.wait()
         killed_at = comps[0].poll_lines()["t_s"]
         _fly_on(comps[0], 20.0, "20 s of flight without UAV 2's companion")
-        comps[2] = Companion(cfg_path, 2, tmp_path, run_id)
+        # The new process loads (imports, its log) with the vehicle clock held, as the first
+        # five did: at 20x a loaded host's few seconds of start-up would otherwise fly a third
+        # of the mission without it, and leave too few of its decisions to judge.
+        sim.send_signal(signal.SIGSTOP)
+        try:
+            comps[2] = Companion(cfg_path, 2, tmp_path, run_id)
+            wait_for(lambda: comps[2].poll_lines(), 60, "restarted companion running")
+        finally:
+            sim.send_signal(signal.SIGCONT)
         wait_for(lambda: comps[2].poll_lines().get("phase") == "SEARCH", 60, "restarted companion")
         wait_for(lambda: all(c.poll_lines().get("phase") in ("RTL", "DONE") for c in comps), 120,
               "mission end")
