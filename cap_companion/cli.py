@@ -46,6 +46,10 @@ def main(argv: list[str] | None = None) -> int:
         cfg.hello_key()
         cfg.hello_keys(args.uav_id)
         cfg.signing_key()
+        try:
+            cfg.mission.utc_epoch_s(args.time_anchor_unix_ns)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
     except ConfigError as exc:
         print(f"cap-companion: config error: {exc}", file=sys.stderr)
         return 2

@@ -36,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from swarm_shared import timebase
+
 from . import decision_log
 from . import hello as wire
 from .core import pheromone
@@ -48,12 +50,13 @@ from .radio import DelayLine, RadioModel
 # An autopilot that ends its takeoff itself (PX4 switches to Hold) and has not done so after
 # this long at the takeoff altitude is taken over anyway.
 TAKEOFF_GRACE_S = 60.0
+CLOCKS = ("vehicle", "utc")
 PHASES = ("WAIT_VEHICLE", "PREFLIGHT", "TAKEOFF", "HOLD", "SEARCH", "RTL", "OVERRIDE", "DONE")
 
 
 @dataclass(frozen=True)
 class MissionParams:
-    """When and how high the swarm flies (vehicle clock, metres above home)."""
+    """When and how high the swarm flies (seconds of the mission clock, metres above home)."""
 
     start_s: float = 60.0
     duration_s: float = 3000.0
@@ -78,8 +81,23 @@ class MissionParams:
     # else changed the mode): by default only GUIDED, so a pilot's or a failsafe's RTL,
     # LOITER or manual mode is never undone.
     resume_from: tuple[str, ...] = ("GUIDED",)
+    # The clock every time here counts in. "vehicle": the autopilot's time since its boot
+    # (the vehicles of one simulator share it). "utc": the autopilot's UTC (SYSTEM_TIME, from
+    # its GPS) less `epoch_utc`: the only one aircraft booted at different times agree on.
+    clock: str = "vehicle"
+    # With clock "utc": the mission's time zero, ISO 8601 with a UTC offset or Unix seconds;
+    # null: the run's time anchor (cap-swarm gives every process of a run the same).
+    epoch_utc: Any = None
 
     def __post_init__(self) -> None:
+        if self.clock not in CLOCKS:
+            raise ValueError(f"mission.clock must be one of {', '.join(CLOCKS)}")
+        if self.epoch_utc is not None:
+            if self.clock != "utc":
+                raise ValueError("mission.epoch_utc: only with mission.clock: utc")
+            # Kept as ISO text, so the resolved config every log carries reads as a date.
+            object.__setattr__(self, "epoch_utc",
+                               timebase.iso_utc(timebase.epoch_unix_s(self.epoch_utc)))
         if not self.duration_s > 0:
             raise ValueError("mission.duration_s must be > 0")
         if not self.takeoff_alt_m > self.airborne_alt_m:
@@ -89,6 +107,29 @@ class MissionParams:
         known = {"GUIDED", "LOITER", "CIRCLE", "RTL", "AUTO", "TAKEOFF"}
         if not self.resume_from or not set(self.resume_from) <= known:
             raise ValueError(f"mission.resume_from: a list of modes among {sorted(known)}")
+
+    @property
+    def epoch_unix_s(self) -> float | None:
+        """Unix seconds of `epoch_utc` (None: not given)."""
+        return None if self.epoch_utc is None else timebase.epoch_unix_s(self.epoch_utc)
+
+    def utc_epoch_s(self, time_anchor_ns: int | None) -> float | None:
+        """Unix seconds the mission clock counts from (None: the vehicle clock): `epoch_utc`,
+        else the run's time anchor. ValueError when neither is given, or when both are and
+        disagree (log_time, anchor + mission time, would not be the autopilots' UTC)."""
+        if self.clock != "utc":
+            return None
+        epoch_s = self.epoch_unix_s
+        if epoch_s is None:
+            if time_anchor_ns is None:
+                raise ValueError("mission.clock utc needs mission.epoch_utc (the time every "
+                                 "aircraft counts mission.start_s from) or a run time anchor "
+                                 "(--time-anchor-unix-ns)")
+            return time_anchor_ns / 1e9
+        if time_anchor_ns is not None and time_anchor_ns != round(epoch_s * 1e9):
+            raise ValueError(f"the run time anchor {time_anchor_ns} ns is not mission.epoch_utc "
+                             f"{self.epoch_utc} ({round(epoch_s * 1e9)} ns)")
+        return epoch_s
 
     def cruise_alt_for(self, uav_id: int) -> float:
         return self.cruise_alt_m + uav_id * self.alt_spacing_m

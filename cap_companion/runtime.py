@@ -71,6 +71,11 @@ class CompanionRuntime:
         self.cfg, self.uav_id, self.url = cfg, uav_id, mavlink_url
         self.live_map = live_map
         self.started_unix_s = round(time.time(), 3)
+        # mission.clock "utc": the mission's time zero, and the log's anchor with it, so
+        # that log_time is the UTC the autopilots report.
+        self.utc_epoch_s = cfg.mission.utc_epoch_s(time_anchor_ns)
+        if self.utc_epoch_s is not None:
+            time_anchor_ns = round(self.utc_epoch_s * 1e9)
         self.anchor_ns = time_anchor_ns
         self._clock_known = False  # a position report has given the vehicle clock
         self._held: deque[tuple[str, float | None, Any, float | None]] = deque(
@@ -129,7 +134,7 @@ class CompanionRuntime:
             position_rate_hz=self.cfg.position_rate_hz, signing_key=self.cfg.signing_key(),
             quiet_streams=lk.quiet_streams, ack_timeout_s=lk.ack_timeout_s,
             ack_attempts=lk.ack_attempts, on_frame=on_frame, on_outcome=on_outcome,
-            on_event=on_event)
+            on_event=on_event, utc_epoch_s=self.utc_epoch_s)
 
     # --- log ----------------------------------------------------------------------------
 

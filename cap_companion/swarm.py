@@ -328,8 +328,11 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
     airframe_path = write_airframe_parm(cfg, out_dir)
     homes = home_positions(cfg)
     # The run's time anchor: every process stamps log_time = anchor + simulated time, so the
-    # files of one run line up (swarm_shared/timebase.py).
-    anchor_ns = time.time_ns()
+    # files of one run line up (swarm_shared/timebase.py). With mission.clock utc it is the
+    # mission's epoch, the UTC the simulator's SYSTEM_TIME counts from (its --start-time
+    # follows the anchor): companions on the UTC clock then count what the vehicle clock does.
+    epoch_s = cfg.mission.epoch_unix_s if cfg.mission.clock == "utc" else None
+    anchor_ns = time.time_ns() if epoch_s is None else round(epoch_s * 1e9)
     anchor = str(anchor_ns)
     g = cfg.swarm.grid
     origin = cfg.geo

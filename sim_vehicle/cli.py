@@ -156,6 +156,18 @@ def _positive(text: str) -> float:
     return v
 
 
+def _start_time(text: str) -> float:
+    """Unix seconds, or ISO 8601 with a UTC offset."""
+    try:
+        value: float | str = float(text)
+    except ValueError:
+        value = text
+    try:
+        return timebase.epoch_unix_s(value, "UTC at time 0")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sim-vehicle",
@@ -218,6 +230,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--boot-s", type=_finite, default=3.0,
                    help="simulated seconds before pre-arm checks pass (default 3)")
     p.add_argument("--bind", default="127.0.0.1", help="TCP listen address")
+    p.add_argument("--start-time", type=_start_time, metavar="UTC",
+                   help="UTC at simulated time 0, Unix seconds or ISO 8601 with its offset, "
+                   "which SYSTEM_TIME counts on "
+                   "from (as SITL's --start-time; default: the run's --time-anchor-unix-ns, "
+                   "else the wall clock at start)")
     p.add_argument("--time-anchor-unix-ns", type=timebase.anchor_arg, metavar="NS",
                    help="the run's time anchor for sim.mcap, UTC ns (log_time = anchor + "
                    "simulated time; default: when the simulator starts)")
@@ -292,7 +309,10 @@ def config_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         serials=args.serials, px4_udp=args.px4_udp,
         fence=fence, log_dir=args.log, truth_hz=args.truth_hz, duration_s=args.duration_s,
         boot_s=args.boot_s, params=params, pace_max_lag_s=args.pace_max_lag_s,
-        wait_for_client=args.wait_for_client)
+        wait_for_client=args.wait_for_client,
+        start_time_unix_s=(args.start_time if args.start_time is not None
+                           else None if args.time_anchor_unix_ns is None
+                           else args.time_anchor_unix_ns / 1e9))
 
 
 

@@ -135,6 +135,9 @@ class SimConfig:
     # ArduPilot SITL's "tcp:0:wait": the clock stands at zero until every vehicle's SERIAL0
     # has had a client, so that client sees the boot from its first state.
     wait_for_client: bool = False
+    # UTC (Unix s) at simulated time 0, which SYSTEM_TIME counts on from (SITL's
+    # --start-time); None: the wall clock when the server is made.
+    start_time_unix_s: float | None = None
 
     def sysid(self, i: int) -> int:
         return self.instance + i + 1
@@ -230,7 +233,8 @@ class SimServer:
                         if cfg.signing_key is not None else None)
         self.framers = [Framer(sid, 1, self.signing) for sid in self.sysids]
         self.schedule = StreamSchedule(self.ap)
-        self.epoch_unix_s = time.time()
+        self.epoch_unix_s = (time.time() if cfg.start_time_unix_s is None
+                             else cfg.start_time_unix_s)
         self.telemetry = TelemetryEncoder(self.ap, self.framers, cfg.flavour, self.epoch_unix_s)
         self.protocol = Protocol(self.ap, self.schedule, self.telemetry, self.framers, self,
                                  cfg.flavour, self.sysids)

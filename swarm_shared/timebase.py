@@ -75,3 +75,36 @@ def utc_anchor_ns(run_meta: Mapping[str, str]) -> int:
     if started_utc:
         return round(dt.datetime.fromisoformat(started_utc).timestamp() * 1e9)
     return 0
+
+
+def epoch_unix_s(value: object, what: str = "mission.epoch_utc") -> float:
+    """Unix seconds of an epoch: ISO 8601 text with its UTC offset ("2026-12-24T09:30:00Z"),
+    a YAML timestamp (which YAML reads as a date and time of its own), or a number of Unix
+    seconds. A time without an offset is refused: on which clock would every aircraft read
+    it?"""
+    if isinstance(value, bool):
+        raise ValueError(f"{what}: a UTC date and time or Unix seconds, got {value!r}")
+    if isinstance(value, int | float):
+        seconds = float(value)
+    elif isinstance(value, dt.datetime | str):
+        when = value
+        if isinstance(value, str):
+            try:
+                when = dt.datetime.fromisoformat(value.strip().replace("Z", "+00:00"))
+            except ValueError:
+                raise ValueError(f"{what}: ISO 8601 with a UTC offset, e.g. "
+                                 f"2026-12-24T09:30:00Z, got {value!r}") from None
+        if when.tzinfo is None:
+            raise ValueError(f"{what}: give the UTC offset (Z or +hh:mm), got {value!r}")
+        seconds = when.timestamp()
+    else:
+        raise ValueError(f"{what}: a UTC date and time or Unix seconds, got {value!r}")
+    if not (seconds > 0 and seconds < 2**32):  # after 1970, and a time_unix_usec can hold it
+        raise ValueError(f"{what}: not a date this side of 1970..2106, got {value!r}")
+    return seconds
+
+
+def iso_utc(unix_s: float) -> str:
+    """An epoch as the ISO 8601 text `epoch_unix_s` reads back (UTC, to the microsecond)."""
+    when = dt.datetime.fromtimestamp(unix_s, dt.UTC)
+    return when.isoformat(timespec="microseconds").replace("+00:00", "Z")

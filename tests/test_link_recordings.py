@@ -15,10 +15,10 @@ from swarm_shared.geo import GeoOrigin
 from tests.recordings import recorded_frames, trace_path
 
 
-def _replay(path, target_system: int, origin: GeoOrigin):
+def _replay(path, target_system: int, origin: GeoOrigin, utc_epoch_s: float | None = None):
     """Feed every autopilot frame of a recording to a VehicleLink (no socket: the link's
     own receive()), recording what it concluded after each message."""
-    link = VehicleLink("udpout:127.0.0.1:9", target_system, origin)
+    link = VehicleLink("udpout:127.0.0.1:9", target_system, origin, utc_epoch_s=utc_epoch_s)
     seen = {"modes": [], "labels": [], "t_s": [], "prearm_at": None, "armed_at": None,
             "types": Counter()}
     for frame in recorded_frames(path):
@@ -158,3 +158,42 @@ def test_what_a_real_arduplane_says_at_warning_or_worse_becomes_an_event():
     said = [(lvl, f) for lvl, msg, f in events if msg == "autopilot says"]
     assert said == [("warning", {"text": "Throttle failsafe off", "severity": 4})]
 
+
+
+ARDUPLANE_ORIGIN = GeoOrigin(-35.36596598790788, 149.15423382920963, 584.0)
+# The recorded ArduPlane SITL's UTC at its boot: SYSTEM_TIME's time_unix_usec less its
+# time_boot_ms, the same to 0.1 ms from the GPS fix to the end (SITL runs UTC on its clock).
+ARDUPLANE_UTC_AT_BOOT_S = 1797312519.9725
+
+
+def test_the_utc_mission_clock_of_a_real_arduplane_is_its_boot_clock_shifted_by_its_utc():
+    path = trace_path("arduplane-4.7-sitl", "companion-serial0.mcap")
+    _, boot = _replay(path, 1, ARDUPLANE_ORIGIN)
+    epoch_s = ARDUPLANE_UTC_AT_BOOT_S + 30.0  # the mission's time zero: 30 s after its boot
+    link, utc = _replay(path, 1, ARDUPLANE_ORIGIN, utc_epoch_s=epoch_s)
+    view = link.view
+    assert view.clock_offset_s == pytest.approx(-30.0, abs=0.002)
+    # No position without the autopilot's UTC: SYSTEM_TIME says 0 until its GPS has time.
+    assert view.counts.no_utc_time > 0 and view.counts.utc_disagreed == 0
+    shifted = [t - 30.0 for t in boot["t_s"] if t >= 30.0]
+    assert utc["t_s"][-len(shifted):] == pytest.approx(shifted, abs=0.002)
+    assert utc["t_s"][0] >= 0.0 and view.counts.before_epoch > 0
+    # SYSTEM_TIME is a stream the companion now needs; ArduPlane sends it at 1 Hz.
+    assert mavlink.MAVLINK_MSG_ID_SYSTEM_TIME in link._needed()
+    assert link.streams_short() == []
+
+
+def test_a_px4_sitl_whose_utc_runs_at_wall_rate_keeps_the_offset_it_took():
+    """PX4 SITL at speed factor 4 advances UTC at the host's rate and its boot clock four
+    times faster: the mission clock follows the boot clock from the first UTC on, and the
+    disagreement is reported, not followed (the mission clock never jumps)."""
+    origin = GeoOrigin(47.39504363761842, 8.532347843503684, 488.0)
+    path = trace_path("px4-sih-airplane", "companion-global-int-frames.mcap")
+    _, boot = _replay(path, 8, origin)
+    link, utc = _replay(path, 8, origin, utc_epoch_s=1797314700.0)
+    view = link.view
+    offset = view.clock_offset_s
+    assert offset is not None and 70.0 < offset < 80.0
+    assert view.counts.utc_disagreed > 100 and view.counts.position_out_of_order == 0
+    assert utc["t_s"] == sorted(utc["t_s"])
+    assert utc["t_s"][-1] == pytest.approx(boot["t_s"][-1] + offset, abs=1e-6)

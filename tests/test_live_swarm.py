@@ -273,7 +273,10 @@ def test_five_companions_fly_exchange_hellos_in_range_and_survive_faults(tmp_pat
 @pytest.mark.slow
 def test_cap_swarm_runs_over_unicast_and_leaves_no_process_behind(tmp_path):
     port = free_udp_ports(3, consecutive=True)[0]
-    cfg_path = _config(tmp_path, n_uavs=3, mission={"start_s": 30, "duration_s": 120},
+    # On the UTC mission clock (SYSTEM_TIME), with the run's anchor for its epoch: in one
+    # simulator it gives the vehicle clock's times, which every bound below is in.
+    cfg_path = _config(tmp_path, n_uavs=3,
+                       mission={"start_s": 30, "duration_s": 120, "clock": "utc"},
                        hello_transport={"mode": "unicast",
                                         "peers": [f"127.0.0.1:{port + k}" for k in range(3)]})
     out = tmp_path / "run-unicast"
@@ -311,6 +314,9 @@ def test_cap_swarm_runs_over_unicast_and_leaves_no_process_behind(tmp_path):
     # companions' last status lines, summed, are what their stop events logged.
     stops = [json.loads(d["message"]) for k in range(3)
              for topic, _t, d in _read_all(out / f"uav{k}.mcap") if topic.endswith("/events")]
+    # Each took its mission clock from its autopilot's UTC, which counts from the anchor.
+    clocks = [e["boot_to_mission_s"] for e in stops if e["event"].startswith("mission clock")]
+    assert len(clocks) == 3 and all(abs(c) < 0.01 for c in clocks), clocks
     withheld = [e["patches_withheld"] for e in stops if e["event"] == "companion stop"]
     assert len(withheld) == 3 and res["patches_withheld"] == sum(withheld), (res, withheld)
     assert (out / "run.png").read_bytes()[:4] == b"\x89PNG"

@@ -18,6 +18,14 @@ Time: only GLOBAL_POSITION_INT.time_boot_ms sets the vehicle clock. PX4 stamps o
 messages with sensor sample times that run backwards across message types; a position older
 than the last one is dropped, unless the clock went back by more than REBOOT_BACKSTEP_S
 (the autopilot rebooted), which is reported.
+
+With a UTC epoch (mission.clock "utc") a position's time is the autopilot's UTC less the
+epoch: time_boot_ms plus the offset between the two clocks that SYSTEM_TIME reports (its
+time_unix_usec comes from the GPS, 0 until the autopilot knows it). Positions wait, dropped
+and counted, until that offset is known, and those before the epoch are dropped too. The
+offset is taken once per boot: a later SYSTEM_TIME that disagrees by more than
+UTC_DISAGREE_S is counted and reported, not followed, since the mission clock must not jump
+in flight (a PX4 SITL at a speed factor keeps UTC at wall-clock rate: it disagrees at once).
 """
 
 from __future__ import annotations
@@ -44,6 +52,7 @@ FAILSAFE_STATES = (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY)
 STATUSTEXT_CHUNK_BYTES = 50  # a full chunk: more of the same text follows
 STATUSTEXT_CHUNK_WAIT_S = 1.0  # vehicle seconds after which a text ends on a full chunk
 REBOOT_BACKSTEP_S = 10.0
+UTC_DISAGREE_S = 0.5
 NULL_ISLAND_E7 = 100_000  # 0.01 deg
 # HEARTBEAT types that are not an autopilot (pymavlink's wait_heartbeat skips the same).
 NOT_AUTOPILOT_TYPES = {mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -117,6 +126,9 @@ class ViewCounts:
     no_position: int = 0
     reboots: int = 0
     heartbeats: int = 0
+    no_utc_time: int = 0  # positions before the autopilot reported its UTC
+    before_epoch: int = 0  # positions stamped before the UTC epoch
+    utc_disagreed: int = 0  # SYSTEM_TIMEs off the offset taken
 
 
 @dataclass
@@ -138,6 +150,11 @@ class AutopilotView:
     target_system: int
     origin: GeoOrigin
     configured_flavour: str | None = None
+    # Unix seconds of the mission's time zero: times are the autopilot's UTC less it; None:
+    # its time since boot.
+    utc_epoch_s: float | None = None
+    # UTC - epoch - time since boot (s), from this boot's first SYSTEM_TIME with a UTC.
+    clock_offset_s: float | None = None
     status: VehicleStatus = field(default_factory=lambda: VehicleStatus(fixed_wing_autopilot=False))
     telemetry: Telemetry | None = None
     flavour: str = ""
@@ -158,6 +175,8 @@ class AutopilotView:
     # comes in chunks.
     said: list[tuple[int, str]] = field(default_factory=list)
     _pending: _ChunkedText | None = None
+    _last_position_boot_s: float = -math.inf  # time_boot_ms of the last position, s
+    _offset_boot_s: float = -math.inf  # time_boot_ms of the SYSTEM_TIME the offset is from
 
     def is_autopilot(self, msg: Any) -> bool:
         return msg.get_srcSystem() == self.target_system and msg.get_srcComponent() == 1
@@ -232,14 +251,24 @@ class AutopilotView:
             # of local offset from it: not a position (nobody flies within 1 km of 0 N 0 E).
             self.counts.no_position += 1
             return False
-        t_s = msg.time_boot_ms / 1000.0
-        if self.telemetry is not None and t_s < self.telemetry.t_s:
-            if self.telemetry.t_s - t_s <= REBOOT_BACKSTEP_S:
+        boot_s = msg.time_boot_ms / 1000.0
+        if boot_s < self._last_position_boot_s:
+            if self._last_position_boot_s - boot_s <= REBOOT_BACKSTEP_S:
                 self.counts.position_out_of_order += 1
                 return False
             self.counts.reboots += 1
-            self.warnings.append(f"vehicle clock went back from {self.telemetry.t_s:.1f} s to "
-                                 f"{t_s:.1f} s: the autopilot rebooted")
+            self.warnings.append(f"vehicle clock went back from {self._last_position_boot_s:.1f}"
+                                 f" s to {boot_s:.1f} s: the autopilot rebooted")
+        self._last_position_boot_s = boot_s
+        t_s = boot_s
+        if self.utc_epoch_s is not None:
+            if not self._offset_of_this_boot(boot_s):
+                self.counts.no_utc_time += 1
+                return False
+            t_s = boot_s + self.clock_offset_s
+            if t_s < 0:
+                self.counts.before_epoch += 1
+                return False
         e, n = self.origin.to_enu_m(msg.lat / 1e7, msg.lon / 1e7)
         self.telemetry = Telemetry(
             t_s=t_s, pos_enu_m=(float(e), float(n)), alt_m=msg.relative_alt / 1000.0,
@@ -253,6 +282,28 @@ class AutopilotView:
         if not known:
             self._update_readiness()
         return True
+
+    def _offset_of_this_boot(self, boot_s: float) -> bool:
+        """A UTC offset is known and was taken since the boot that stamped `boot_s`."""
+        return (self.clock_offset_s is not None
+                and boot_s >= self._offset_boot_s - REBOOT_BACKSTEP_S)
+
+    def _on_system_time(self, msg: Any) -> bool:
+        if self.utc_epoch_s is None or msg.time_unix_usec == 0:
+            return False
+        boot_s = msg.time_boot_ms / 1000.0
+        offset_s = msg.time_unix_usec / 1e6 - self.utc_epoch_s - boot_s
+        if not self._offset_of_this_boot(boot_s):
+            self.clock_offset_s, self._offset_boot_s = offset_s, boot_s
+            return True
+        assert self.clock_offset_s is not None
+        if abs(offset_s - self.clock_offset_s) > UTC_DISAGREE_S:
+            self.counts.utc_disagreed += 1
+            if self.counts.utc_disagreed == 1:
+                self.warnings.append(
+                    f"the autopilot's UTC moved {offset_s - self.clock_offset_s:+.3f} s against "
+                    "its boot clock; the mission clock keeps the offset it took")
+        return False
 
     def _on_home_position(self, msg: Any) -> bool:
         self.home_amsl_m = msg.altitude / 1000.0

@@ -78,7 +78,7 @@ class VehicleLink:
         quiet_streams: bool = False, ack_timeout_s: float = 1.0, ack_attempts: int = 3,
         on_frame: Callable[[bytes, bool], None] | None = None,
         on_outcome: Callable[[CommandOutcome], None] | None = None,
-        on_event: Callable[..., None] | None = None,
+        on_event: Callable[..., None] | None = None, utc_epoch_s: float | None = None,
     ) -> None:
         self.url = parse_mavlink_url(url)
         self.target_system, self.origin = target_system, origin
@@ -88,7 +88,10 @@ class VehicleLink:
         # What the link learns or fears, for the companion's event log: on_event(level,
         # message, **fields).
         self.on_event = on_event or (lambda level, message, **fields: None)
-        self.view = AutopilotView(target_system, origin, configured_flavour=flavour)
+        # utc_epoch_s: positions are stamped with the autopilot's UTC less it (mission.clock
+        # "utc"), and SYSTEM_TIME becomes a stream the companion needs.
+        self.view = AutopilotView(target_system, origin, configured_flavour=flavour,
+                                  utc_epoch_s=utc_epoch_s)
         self.commands = CommandChannel(ack_timeout_s=ack_timeout_s, attempts=ack_attempts,
                                        on_outcome=on_outcome)
         self._sink = _Sink()
@@ -230,6 +233,12 @@ class VehicleLink:
                 self._param_rounds = 0
                 self._params_done = False
                 self._request_params()
+        elif changed == "SYSTEM_TIME":
+            v = self.view
+            assert v.utc_epoch_s is not None and v.clock_offset_s is not None
+            self.on_event("info", "mission clock set from the autopilot's UTC",
+                          epoch_unix_s=v.utc_epoch_s, boot_to_mission_s=v.clock_offset_s,
+                          mission_t_s=msg.time_unix_usec / 1e6 - v.utc_epoch_s)
         elif changed == "GLOBAL_POSITION_INT":
             if len(self._telemetry) == TELEMETRY_BACKLOG:
                 self.counts["telemetry_overrun"] += 1
@@ -275,8 +284,11 @@ class VehicleLink:
         # GPS_RAW_INT: PX4's readiness needs the fix; and the log is a flight recorder, whose
         # tlog (cap-replay tlog) ground-station tools read the fix and ground speed from
         # (pymavlink's mavflighttime counts time in the air from it alone).
-        return {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.position_rate_hz,
-                mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0}
+        needed = {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.position_rate_hz,
+                  mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0}
+        if self.view.utc_epoch_s is not None:
+            needed[mavlink.MAVLINK_MSG_ID_SYSTEM_TIME] = 1.0
+        return needed
 
     def _interval(self, msg_id: int, interval_us: float) -> None:
         cmd = Command("message_interval", reason=f"{msg_id}:{interval_us}")
@@ -295,7 +307,10 @@ class VehicleLink:
         and with quiet_streams those above 125 %; `restart` begins the next count."""
         tel = self.view.telemetry
         if tel is None:
-            return [mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT]
+            # No position yet; with a UTC clock maybe for want of the autopilot's UTC.
+            return [msg_id for msg_id in (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                                          mavlink.MAVLINK_MSG_ID_SYSTEM_TIME)
+                    if msg_id in self._needed()]
         short = []
         for msg_id, rate_hz in self._needed().items():
             first, n = self._stream_seen.get(msg_id, [tel.t_s, 0])
