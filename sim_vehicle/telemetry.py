@@ -25,7 +25,7 @@ from mavlink_vocab.modes import (
     base_mode,
     custom_mode,
 )
-from swarm_shared.geo import ardupilot_north_east_m
+from swarm_shared.geo import ardupilot_north_east_m, px4_north_east_m
 
 from . import battery
 from .autopilot import NAV_PARKED, Autopilot
@@ -110,11 +110,12 @@ STREAMS: tuple[Stream, ...] = (
     # MANUAL (the recorded PX4 sent none).
     Stream("NAV_CONTROLLER_OUTPUT", mavlink.MAVLink_nav_controller_output_message,
            "MAV1_EXT_STAT", px4_hz=0.0),
-    # ArduPlane's local position from its EKF origin, in its POSITION group with
-    # GLOBAL_POSITION_INT (STREAM_POSITION_msgs). PX4 streams it at 30 Hz on its onboard link
-    # (recorded); the PX4 flavour sends its ArduPilot-like set without it.
+    # The local position from the EKF origin: ArduPlane in its POSITION group with
+    # GLOBAL_POSITION_INT (STREAM_POSITION_msgs); PX4 at 1 Hz, its rate on a normal (ground
+    # station) link, as the PX4 flavour's other streams are (30 Hz on its onboard link,
+    # recorded).
     Stream("LOCAL_POSITION_NED", mavlink.MAVLink_local_position_ned_message, "MAV1_POSITION",
-           px4_hz=0.0),
+           px4_hz=1.0),
 )
 STREAM_INDEX = {s.msg_class.id: k for k, s in enumerate(STREAMS)}
 # The MAV1_* stream groups, in the order of their first stream.
@@ -474,11 +475,14 @@ class TelemetryEncoder:
         wp_dist, wp_bearing, xtrack, alt_error = ap.nav_controller_errors(
             (target_enu, target_alt))
         # North, east, down from the EKF origin (none before the fix: not sent then), from
-        # the latitude and longitude sent, as ArduPilot's flat earth has them.
+        # the latitude and longitude sent, as ArduPilot's flat earth or PX4's projection has
+        # them.
         if ap.ekf_origin_lat_lon_deg is None:
             local_ned = np.zeros((3, ap.n))
         else:
-            north, east = ardupilot_north_east_m(lat, lon, *ap.ekf_origin_lat_lon_deg)
+            north_east_m = px4_north_east_m if self.flavour == FLAVOUR_PX4 \
+                else ardupilot_north_east_m
+            north, east = north_east_m(lat, lon, *ap.ekf_origin_lat_lon_deg)
             local_ned = np.stack([north, east, ap.ekf_origin_alt_amsl_m - alt_amsl])
         # Every field within its wire type, whatever the state holds (an absurd home
         # altitude must cost a wrong number, never the process): all integer fields are

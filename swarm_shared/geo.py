@@ -61,3 +61,27 @@ def ardupilot_north_east_m(lat_deg: np.ndarray, lon_deg: np.ndarray, origin_lat_
     north = np.radians(lat - olat) * ARDUPILOT_EARTH_RADIUS_M
     east = np.radians(dlon) * ARDUPILOT_EARTH_RADIUS_M * np.cos(np.radians((lat + olat) / 2))
     return north, east
+
+
+# PX4's local frame is an azimuthal equidistant projection about its EKF origin on a sphere
+# of 6371 km (its MapProjection, CONSTANTS_RADIUS_OF_EARTH): the recorded PX4's
+# LOCAL_POSITION_NED is its GLOBAL_POSITION_INT under it to 4 mm (median; 0.27 m on
+# ArduPilot's sphere, over 700 m).
+PX4_EARTH_RADIUS_M = 6371000.0
+
+
+def px4_north_east_m(lat_deg: np.ndarray, lon_deg: np.ndarray, origin_lat_deg: np.ndarray,
+                     origin_lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """North and east metres of points from an origin as PX4 projects them (azimuthal
+    equidistant: distance and bearing from the origin on the sphere are kept)."""
+    lat, lon = np.radians(lat_deg), np.radians(lon_deg)
+    lat0, lon0 = np.radians(origin_lat_deg), np.radians(origin_lon_deg)
+    cos_dlon = np.cos(lon - lon0)
+    cos_c = np.clip(np.sin(lat0) * np.sin(lat) + np.cos(lat0) * np.cos(lat) * cos_dlon,
+                    -1.0, 1.0)
+    c = np.arccos(cos_c)  # the angle at the earth's centre between point and origin
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(c > 0.0, c / np.sin(c), 1.0) * PX4_EARTH_RADIUS_M
+    north = scale * (np.cos(lat0) * np.sin(lat) - np.sin(lat0) * np.cos(lat) * cos_dlon)
+    east = scale * np.cos(lat) * np.sin(lon - lon0)
+    return north, east

@@ -7,12 +7,21 @@ from __future__ import annotations
 import math
 from collections import Counter
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from cap_companion.adapters.mavlink_link import VehicleLink
-from swarm_shared.geo import GeoOrigin
+from swarm_shared.geo import (
+    PX4_EARTH_RADIUS_M,
+    GeoOrigin,
+    ardupilot_north_east_m,
+    px4_north_east_m,
+)
 from tests.recordings import recorded_frames, trace_path
+
+_PARSER = mavlink.MAVLink(None)
+_PARSER.robust_parsing = True
 
 
 def _replay(path, target_system: int, origin: GeoOrigin, utc_epoch_s: float | None = None):
@@ -197,3 +206,36 @@ def test_a_px4_sitl_whose_utc_runs_at_wall_rate_keeps_the_offset_it_took():
     assert view.counts.utc_disagreed > 100 and view.counts.position_out_of_order == 0
     assert utc["t_s"] == sorted(utc["t_s"])
     assert utc["t_s"][-1] == pytest.approx(boot["t_s"][-1] + offset, abs=1e-6)
+
+
+def test_px4s_local_frame_is_its_azimuthal_equidistant_projection():
+    """The recorded PX4's LOCAL_POSITION_NED against its GLOBAL_POSITION_INT of the same
+    time_boot_ms: the projection sim-vehicle's PX4 flavour sends (swarm_shared.geo), to the
+    centimetre over 700 m, with the origin that fits best; ArduPilot's flat earth does not."""
+    local: dict[int, tuple[float, float]] = {}
+    pairs = []
+    for frame in recorded_frames(trace_path("px4-sih-airplane",
+                                            "companion-global-int-frames.mcap")):
+        if frame.outgoing:
+            continue
+        for msg in _PARSER.parse_buffer(frame.data) or []:
+            if msg.get_type() == "LOCAL_POSITION_NED":
+                local[msg.time_boot_ms] = (msg.x, msg.y)
+            elif msg.get_type() == "GLOBAL_POSITION_INT" and msg.time_boot_ms in local:
+                pairs.append((msg.lat / 1e7, msg.lon / 1e7, *local[msg.time_boot_ms]))
+    lat, lon, north, east = np.array(pairs).T
+    assert len(pairs) > 500 and np.hypot(north, east).max() > 700.0
+    for project, within_m in ((px4_north_east_m, 0.01), (ardupilot_north_east_m, None)):
+        # The origin (PX4 sends none): the first position, moved by the median misfit.
+        lat0, lon0 = lat[0], lon[0]
+        for _ in range(3):
+            n, e = project(lat, lon, lat0, lon0)
+            lat0 += math.degrees(np.median(n - north) / PX4_EARTH_RADIUS_M)
+            lon0 += math.degrees(np.median(e - east) / PX4_EARTH_RADIUS_M
+                                 / math.cos(math.radians(lat0)))
+        n, e = project(lat, lon, lat0, lon0)
+        misfit = np.percentile(np.hypot(n - north, e - east), 95)
+        if within_m is None:
+            assert misfit > 0.2, misfit
+        else:
+            assert misfit < within_m, misfit

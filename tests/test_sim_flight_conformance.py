@@ -29,7 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, decode_px4_custom, mode_name
 from sim_vehicle.testing import Sim
-from swarm_shared.geo import ardupilot_north_east_m
+from swarm_shared.geo import ardupilot_north_east_m, px4_north_east_m
 from tests.recordings import mavlink_header, recorded_frames, trace_path
 
 STREAM_MIN_HZ = 0.4  # below this a type is an event or a reply, not a stream
@@ -57,14 +57,16 @@ ARDUPLANE_SIM_ONLY = {"HOME_POSITION", "EXTENDED_SYS_STATE"}
 # ArduPilot-like set. These recorded PX4 streams are not simulated ...
 PX4_NOT_SIMULATED = {
     "ALTITUDE", "ATTITUDE_QUATERNION", "ATTITUDE_TARGET", "DISTANCE_SENSOR",
-    "ESTIMATOR_STATUS", "HIGHRES_IMU", "LOCAL_POSITION_NED", "ODOMETRY",
+    "ESTIMATOR_STATUS", "HIGHRES_IMU", "ODOMETRY",
     "OPEN_DRONE_ID_LOCATION", "OPEN_DRONE_ID_SYSTEM", "ORBIT_EXECUTION_STATUS", "PING",
     "POSITION_TARGET_LOCAL_NED", "SCALED_PRESSURE", "SERVO_OUTPUT_RAW", "VIBRATION",
     "WIND_COV", "UNKNOWN_8", "UNKNOWN_380", "UNKNOWN_411", "UNKNOWN_436",
 }
 # ... and MISSION_CURRENT, whose interval PX4 refuses to change (FAILED, as recorded and as
 # simulated), streams at the simulator's MAV1_EXT_STAT default (2 Hz), PX4's at 1 Hz.
-PX4_RATE_DIFFERENT = {"MISSION_CURRENT": 2.0}
+# LOCAL_POSITION_NED streams at PX4's rate for a ground-station link, 1 Hz; its onboard
+# link's (recorded) is 30 Hz.
+PX4_RATE_DIFFERENT = {"MISSION_CURRENT": 2.0, "LOCAL_POSITION_NED": 1.0 / 30.0}
 # The recorded PX4 plane climbed to its takeoff altitude and ended the takeoff 10 s after
 # NAV_TAKEOFF; the simulated one rolls and climbs for longer, so its TAKEOFF heartbeats run
 # longer: the states and their order are compared, not their count.
@@ -277,19 +279,27 @@ def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
     return s
 
 
-def _local_against_global(seen: list[Seen]) -> list[tuple[float, float]]:
+def _local_against_global(seen: list[Seen], flavour: str = FLAVOUR_ARDUPILOT
+                          ) -> list[tuple[float, float]]:
     """Each LOCAL_POSITION_NED of the companion link against GLOBAL_POSITION_INT
-    interpolated to its time_boot_ms, north, east and down from GPS_GLOBAL_ORIGIN as
-    ArduPilot's flat earth has them: (position difference m, velocity difference m/s)."""
+    interpolated to its time_boot_ms, north, east and down from the EKF origin as the
+    autopilot's flat earth has them: (position difference m, velocity difference m/s).
+    ArduPilot's origin is its GPS_GLOBAL_ORIGIN, on its sphere of 6378.1 km; PX4 sends no
+    origin, so its own is the one that fits best (the median difference taken out), on its
+    azimuthal equidistant projection of 6371 km."""
+    px4 = flavour == FLAVOUR_PX4
+    north_east_m = px4_north_east_m if px4 else ardupilot_north_east_m
     origin, globals_, locals_ = None, [], []
     for item in seen:
         msg, name = item.msg, _name(item.msg)
         if item.outgoing or item.link != "companion" or msg.get_srcComponent() != 1:
             continue
+        if px4 and name == "GLOBAL_POSITION_INT" and origin is None and msg.lat != 0:
+            origin = (msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)  # the first position
         if name == "GPS_GLOBAL_ORIGIN" and origin is None:
             origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
         elif name == "GLOBAL_POSITION_INT" and origin is not None:
-            north, east = ardupilot_north_east_m(msg.lat / 1e7, msg.lon / 1e7, *origin[:2])
+            north, east = north_east_m(msg.lat / 1e7, msg.lon / 1e7, *origin[:2])
             globals_.append((msg.time_boot_ms / 1000.0, north, east,
                              origin[2] - msg.alt / 1000.0, msg.vx / 100.0, msg.vy / 100.0,
                              msg.vz / 100.0))
@@ -302,6 +312,8 @@ def _local_against_global(seen: list[Seen]) -> list[tuple[float, float]]:
     lo = lo[(lo[:, 0] > g[0, 0]) & (lo[:, 0] < g[-1, 0])]
     at = np.stack([np.interp(lo[:, 0], g[:, 0], g[:, k]) for k in range(1, 7)], axis=1)
     diff = at - lo[:, 1:]
+    if px4:
+        diff[:, :3] -= np.median(diff[:, :3], axis=0)
     return list(zip(np.linalg.norm(diff[:, :3], axis=1).tolist(),
                     np.linalg.norm(diff[:, 3:], axis=1).tolist(), strict=True))
 
@@ -655,3 +667,12 @@ def test_a_flight_of_the_px4_flavour_matches_the_recorded_px4() -> None:
     assert sim.mission_current == rec.mission_current
     # BATTERY_STATUS as PX4 fills it: battery function ALL, type LIPO.
     assert sim.battery_kind == rec.battery_kind == {(1, 1)}
+    # LOCAL_POSITION_NED is GLOBAL_POSITION_INT's position and velocity on PX4's azimuthal
+    # equidistant projection about its origin (recorded: 4 mm median over 700 m, against
+    # 0.27 m on ArduPilot's flat earth), which MAVSDK's position_velocity_ned reads.
+    for seen in (recorded, simulated):
+        pairs = _local_against_global(seen, FLAVOUR_PX4)
+        assert len(pairs) >= 100
+        position_m, velocity_m_s = (statistics.quantiles(c, n=20)[-1]
+                                    for c in zip(*pairs, strict=True))
+        assert position_m < 0.5 and velocity_m_s < 0.5, (position_m, velocity_m_s)

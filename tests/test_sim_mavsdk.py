@@ -22,7 +22,7 @@ from sim_vehicle.testing import (  # noqa: E402
     sim_span,
     wait_for,
 )
-from swarm_shared.geo import ardupilot_north_east_m  # noqa: E402
+from swarm_shared.geo import ardupilot_north_east_m, px4_north_east_m  # noqa: E402
 
 HOME = (-35.3632621, 149.1652374, 584.0)
 
@@ -105,6 +105,38 @@ def test_mavsdk_connects_streams_arms_flies_goto_and_moves_missions() -> None:
             assert circling[-1].position.down_m == pytest.approx(-90, abs=8)
             speed = math.hypot(circling[-1].velocity.north_m_s, circling[-1].velocity.east_m_s)
             assert 15 < speed < 30
+        finally:
+            sdk.destroy()
+        assert sim.alive()
+
+
+def test_mavsdk_gets_position_velocity_ned_from_the_px4_flavour() -> None:
+    """MAVSDK's position_velocity_ned on the PX4 flavour (it had none before the flavour
+    streamed LOCAL_POSITION_NED): at PX4's 1 Hz, north, east and down of the EKF origin
+    (home at the GPS fix) where MAVSDK's position puts the vehicle. The projection itself
+    is pinned against the recorded PX4 in test_link_recordings.py."""
+    with Sim(speedup=10, args=("--flavour", "px4", "--home", "{},{},{}".format(*HOME))) as sim:
+        sdk, system = _sdk_system(sim)
+        try:
+            telemetry = Telemetry(system)
+            got, lock = [], threading.Lock()
+
+            def on_sample(pvn, _user_data) -> None:
+                pos = telemetry.position()
+                with lock:
+                    got.append((pvn, pos))
+
+            telemetry.subscribe_position_velocity_ned(on_sample)
+            clock = connect(sim.port())
+            sim_span(clock, 6)
+            with lock:
+                samples = list(got)
+            assert len(samples) >= 4  # 1 Hz of vehicle time
+            for pvn, pos in samples[1:]:
+                north, east = px4_north_east_m(pos.latitude_deg, pos.longitude_deg, *HOME[:2])
+                assert math.hypot(pvn.position.north_m - north,
+                                  pvn.position.east_m - east) < 0.5
+                assert pvn.position.down_m == pytest.approx(-pos.relative_altitude_m, abs=0.5)
         finally:
             sdk.destroy()
         assert sim.alive()
