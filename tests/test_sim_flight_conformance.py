@@ -584,13 +584,19 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
     # NAV_CONTROLLER_OUTPUT while circling a GUIDED target and home: the distance to the
     # circle's centre about WP_LOITER_RAD (80 m; the real plane's L1 loiter settles about
     # 14 m outside it, the simulator's on it: recorded median 94 and 96 m, cross-track
-    # +9 and +11 m), no altitude error, and the navigation bearing the target's.
+    # +9 and +11 m), no altitude error, and the navigation bearing the target's. The
+    # circle L1 flies, wp_dist less the cross-track error, is WP_LOITER_RAD grown with
+    # altitude as ArduPlane's L1 grows it (EAS2TAS squared): 84.9 m recorded at 684 m AMSL,
+    # 85.5 m simulated (the ISA's air; 80 m before the simulator grew it).
     for summary in (rec, sim):
         for phase in ("guided", "rtl"):
             wp_dist, xtrack, _, alt_error, bearing_diff = (
                 statistics.median(c) for c in zip(*summary.nav_output[phase], strict=True))
             assert 75 <= wp_dist <= 110 and -3 <= xtrack <= 15, (phase, wp_dist, xtrack)
             assert abs(alt_error) < 2.0 and bearing_diff == 0, (phase, alt_error)
+            circle_m = statistics.median(d - x for d, x, *_ in summary.nav_output[phase]
+                                         if abs(x) < 30)
+            assert circle_m == pytest.approx(85.2, abs=1.0), (phase, circle_m)
     # Flight statistics saved every 31 s, each save told unasked on the link: STAT_RUNTIME
     # the seconds since boot, STAT_FLTTIME those flying (fewer), both INT32, index 65535.
     for summary in (rec, sim):

@@ -32,6 +32,14 @@ NAV_TAXI = 7  # PX4: a takeoff to an altitude it is already at; rolls on, never 
 
 
 
+
+
+def isa_eas2tas_squared(alt_amsl_m: np.ndarray) -> np.ndarray:
+    """(true / equivalent airspeed)^2 = sea-level / local air density in the ISA
+    troposphere: how much wider a turn at the same bank is at that altitude."""
+    h = np.clip(alt_amsl_m, -500.0, 11_000.0)
+    return (1.0 - 2.25577e-5 * h) ** -4.2559
+
 class AutopilotState:
     """Per-vehicle arrays of N simulated fixed-wing vehicles and the helpers every part of
     the autopilot uses; `Autopilot` adds modes, takeoff, missions, failsafe and the step."""
@@ -157,13 +165,21 @@ class AutopilotState:
         return np.radians(self.params.array("ROLL_LIMIT_DEG"))
 
     def loiter_radius_m(self) -> np.ndarray:
-        """(N,) radius each vehicle loiters at: requested, never below its minimum turn
-        radius V^2 / (g tan(bank limit)) at the current airspeed."""
+        """(N,) radius each vehicle loiters at: requested, on ArduPlane grown with altitude as
+        its L1 controller does, never below its minimum turn radius V^2 / (g tan(bank
+        limit)) at the current airspeed."""
         requested = np.where(np.isnan(self.radius_override_m),
                              self.params.array("WP_LOITER_RAD"), self.radius_override_m)
+        radius = np.abs(requested)
+        if self.flavour != FLAVOUR_PX4:
+            # AP_L1_Control::loiter_radius with NAVL1_LIM_BANK 0 (the default): the radius
+            # times EAS2TAS squared, so that the bank it takes stays the same in thinner air.
+            # Recorded at 684 m AMSL: 84.9 m for WP_LOITER_RAD 80 (wp_dist less the
+            # cross-track error of NAV_CONTROLLER_OUTPUT); the ISA gives 85.5 m.
+            radius = radius * isa_eas2tas_squared(self.home_alt_amsl_m + self.state.alt_m)
         v = np.maximum(self.state.airspeed_m_s, self._base_airframe.airspeed_min_m_s)
         min_turn = v * v / (G_M_S2 * np.tan(self._roll_limit_rad()))
-        return np.maximum(np.abs(requested), min_turn)
+        return np.maximum(radius, min_turn)
 
     def _loiter_direction(self) -> np.ndarray:
         requested = np.where(np.isnan(self.radius_override_m),
