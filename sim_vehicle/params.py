@@ -125,6 +125,10 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("SIM_FS_WALL_S", 2.5, 0.0, 60.0, "s",
        "also require this many wall seconds without HEARTBEAT, so a GCS beating at 1 Hz "
        "of wall time does not trip the failsafe at high speedup"),
+    _i("TERRAIN_ENABLE", 1, 0, 1, "",
+       "terrain data in use: SYS_STATUS marks terrain present and enabled, and unhealthy "
+       "(no terrain data is simulated), as ArduPlane without its terrain tiles",
+       MAV_PARAM_TYPE_INT8),
     _i("FENCE_ENABLE", 0, 0, 1, "",
        "geofence on/off (the --fence-origin rectangle and uploaded zones)",
        MAV_PARAM_TYPE_INT8),

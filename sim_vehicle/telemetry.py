@@ -51,6 +51,12 @@ SENSOR_GPS = 0x20
 SENSOR_BATTERY = 0x2000000
 SENSOR_GEOFENCE = 0x100000  # MAV_SYS_STATUS_GEOFENCE
 SENSOR_PREARM_CHECK = 0x10000000
+# What the recorded ArduPlane SITL also marks: an RC receiver and logging, present, enabled
+# and healthy; terrain (TERRAIN_ENABLE 1) present and enabled, unhealthy (no terrain data).
+SENSOR_RC_RECEIVER = 0x10000
+SENSOR_TERRAIN = 0x400000
+SENSOR_LOGGING = 0x1000000
+_ARDUPILOT_ALSO = SENSOR_RC_RECEIVER | SENSOR_LOGGING
 
 # AUTOPILOT_VERSION.capabilities: MISSION_FLOAT | PARAM_FLOAT | MISSION_INT | COMMAND_INT |
 # MAVLINK2, plus how integer parameters sit in PARAM_VALUE's float: ArduPilot casts them
@@ -699,6 +705,11 @@ class TelemetryEncoder:
         if not self.ap.gps_detected:  # as ArduPilot: a GPS not found yet is not present
             present &= ~SENSOR_GPS
             enabled &= ~SENSOR_GPS
+        if self.flavour != FLAVOUR_PX4:
+            terrain = SENSOR_TERRAIN if self.ap.params.value("TERRAIN_ENABLE", i) else 0
+            present |= _ARDUPILOT_ALSO | terrain
+            enabled |= _ARDUPILOT_ALSO | terrain
+            health |= _ARDUPILOT_ALSO
         # As ArduPilot (GCS_MAVLINK::update_sensor_status_flags): the geofence is present
         # while a fence is loaded or on, enabled while on, and healthy unless breached, also
         # when there is none (MAVProxy says "fence breach" whenever the health bit is clear).

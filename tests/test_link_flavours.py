@@ -311,7 +311,9 @@ def test_ardupilot_known_by_its_heartbeat_flies_by_arduplane_numbers(tmp_path):
 def test_a_configured_flavour_the_heartbeat_contradicts_is_warned_about_and_used(tmp_path):
     """link.flavour px4 against an ArduPilot HEARTBEAT: a warning naming both, and PX4's
     numbering (arm first, NAV_TAKEOFF at an AMSL altitude, PX4 parameter names)."""
-    with Sim(count=1, speedup=SPEEDUP) as sim:
+    # Without terrain in use: its terrain, present and unhealthy in SYS_STATUS, keeps PX4's
+    # rule (every present and enabled sensor healthy) from ever calling it ready.
+    with Sim(count=1, speedup=SPEEDUP, args=("--param", "TERRAIN_ENABLE=0")) as sim:
         cfg_path = _config(tmp_path, sim.instance, link={"flavour": "px4"})
         err = _fly(sim, cfg_path, tmp_path, lambda comp: sim.wait_log("Takeoff to", WAIT_S))
     assert "configured flavour px4 but the HEARTBEAT says ardupilot" in err, err[-3000:]

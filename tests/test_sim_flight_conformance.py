@@ -145,6 +145,8 @@ class Summary:
         default_factory=lambda: defaultdict(list))
     # LOCAL_POSITION_NED against GLOBAL_POSITION_INT (_local_against_global).
     local_position: list[tuple[float, float]] = field(default_factory=list)
+    # SYS_STATUS on the companion link, per phase: (present, enabled, healthy) -> count.
+    sensors: dict[str, Counter] = field(default_factory=lambda: defaultdict(Counter))
 
 
 def _phase(hb, flavour: str) -> str:
@@ -233,6 +235,10 @@ def summarise(seen: list[Seen], flavour: str, home_amsl_m: float) -> Summary:
         elif name == "NAV_CONTROLLER_OUTPUT":
             s.nav_output[phase].append((msg.wp_dist, msg.xtrack_error, abs(msg.nav_roll),
                                         msg.alt_error, msg.nav_bearing - msg.target_bearing))
+        elif name == "SYS_STATUS":
+            s.sensors[phase][(msg.onboard_control_sensors_present,
+                              msg.onboard_control_sensors_enabled,
+                              msg.onboard_control_sensors_health)] += 1
         elif name == "BATTERY_STATUS":
             s.battery_kind.add((msg.battery_function, msg.type))
             s.battery[phase].append((msg.current_battery / 100.0, msg.current_consumed,
@@ -597,6 +603,12 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
             circle_m = statistics.median(d - x for d, x, *_ in summary.nav_output[phase]
                                          if abs(x) < 30)
             assert circle_m == pytest.approx(85.2, abs=1.0), (phase, circle_m)
+    # SYS_STATUS in flight: the same sensors present, enabled and healthy (recorded: an RC
+    # receiver and logging too, and terrain present and enabled but unhealthy, with no
+    # terrain data; the geofence healthy with no fence).
+    for phase in ("guided", "rtl"):
+        flags = [x.sensors[phase].most_common(1)[0][0] for x in (rec, sim)]
+        assert flags[0] == flags[1], (phase, [tuple(hex(v) for v in f) for f in flags])
     # Flight statistics saved every 31 s, each save told unasked on the link: STAT_RUNTIME
     # the seconds since boot, STAT_FLTTIME those flying (fewer), both INT32, index 65535.
     for summary in (rec, sim):
