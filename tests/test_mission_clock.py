@@ -152,7 +152,10 @@ def test_two_aircraft_booted_apart_fly_one_mission_on_the_utc_clock(tmp_path):
     # larger): more than the future window and the neighbour timeout.
     gap_s = clock[1] - clock[0]
     assert gap_s > BOOT_GAP_S - 1.5, clock
-    _, uav_logs = replay.read_run(run_dir)
+    cfg_run, uav_logs = replay.read_run(run_dir)
+    # Replay re-decides each decision from its logged inputs, on the mission clock.
+    check = replay.check_decisions(cfg_run, uav_logs)
+    assert check["checked"] >= 4 and check["agreed"] == check["checked"], check
     for lg in uav_logs:
         other = 1 - lg.uav_id
         assert lg.decisions and all(d["t_s"] >= START_S for d in lg.decisions)
