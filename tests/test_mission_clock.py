@@ -16,7 +16,7 @@ from cap_companion.adapters.autopilot_view import AutopilotView
 from cap_companion.companion import MissionParams
 from cap_companion.live_config import load_live_config
 from mavlink_vocab.ports import tcp_port
-from sim_vehicle.testing import wait_for
+from sim_vehicle.testing import Sim, connect, recv, wait_for
 from swarm_shared import timebase
 from swarm_shared.geo import GeoOrigin
 from tests.test_live_swarm import Companion, _config, _exe, _read_all
@@ -170,3 +170,16 @@ def test_two_aircraft_booted_apart_fly_one_mission_on_the_utc_clock(tmp_path):
     first = min(t for msgs in logs.values() for topic, t, _d in msgs
                 if topic.endswith("/decision"))
     assert abs(first / 1e9 - (epoch_s + START_S)) < 2.0
+
+
+def test_sim_vehicles_system_time_counts_from_its_start_time():
+    """sim-vehicle --start-time (as ArduPilot SITL's): SYSTEM_TIME is that UTC plus the
+    simulated time, 0 until the GPS fix, on every vehicle of the process."""
+    with Sim(count=2, speedup=10, args=("--start-time", "2027-01-15T08:00:00Z")) as sim:
+        for k in range(2):
+            conn = connect(sim.port(k))
+            msg = recv(conn, "SYSTEM_TIME", cond=lambda m: m.time_unix_usec > 0)
+            utc_s = timebase.epoch_unix_s("2027-01-15T08:00:00Z")
+            assert msg.time_unix_usec / 1e6 - msg.time_boot_ms / 1e3 == pytest.approx(
+                utc_s, abs=0.01)
+            conn.close()

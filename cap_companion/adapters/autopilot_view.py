@@ -52,6 +52,8 @@ FAILSAFE_STATES = (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY)
 STATUSTEXT_CHUNK_BYTES = 50  # a full chunk: more of the same text follows
 STATUSTEXT_CHUNK_WAIT_S = 1.0  # vehicle seconds after which a text ends on a full chunk
 REBOOT_BACKSTEP_S = 10.0
+# A GPS-disciplined UTC and the boot clock keep one offset to well under a millisecond (the
+# recorded ArduPlane: 0.1 ms over 900 s); a step beyond this is a clock set anew.
 UTC_DISAGREE_S = 0.5
 NULL_ISLAND_E7 = 100_000  # 0.01 deg
 # HEARTBEAT types that are not an autopilot (pymavlink's wait_heartbeat skips the same).

@@ -31,14 +31,12 @@ NAV_SINK = 6  # PX4: a takeoff cut short by a mode change; wings level, sinking 
 NAV_TAXI = 7  # PX4: a takeoff to an altitude it is already at; rolls on, never rotates
 
 
-
-
-
 def isa_eas2tas_squared(alt_amsl_m: np.ndarray) -> np.ndarray:
     """(true / equivalent airspeed)^2 = sea-level / local air density in the ISA
     troposphere: how much wider a turn at the same bank is at that altitude."""
     h = np.clip(alt_amsl_m, -500.0, 11_000.0)
     return (1.0 - 2.25577e-5 * h) ** -4.2559
+
 
 class AutopilotState:
     """Per-vehicle arrays of N simulated fixed-wing vehicles and the helpers every part of
