@@ -277,6 +277,9 @@ class Companion:
         self._speed_asks, self._speed_given_up = 0, False
         self._last_tel: Telemetry | None = None
         self._last_coast_hello_s = -math.inf
+        # The newest stamp of a hello heard from the swarm (None: none yet): while coasting,
+        # how far the swarm's clock is known to have moved.
+        self._swarm_heard_t_s: float | None = None
         self._own_mode_seen = self._armed_seen = False
         self._at_takeoff_alt_s = math.inf
         self._loiter_radius_m = DEFAULT_LOITER_RADIUS_M
@@ -304,6 +307,8 @@ class Companion:
                 return "loss"
             arrival = self.radio.arrival_s(now_s)
         self._delay.push(hello, arrival)
+        if self._swarm_heard_t_s is None or hello.t_s > self._swarm_heard_t_s:
+            self._swarm_heard_t_s = hello.t_s
         return "queued"
 
     def screen(self, sender_pos_enu_m: tuple[float, float],
@@ -564,6 +569,13 @@ class Companion:
         if self.phase != "SEARCH" or self.agents is None or tel is None:
             return out
         period = self.swarm.hello.period_s
+        if self._swarm_heard_t_s is not None:
+            # The estimate runs on at the rate the vehicle clock last ran at, also while a
+            # simulator holds its clock (pacing) and every vehicle of it stands still: then
+            # the swarm's own hellos stop advancing too. So a companion that hears a swarm
+            # coasts no further than it has heard that swarm's time move (a link cut alone
+            # stops nobody else's hellos); one that hears none coasts on its estimate.
+            t_s = min(t_s, max(self._swarm_heard_t_s, tel.t_s) + period)
         if t_s - max(tel.t_s, self._last_coast_hello_s) < period:
             return out
         self._last_coast_hello_s = t_s

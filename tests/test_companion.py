@@ -232,6 +232,26 @@ def test_coasting_sends_hellos_with_the_last_known_time_and_decides_nothing():
     assert len({h.seq for h in sent}) == len(sent)
 
 
+def test_coasting_goes_no_further_than_the_swarms_hellos_show_its_time_move():
+    """A simulator that holds its clock (pacing) stops every vehicle: the estimate runs on,
+    the swarm's hellos do not. One coasting hello, then none until the swarm's time moves;
+    a link cut alone leaves the others' hellos coming, and the coasting goes on."""
+    c = make()
+    st = VehicleStatus(connected=True, mode="GUIDED", armed=True, prearm_ok=True)
+    c.step(tel(120.0, alt=100), st)
+    c.step(tel(121.0, alt=100), st)
+    own = (3000.0, 400.0)
+    assert c.hear(_hello(2, (3100.0, 500.0), t=120.8), own, 1.0, 121.0) == "queued"
+    held = [h for t in np.arange(121.5, 141.0, 0.5) for h in c.coast(float(t)).hellos]
+    assert len(held) == 1 and held[0].t_s == 121.0
+    # The others' clock moves on (only this link was cut): hellos again, one per period.
+    resumed = []
+    for k, t in enumerate(np.arange(141.0, 161.0, 0.5)):
+        c.hear(_hello(2, (3100.0, 500.0), seq=k + 1, t=float(t) - 0.2), own, 1.0, float(t))
+        resumed += c.coast(float(t)).hellos
+    assert 9 <= len(resumed) <= 11 and {h.t_s for h in resumed} == {121.0}
+
+
 def test_the_runtime_flies_any_vehicle_behind_the_vehicle_interface(tmp_path):
     """CompanionRuntime against a fake vehicle (tests/fake_vehicle.py) instead of MAVLink:
     the whole flight flow, decisions, a heartbeat per vehicle second, every command logged
