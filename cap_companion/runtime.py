@@ -72,9 +72,10 @@ class CompanionRuntime:
         self.live_map = live_map
         self.started_unix_s = round(time.time(), 3)
         # mission.clock "utc": the mission's time zero, and the log's anchor with it, so
-        # that log_time is the UTC the autopilots report.
+        # that log_time is the UTC the autopilots report. A launcher's anchor is that epoch
+        # already (utc_epoch_s checks it), and is kept to the nanosecond its other files use.
         self.utc_epoch_s = cfg.mission.utc_epoch_s(time_anchor_ns)
-        if self.utc_epoch_s is not None:
+        if self.utc_epoch_s is not None and time_anchor_ns is None:
             time_anchor_ns = round(self.utc_epoch_s * 1e9)
         self.anchor_ns = time_anchor_ns
         self._clock_known = False  # a position report has given the vehicle clock

@@ -32,6 +32,7 @@ from sim_vehicle.testing import (
     multicast_group,
     wait_for,
 )
+from swarm_shared import timebase
 
 BIN = Path(sys.executable).parent
 
@@ -317,6 +318,13 @@ def test_cap_swarm_runs_over_unicast_and_leaves_no_process_behind(tmp_path):
     # Each took its mission clock from its autopilot's UTC, which counts from the anchor.
     clocks = [e["boot_to_mission_s"] for e in stops if e["event"].startswith("mission clock")]
     assert len(clocks) == 3 and all(abs(c) < 0.01 for c in clocks), clocks
+    # ... and every file of the run keeps the launcher's anchor, to the nanosecond.
+    anchors = set()
+    for name in ("sim.mcap", "uav0.mcap", "uav1.mcap", "uav2.mcap"):
+        with open(out / name, "rb") as f:
+            (meta,) = [m.metadata for m in make_reader(f).iter_metadata() if m.name == "run"]
+        anchors.add(meta[timebase.ANCHOR_KEY])
+    assert len(anchors) == 1, anchors
     withheld = [e["patches_withheld"] for e in stops if e["event"] == "companion stop"]
     assert len(withheld) == 3 and res["patches_withheld"] == sum(withheld), (res, withheld)
     assert (out / "run.png").read_bytes()[:4] == b"\x89PNG"
