@@ -231,10 +231,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds before pre-arm checks pass (default 3)")
     p.add_argument("--bind", default="127.0.0.1", help="TCP listen address")
     p.add_argument("--start-time", type=_start_time, metavar="UTC",
-                   help="UTC at simulated time 0, Unix seconds or ISO 8601 with its offset, "
-                   "which SYSTEM_TIME counts on "
-                   "from (as SITL's --start-time; default: the run's --time-anchor-unix-ns, "
-                   "else the wall clock at start)")
+                   help="UTC at simulated time 0, which SYSTEM_TIME counts on from: Unix "
+                   "seconds or ISO 8601 with its offset (as SITL's --start-time; default: the "
+                   "run's --time-anchor-unix-ns, else the wall clock at start)")
     p.add_argument("--time-anchor-unix-ns", type=timebase.anchor_arg, metavar="NS",
                    help="the run's time anchor for sim.mcap, UTC ns (log_time = anchor + "
                    "simulated time; default: when the simulator starts)")

@@ -152,11 +152,18 @@ def test_a_vehicle_back_on_the_ground_takes_off_again():
     assert kinds(c.step(tel(52.0, alt=2), st)) == [("set_mode", "TAKEOFF")]
 
 
-def test_a_mode_changed_by_someone_else_is_respected_until_handed_back():
+def _searching() -> tuple[Companion, VehicleStatus]:
+    """A companion searching (past the mission start, in GUIDED at 100 m) with positions
+    at 120 and 121 s, and the status it flew with."""
     c = make()
     st = VehicleStatus(connected=True, mode="GUIDED", armed=True, prearm_ok=True)
     c.step(tel(120.0, alt=100), st)
     c.step(tel(121.0, alt=100), st)
+    return c, st
+
+
+def test_a_mode_changed_by_someone_else_is_respected_until_handed_back():
+    c, st = _searching()
     assert c.phase == "SEARCH"
     rtl = dataclasses.replace(st, mode="RTL")
     assert kinds(c.step(tel(122.0, alt=100), rtl)) == [] and c.phase == "OVERRIDE"
@@ -167,10 +174,7 @@ def test_a_mode_changed_by_someone_else_is_respected_until_handed_back():
 
 
 def test_a_failsafe_the_autopilot_reports_is_respected_in_any_mode_while_it_lasts():
-    c = make()
-    st = VehicleStatus(connected=True, mode="GUIDED", armed=True, prearm_ok=True)
-    c.step(tel(120.0, alt=100), st)
-    c.step(tel(121.0, alt=100), st)
+    c, st = _searching()
     assert c.phase == "SEARCH"
     # PX4's failsafe Hold is the companion's GUIDED: only the HEARTBEAT tells.
     held = dataclasses.replace(st, failsafe=True)
@@ -218,10 +222,7 @@ def test_a_speed_the_airframe_cannot_fly_is_asked_for_three_times_then_reported(
 
 
 def test_coasting_sends_hellos_with_the_last_known_time_and_decides_nothing():
-    c = make()
-    st = VehicleStatus(connected=True, mode="GUIDED", armed=True, prearm_ok=True)
-    c.step(tel(120.0, alt=100), st)
-    c.step(tel(121.0, alt=100), st)
+    c, _ = _searching()
     sent = []
     for t in np.arange(121.5, 141.0, 0.5):  # 20 s of estimated time without a position
         out = c.coast(float(t))
@@ -236,10 +237,7 @@ def test_coasting_goes_no_further_than_the_swarms_hellos_show_its_time_move():
     """A simulator that holds its clock (pacing) stops every vehicle: the estimate runs on,
     the swarm's hellos do not. One coasting hello, then none until the swarm's time moves;
     a link cut alone leaves the others' hellos coming, and the coasting goes on."""
-    c = make()
-    st = VehicleStatus(connected=True, mode="GUIDED", armed=True, prearm_ok=True)
-    c.step(tel(120.0, alt=100), st)
-    c.step(tel(121.0, alt=100), st)
+    c, _ = _searching()
     own = (3000.0, 400.0)
     assert c.hear(_hello(2, (3100.0, 500.0), t=120.8), own, 1.0, 121.0) == "queued"
     held = [h for t in np.arange(121.5, 141.0, 0.5) for h in c.coast(float(t)).hellos]

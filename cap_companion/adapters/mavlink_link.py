@@ -306,13 +306,14 @@ class VehicleLink:
         it over the vehicle time since the last check (no position at all yet: that one),
         and with quiet_streams those above 125 %; `restart` begins the next count."""
         tel = self.view.telemetry
+        needed = self._needed()
         if tel is None:
             # No position yet; with a UTC clock maybe for want of the autopilot's UTC.
             return [msg_id for msg_id in (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                                           mavlink.MAVLINK_MSG_ID_SYSTEM_TIME)
-                    if msg_id in self._needed()]
+                    if msg_id in needed]
         short = []
-        for msg_id, rate_hz in self._needed().items():
+        for msg_id, rate_hz in needed.items():
             first, n = self._stream_seen.get(msg_id, [tel.t_s, 0])
             span = tel.t_s - first
             if span < 3.0 / rate_hz:
