@@ -99,9 +99,15 @@ def epoch_unix_s(value: object, what: str = "mission.epoch_utc") -> float:
         seconds = when.timestamp()
     else:
         raise ValueError(f"{what}: a UTC date and time or Unix seconds, got {value!r}")
-    if not (seconds > 0 and seconds < 2**32):  # after 1970, and a time_unix_usec can hold it
+    if not plausible_unix_s(seconds):
         raise ValueError(f"{what}: not a date this side of 1970..2106, got {value!r}")
     return seconds
+
+
+def plausible_unix_s(seconds: float) -> bool:
+    """A UTC this code takes for one: after 1970 and before 2106 (u32 seconds), so that the
+    mission time counted from any epoch fits every stamp it goes into."""
+    return 0.0 < seconds < 2.0**32
 
 
 def iso_utc(unix_s: float) -> str:

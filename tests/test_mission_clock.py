@@ -53,6 +53,14 @@ def test_positions_wait_for_the_autopilots_utc_and_count_from_the_epoch():
     assert view.telemetry.t_s == pytest.approx(4.5)
 
 
+def test_a_utc_no_date_can_have_is_ignored_and_counted():
+    view = AutopilotView(1, ORIGIN, utc_epoch_s=1_800_000_000.0)
+    view.feed(mavlink.MAVLink_system_time_message(2**63, 7000))
+    view.feed(_position(8.0))
+    assert view.counts.utc_implausible == 1 and view.clock_offset_s is None
+    assert view.telemetry is None and view.counts.no_utc_time == 1
+
+
 def test_a_reboot_takes_the_utc_offset_afresh():
     view = AutopilotView(1, ORIGIN, utc_epoch_s=1_800_000_000.0)
     view.feed(_system_time(1_800_000_100.0, 100.0))

@@ -39,6 +39,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_vocab import modes
+from swarm_shared import timebase
 from swarm_shared.geo import GeoOrigin
 
 from ..companion import Telemetry, VehicleStatus
@@ -131,6 +132,7 @@ class ViewCounts:
     no_utc_time: int = 0  # positions before the autopilot reported its UTC
     before_epoch: int = 0  # positions stamped before the UTC epoch
     utc_disagreed: int = 0  # SYSTEM_TIMEs off the offset taken
+    utc_implausible: int = 0  # SYSTEM_TIMEs with a UTC outside 1970..2106, ignored
 
 
 @dataclass
@@ -292,6 +294,10 @@ class AutopilotView:
 
     def _on_system_time(self, msg: Any) -> bool:
         if self.utc_epoch_s is None or msg.time_unix_usec == 0:
+            return False
+        if not timebase.plausible_unix_s(msg.time_unix_usec / 1e6):
+            # A u64 can say year 500000; mission times from it would fit no hello stamp.
+            self.counts.utc_implausible += 1
             return False
         boot_s = msg.time_boot_ms / 1000.0
         offset_s = msg.time_unix_usec / 1e6 - self.utc_epoch_s - boot_s
