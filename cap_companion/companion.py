@@ -281,6 +281,10 @@ class Companion:
         # how far the swarm's clock is known to have moved.
         self._swarm_heard_t_s: float | None = None
         self._own_mode_seen = self._armed_seen = False
+        # The vehicle's mode at the latest step, and when the phase began: in a phase that
+        # asks for a mode, any mode but that one and the one it began in is someone else's.
+        self._mode_now = ""
+        self._entry_mode = ""
         self._at_takeoff_alt_s = math.inf
         self._loiter_radius_m = DEFAULT_LOITER_RADIUS_M
         self._bank_limit_deg: float | None = None  # unreported: DEFAULT_BANK_LIMIT_DEG
@@ -331,6 +335,7 @@ class Companion:
             self._loiter_radius_m = status.loiter_radius_m
         if status.bank_limit_deg is not None:
             self._bank_limit_deg = status.bank_limit_deg
+        self._mode_now = status.mode
         self._flight_flow(tel, status, out)
         if self.phase == "SEARCH":
             self._search(tel, out)
@@ -352,7 +357,17 @@ class Companion:
         # Whether the phase's own mode (GUIDED, TAKEOFF, RTL) and arming were seen: a change
         # away from them afterwards was made by someone else.
         self._own_mode_seen = self._armed_seen = False
+        self._entry_mode = self._mode_now
         self._speed_asks, self._speed_given_up = 0, False
+
+    def _mode_changed_by_others(self, mode: str, own: tuple[str, ...]) -> bool:
+        """Whether the vehicle's `mode` was set by someone else (a pilot, a ground station,
+        a failsafe) in a phase that asks for one of `own`: once one of those was seen, any
+        other mode was; before, any mode but the one the phase began in was, since the
+        companion asks for nothing else."""
+        if mode in own:
+            return False
+        return self._own_mode_seen or mode != self._entry_mode
 
     def _flight_flow(self, tel: Telemetry, st: VehicleStatus, out: StepOutput) -> None:
         m = self.mission
@@ -373,8 +388,10 @@ class Companion:
             self._enter("TAKEOFF", tel, out, "pre-arm checks passed")
         if self.phase == "TAKEOFF":
             # Disarmed, or taken out of its takeoff, by someone else: never armed again.
-            taken = (self._armed_seen and not st.armed) or (
-                self._own_mode_seen and st.mode != "TAKEOFF" and not airborne)
+            # Airborne, the takeoff may end in GUIDED (PX4 ends it in Hold by itself).
+            own = ("TAKEOFF", "GUIDED") if airborne else ("TAKEOFF",)
+            taken = ((self._armed_seen and not st.armed)
+                     or self._mode_changed_by_others(st.mode, own))
             self._armed_seen |= st.armed
             self._own_mode_seen |= st.mode == "TAKEOFF" and st.armed
             if taken:
@@ -413,7 +430,7 @@ class Companion:
                 return
             if st.mode == "GUIDED":
                 self._own_mode_seen = True
-            elif self._own_mode_seen:
+            elif self._mode_changed_by_others(st.mode, ("GUIDED",)):
                 # Someone else changed the mode (a pilot, a ground station, a failsafe): the
                 # companion stops commanding until the vehicle is handed back in GUIDED.
                 self._enter("OVERRIDE", tel, out, f"mode changed to {st.mode} by the "
@@ -449,7 +466,7 @@ class Companion:
                 self._enter("DONE", tel, out, "disarmed")
             elif st.mode == "RTL":
                 self._own_mode_seen = True
-            elif self._own_mode_seen:
+            elif self._mode_changed_by_others(st.mode, ("RTL",)):
                 self._enter("OVERRIDE", tel, out, f"mode changed to {st.mode} by the "
                             "autopilot or its operator")
             else:

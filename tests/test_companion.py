@@ -311,3 +311,69 @@ def test_a_mode_changed_after_the_mission_ends_is_not_undone():
     assert kinds(c.step(tel(152.0, alt=100), loiter)) == [] and c.phase == "OVERRIDE"
     for t in range(153, 200):
         assert kinds(c.step(tel(float(t), alt=100), loiter)) == []
+
+
+def _never_asks(c: Companion, st: VehicleStatus, t0: float, alt: float = 100.0) -> None:
+    """Over the next 60 s (six retry intervals) the companion sends nothing at all."""
+    for t in range(int(t0), int(t0) + 60):
+        assert kinds(c.step(tel(float(t), alt=alt), st)) == [], (t, c.phase)
+
+
+def test_a_mode_switched_before_the_takeoff_took_is_never_overruled():
+    # The companion asked for TAKEOFF; before the vehicle shows it, its operator switches
+    # the mode (MANUAL -> FBWA): neither TAKEOFF nor arming is asked again.
+    c = make()
+    ground = VehicleStatus(connected=True, mode="MANUAL", prearm_ok=True)
+    assert kinds(c.step(tel(1), ground)) == [("set_mode", "TAKEOFF")]
+    fbwa = dataclasses.replace(ground, mode="FBWA")
+    assert kinds(c.step(tel(2), fbwa)) == [] and c.phase == "OVERRIDE"
+    _never_asks(c, fbwa, 3, alt=0.0)
+    assert c.phase == "DONE"  # disarmed in OVERRIDE
+
+
+def test_a_mode_switched_in_the_climb_out_is_never_overruled():
+    # ArduPlane climbing in TAKEOFF passes the airborne altitude in FBWA, its pilot's
+    # switch: the companion neither enters HOLD nor asks for GUIDED.
+    c = make()
+    st = VehicleStatus(connected=True, mode="TAKEOFF", prearm_ok=True, armed=True)
+    c.step(tel(1, alt=0), dataclasses.replace(st, armed=False))
+    c.step(tel(2, alt=5), st)
+    fbwa = dataclasses.replace(st, mode="FBWA")
+    assert kinds(c.step(tel(3, alt=30), fbwa)) == [] and c.phase == "OVERRIDE"
+    _never_asks(c, fbwa, 4)
+    c.step(tel(70, alt=100), dataclasses.replace(st, mode="GUIDED"))
+    assert c.phase == "HOLD"  # handed back in GUIDED
+
+
+def test_px4_switched_to_return_in_its_climb_out_is_never_taken_back():
+    # Above the airborne altitude PX4 still climbs in its takeoff (the companion waits for
+    # it to end in Hold); its pilot switches to Return: the companion asks for no Hold.
+    c = make()
+    st = VehicleStatus(mode="TAKEOFF", armed=True, **PX4)
+    c.phase = "TAKEOFF"
+    c.step(tel(10, alt=10), st)
+    rtl = dataclasses.replace(st, mode="RTL")
+    assert kinds(c.step(tel(11, alt=30), rtl)) == [] and c.phase == "OVERRIDE"
+    _never_asks(c, rtl, 12)
+
+
+def test_a_mode_switched_before_guided_took_after_the_climb_is_never_overruled():
+    # Airborne in TAKEOFF: the companion asks for GUIDED; before GUIDED shows, the operator
+    # switches to LOITER. Before this, GUIDED was asked again every retry interval.
+    c = make()
+    st = VehicleStatus(connected=True, mode="TAKEOFF", prearm_ok=True, armed=True)
+    c.step(tel(1, alt=5), st)
+    out = c.step(tel(2, alt=40), st)
+    assert c.phase == "HOLD" and ("set_mode", "GUIDED") in kinds(out)
+    assert ("set_mode", "GUIDED") not in kinds(c.step(tel(3, alt=45), st))  # still TAKEOFF
+    loiter = dataclasses.replace(st, mode="LOITER")
+    assert kinds(c.step(tel(4, alt=50), loiter)) == [] and c.phase == "OVERRIDE"
+    _never_asks(c, loiter, 5)
+
+
+def test_a_mode_switched_before_rtl_took_at_the_mission_end_is_never_overruled():
+    c, st = _searching()
+    assert kinds(c.step(tel(150.0, alt=100), st)) == [("set_mode", "RTL")]
+    loiter = dataclasses.replace(st, mode="LOITER")  # before the RTL showed
+    assert kinds(c.step(tel(151.0, alt=100), loiter)) == [] and c.phase == "OVERRIDE"
+    _never_asks(c, loiter, 152)
