@@ -586,13 +586,16 @@ class Companion:
         if self.phase != "SEARCH" or self.agents is None or tel is None:
             return out
         period = self.swarm.hello.period_s
-        if self._swarm_heard_t_s is not None:
+        if self.n_uavs > 1:
             # The estimate runs on at the rate the vehicle clock last ran at, also while a
             # simulator holds its clock (pacing) and every vehicle of it stands still: then
-            # the swarm's own hellos stop advancing too. So a companion that hears a swarm
-            # coasts no further than it has heard that swarm's time move (a link cut alone
-            # stops nobody else's hellos); one that hears none coasts on its estimate.
-            t_s = min(t_s, max(self._swarm_heard_t_s, tel.t_s) + period)
+            # the swarm's own hellos stop advancing too. So a companion coasts no further
+            # than it has heard the swarm's time move (a link cut alone stops nobody else's
+            # hellos). One that has heard nobody yet (a hold at the search start, before the
+            # first hellos) sends one coasting hello: none in range is missing the rest.
+            # Only a swarm of one coasts on its estimate alone.
+            heard = -math.inf if self._swarm_heard_t_s is None else self._swarm_heard_t_s
+            t_s = min(t_s, max(heard, tel.t_s) + period)
         if t_s - max(tel.t_s, self._last_coast_hello_s) < period:
             return out
         self._last_coast_hello_s = t_s

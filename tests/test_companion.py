@@ -222,15 +222,23 @@ def test_a_speed_the_airframe_cannot_fly_is_asked_for_three_times_then_reported(
 
 
 def test_coasting_sends_hellos_with_the_last_known_time_and_decides_nothing():
-    c, _ = _searching()
-    sent = []
-    for t in np.arange(121.5, 141.0, 0.5):  # 20 s of estimated time without a position
-        out = c.coast(float(t))
-        assert out.commands == [] and out.records == []
-        sent += out.hellos
-    assert 9 <= len(sent) <= 11
-    assert {h.t_s for h in sent} == {121.0}
-    assert len({h.seq for h in sent}) == len(sent)
+    lone = Companion(SwarmParams(), CapModel(2.0), 20.0, 1, 0, draws.run_key(3), MISSION)
+    st = VehicleStatus(connected=True, mode="GUIDED", armed=True, prearm_ok=True)
+    lone.step(tel(120.0, alt=100), st)
+    lone.step(tel(121.0, alt=100), st)
+    swarm, _ = _searching()
+    for c, expected in ((lone, range(9, 12)), (swarm, [1])):
+        sent = []
+        for t in np.arange(121.5, 141.0, 0.5):  # 20 s of estimated time without a position
+            out = c.coast(float(t))
+            assert out.commands == [] and out.records == []
+            sent += out.hellos
+        assert len(sent) in expected
+        assert {h.t_s for h in sent} == {121.0}
+        assert len({h.seq for h in sent}) == len(sent)
+    # The swarm's companion had heard nobody: a simulator's hold at the search start, before
+    # the first hellos, stops everyone's clock. Once others are heard, it coasts on as their
+    # time moves (the next test).
 
 
 def test_coasting_goes_no_further_than_the_swarms_hellos_show_its_time_move():
