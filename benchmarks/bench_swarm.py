@@ -20,6 +20,7 @@ telemetry has not kept up.
 Speedups are tried in increasing order and the search stops at the first that fails.
 
     .venv/bin/python benchmarks/bench_swarm.py [--sizes 20,40] [--speedups 5,10,15,20,30]
+        [--config SWARM.yaml] [--unsigned-hellos]
 The last line is JSON.
 """
 
@@ -40,6 +41,7 @@ import psutil
 from mcap.reader import make_reader
 
 ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "configs" / "demo.yaml"
 sys.path.insert(0, str(ROOT))
 
 from cap_companion import replay, swarm  # noqa: E402
@@ -151,11 +153,14 @@ def _delivery(run_dir: Path, rec: _Records, tx_m: float) -> tuple[float, int]:
     return (delivered / expected if expected else math.nan), expected
 
 
-def trial(n: int, speedup: float, mission_s: float, tmp: Path) -> dict:
-    cfg = load_live_config(ROOT / "configs" / "demo.yaml")
+def trial(n: int, speedup: float, mission_s: float, tmp: Path, config: Path = DEMO,
+          hello_keys: bool | None = None) -> dict:
+    cfg = load_live_config(config)
+    sim = dataclasses.replace(cfg.sim, speedup=speedup)
+    if hello_keys is not None:
+        sim = dataclasses.replace(sim, hello_keys=hello_keys)
     cfg = dataclasses.replace(
-        cfg, n_uavs=n, sim=dataclasses.replace(cfg.sim, speedup=speedup),
-        mission=dataclasses.replace(cfg.mission, duration_s=mission_s))
+        cfg, n_uavs=n, sim=sim, mission=dataclasses.replace(cfg.mission, duration_s=mission_s))
     run_dir = tmp / f"n{n}-s{speedup:g}"
     samples: list[tuple[float, float, float]] = []
     stop = threading.Event()
@@ -193,6 +198,10 @@ def main() -> int:
     ap.add_argument("--sizes", default="20,40")
     ap.add_argument("--speedups", default="5,10,15,20,30")
     ap.add_argument("--mission-s", type=float, default=200.0)
+    ap.add_argument("--config", type=Path, default=DEMO, help="swarm file (default: the demo)")
+    ap.add_argument("--unsigned-hellos", action="store_true",
+                    help="no per-UAV Ed25519 hello keys (sim.hello_keys: false): the cost of "
+                         "signing, which every receiver verifies")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
     speedups = sorted(float(s) for s in args.speedups.split(","))
@@ -201,14 +210,16 @@ def main() -> int:
         for n in sizes:
             best = None
             for s in speedups:
-                r = trial(n, s, args.mission_s, Path(tmp))
+                r = trial(n, s, args.mission_s, Path(tmp), args.config,
+                          False if args.unsigned_hellos else None)
                 print(json.dumps(r), flush=True)
                 if not r["ok"]:
                     break
                 best = r
             summary[str(n)] = {"max_speedup": best["speedup"] if best else None,
                                "at_max": best}
-    out = {"lag_limit": LAG_LIMIT, "delivery_limit": DELIVERY_LIMIT,
+    out = {"config": str(args.config), "hello_keys": not args.unsigned_hellos,
+           "lag_limit": LAG_LIMIT, "delivery_limit": DELIVERY_LIMIT,
            "behind_limit_s": BEHIND_LIMIT_S,
            **{f"max_speedup_{n}_uavs": summary[str(n)]["max_speedup"] for n in sizes},
            "detail": summary}
