@@ -53,6 +53,9 @@ FLUSH_WALL_S = 0.004
 NOTE_REPEAT_WALL_S = 10.0
 MAX_TICKS_PER_LOOP = 8  # when behind, still look at the sockets this often
 LAG_REPORT_WALL_S = 3.0
+# /sim/clock samples: at speedup 20 one wall second is 20 simulated ones, too coarse to
+# place a companion's host-clock stamps in simulated time while the pace is uneven.
+CLOCK_SAMPLE_WALL_S = 0.1
 
 log = logging.getLogger("sim-vehicle")
 
@@ -621,6 +624,7 @@ class SimServer:
                   + ("; waiting for a client on every SERIAL0" if cfg.wait_for_client else ""))
         last_report = wall0
         report = (wall0, 0.0, 0.0)  # wall, simulated t, lag at the last report
+        sample = (wall0, 0.0)  # wall, simulated t at the last /sim/clock sample
         while not self._stop and self.ap.t_s < cfg.duration_s:
             now = time.monotonic()
             if self.pacer is not None and not self.clock.waiting:
@@ -644,6 +648,8 @@ class SimServer:
                     self._read(obj, now)
                 if mask & selectors.EVENT_WRITE and not obj.closed:
                     self._flush(obj)
+            if now - sample[0] >= CLOCK_SAMPLE_WALL_S:
+                sample = self._sample_clock(now, sample)
             if now - last_report >= 1.0:
                 report = self._report_clock(now, report)
                 last_report = now
@@ -653,15 +659,23 @@ class SimServer:
         self._finish(time.monotonic() - self.clock.wall_start_s)
         return 0
 
+    def _sample_clock(self, now: float, sample: tuple[float, float]) -> tuple[float, float]:
+        """One /sim/clock record: simulated time against the host's monotonic clock, and the
+        speedup achieved since the last one."""
+        wall_prev, t_prev = sample
+        if self.recorder is not None:
+            clock = self.clock
+            achieved = (self.ap.t_s - t_prev) / max(now - wall_prev, 1e-9)
+            self.recorder.clock(self.ap.t_s, now - clock.wall_start_s, clock.speedup,
+                                achieved, clock.lag_s(now), monotonic_s=now)
+        return (now, self.ap.t_s)
+
     def _report_clock(self, now: float, report: tuple[float, float, float]
                       ) -> tuple[float, float, float]:
         wall_prev, t_prev, lag_reported = report
         clock = self.clock
         achieved = (self.ap.t_s - t_prev) / max(now - wall_prev, 1e-9)
         lag = clock.lag_s(now)
-        if self.recorder is not None:
-            self.recorder.clock(self.ap.t_s, now - clock.wall_start_s, clock.speedup,
-                                achieved, lag, monotonic_s=now)
         if lag - lag_reported >= 0.5 and now - wall_prev >= LAG_REPORT_WALL_S:
             text = (f"SIM: lagging, {achieved:.1f}x of {clock.speedup:g}x, lag "
                     f"{lag:.1f}s")
