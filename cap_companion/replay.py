@@ -40,6 +40,7 @@ from swarm_shared import timebase
 from swarm_shared.mcap_log import encode_json
 
 from . import decision_log
+from .config import ConfigError
 from .core import connectivity, draws, metrics
 from .core.mobility import decide
 from .live_config import LiveConfig, load_live_config
@@ -439,7 +440,7 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(res))
             return 0
         cfg, logs = read_run(args.run_dir)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, ConfigError) as exc:
         print(f"cap-replay: {exc}", file=sys.stderr)
         return 2
     if args.command == "metrics":

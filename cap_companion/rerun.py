@@ -18,6 +18,7 @@ outside the companion.
 from __future__ import annotations
 
 import base64
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,8 +33,9 @@ from swarm_shared.mcap_log import encode_json
 
 from . import companion_core as core
 from . import replay
+from .config import ConfigError
 from .hello_gate import epoch_of
-from .live_config import load_live_config
+from .live_config import LiveConfig, load_live_config
 
 CONTEXT_CHARS = 400
 
@@ -136,6 +138,33 @@ def _input_shown(rec: dict[str, Any]) -> dict[str, Any]:
     return shown
 
 
+def _keys_of_this_run(cfg: LiveConfig, uav_id: int, run_dir: Path) -> LiveConfig:
+    """`cfg` with its hello key files where they are now. The logged config names them as
+    the launcher saw them (cap-swarm: logs/<run>/keys/uav<K>.key, relative to where it ran),
+    so a run directory read from elsewhere, or moved, finds its own keys/ (or a shared HMAC
+    key beside its files) instead. Re-made hellos are compared byte for byte, signatures
+    included, so a companion's own key is needed: ConfigError naming both places if absent."""
+    private = cfg.hello_private_key_file
+    if private is not None:
+        logged = Path(private.replace("{uav_id}", str(uav_id)))
+        if not logged.exists():
+            here = run_dir / "keys" / logged.name
+            if not here.exists():
+                raise ConfigError(
+                    f"hello_private_key_file: UAV {uav_id}'s signing key, needed to re-make "
+                    f"its hellos, is neither at {logged} (as logged) nor at {here}")
+            cfg = dataclasses.replace(cfg, hello_private_key_file=str(
+                run_dir / "keys" / Path(private).name))
+    shared = cfg.hello_key_file
+    if shared is not None and not Path(shared).exists():
+        here = run_dir / Path(shared).name
+        if not here.exists():
+            raise ConfigError(f"hello_key_file: the swarm's HMAC key, needed to re-make the "
+                              f"hellos, is neither at {shared} (as logged) nor at {here}")
+        cfg = dataclasses.replace(cfg, hello_key_file=str(here))
+    return cfg
+
+
 def rerun_file(path: Path) -> dict[str, Any]:
     """Re-run one companion from its file; the result names the first divergence."""
     log = read_file(path)
@@ -151,7 +180,8 @@ def rerun_file(path: Path) -> dict[str, Any]:
         return result
     if log.config_yaml is None:
         raise ValueError(f"{path}: no config.yaml attachment")
-    cfg = load_live_config(yaml.safe_load(log.config_yaml))
+    cfg = _keys_of_this_run(load_live_config(yaml.safe_load(log.config_yaml)), uav_id,
+                            path.parent)
     run_id = log.meta.get("run_id")
     if not run_id:
         raise ValueError(f"{path}: no run_id in the run metadata, so the hello epoch "

@@ -366,6 +366,30 @@ def test_rerun_refies_every_companion_bit_for_bit_and_catches_every_tamper(live_
     assert _rerun(same)["identical"]
 
 
+def test_rerun_of_a_moved_run_finds_its_own_keys_or_names_where_it_looked(live_run, tmp_path,
+                                                                         capsys):
+    # A run directory copied elsewhere, its launcher's key path (as logged) gone: the
+    # companions' hellos are re-made, signatures and all, with the keys in its own keys/.
+    import shutil
+
+    moved = tmp_path / "moved"
+    shutil.copytree(live_run, moved)
+    keys, hidden = live_run / "keys", live_run / "keys-elsewhere"
+    keys.rename(hidden)
+    try:
+        res = _rerun(moved / "uav0.mcap")
+        assert res["identical"] and res["compared"]["hello_tx"] > 20, res
+        # Without them: a clear error naming both places, exit status 2, no traceback.
+        shutil.rmtree(moved / "keys")
+        capsys.readouterr()
+        assert replay.main(["rerun", str(moved), "--uav", "0"]) == 2
+        err = capsys.readouterr().err
+        assert "hello_private_key_file" in err and str(keys / "uav0.key") in err, err
+        assert str(moved / "keys" / "uav0.key") in err and "Traceback" not in err, err
+    finally:
+        hidden.rename(keys)
+
+
 # Panel types as the Foxglove app names them in a layout's configById ("<type>!<id>"); the
 # Log panel is "RosOut" there.
 FOXGLOVE_PANEL_TYPES = {"map", "3D", "Plot", "RawMessages", "RosOut"}
