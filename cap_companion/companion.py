@@ -277,9 +277,9 @@ class Companion:
         self._speed_asks, self._speed_given_up = 0, False
         self._last_tel: Telemetry | None = None
         self._last_coast_hello_s = -math.inf
-        # The newest stamp of a hello heard from the swarm (None: none yet): while coasting,
+        # The newest stamp of a hello heard from the swarm (-inf: none yet): while coasting,
         # how far the swarm's clock is known to have moved.
-        self._swarm_heard_t_s: float | None = None
+        self._swarm_heard_t_s = -math.inf
         self._own_mode_seen = self._armed_seen = False
         # The vehicle's mode at the latest step, and when the phase began: in a phase that
         # asks for a mode, any mode but that one and the one it began in is someone else's.
@@ -311,8 +311,7 @@ class Companion:
                 return "loss"
             arrival = self.radio.arrival_s(now_s)
         self._delay.push(hello, arrival)
-        if self._swarm_heard_t_s is None or hello.t_s > self._swarm_heard_t_s:
-            self._swarm_heard_t_s = hello.t_s
+        self._swarm_heard_t_s = max(self._swarm_heard_t_s, hello.t_s)
         return "queued"
 
     def screen(self, sender_pos_enu_m: tuple[float, float],
@@ -594,8 +593,7 @@ class Companion:
             # hellos). One that has heard nobody yet (a hold at the search start, before the
             # first hellos) sends one coasting hello: none in range is missing the rest.
             # Only a swarm of one coasts on its estimate alone.
-            heard = -math.inf if self._swarm_heard_t_s is None else self._swarm_heard_t_s
-            t_s = min(t_s, max(heard, tel.t_s) + period)
+            t_s = min(t_s, max(self._swarm_heard_t_s, tel.t_s) + period)
         if t_s - max(tel.t_s, self._last_coast_hello_s) < period:
             return out
         self._last_coast_hello_s = t_s
