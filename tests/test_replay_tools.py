@@ -506,7 +506,8 @@ def test_the_live_swarm_is_on_a_foxglove_websocket_while_it_flies(live_run):
     anchor = int(_read(live_run / "sim.mcap")[0]["run"][timebase.ANCHOR_KEY])
     for topic in LIVE_TOPICS:
         times = [t for t, _ in got.get(topic, [])]
-        assert len(times) >= 3 and times == sorted(times) and times[0] >= anchor, topic
+        assert len(times) >= 3 and times == sorted(times) and times[0] >= anchor, (
+            topic, {t: len(v) for t, v in got.items()}, LIVE_VIEW.get("error"))
     fix = got["/uav2/gps"][-1][1]
     assert fix["frame_id"] == "uav2" and -90 <= fix["latitude"] <= 90
     metrics = got["/swarm/metrics"][-1][1]
