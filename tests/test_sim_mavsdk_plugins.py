@@ -148,18 +148,26 @@ def test_mavsdk_mission_flies_every_waypoint_with_progress_and_finishes(flavour:
                     f"not finished in 600 sim s: reached {reached}, progress {progress[-3:]}, "
                     f"now {mission.mission_progress()}")
             # MAVSDK (on SERIAL0) can see the end before this observer (on SERIAL1) has read
-            # the last MISSION_ITEM_REACHED: both links carry it at the same vehicle time,
-            # so it comes within a few simulated seconds.
+            # the last MISSION_ITEM_REACHED: both links carry it at the same vehicle time, so it
+            # comes before MISSION_CURRENT says the mission is complete, and within a few
+            # simulated seconds of that. The seconds count from when the observer itself reads
+            # the end: on a loaded host it reads the same vehicle time later than MAVSDK does.
+            # Every read keeps the item reports (one for positions alone would drop them).
             start = 1 if flavour == "ardupilot" else 0
             last = start + len(WAYPOINTS_NE_M)
-            finished_ms = recv(v.observer, "GLOBAL_POSITION_INT").time_boot_ms
+            complete_ms = None
+            complete_seen = False
             while last not in reached:
-                msg = recv(v.observer, ["GLOBAL_POSITION_INT", "MISSION_ITEM_REACHED"],
-                           MISSION_WALL_S)
-                if msg.get_type() == "MISSION_ITEM_REACHED":
+                msg = recv(v.observer, ["GLOBAL_POSITION_INT", "MISSION_ITEM_REACHED",
+                                        "MISSION_CURRENT"], MISSION_WALL_S)
+                kind = msg.get_type()
+                if kind == "MISSION_ITEM_REACHED":
                     reached.append(msg.seq)
-                else:
-                    assert msg.time_boot_ms - finished_ms < 5_000, (
+                elif kind == "MISSION_CURRENT":
+                    complete_seen |= msg.mission_state == 5  # MISSION_STATE_COMPLETE
+                elif complete_seen:
+                    complete_ms = complete_ms if complete_ms is not None else msg.time_boot_ms
+                    assert msg.time_boot_ms - complete_ms < 5_000, (
                         f"item {last} not reported 5 sim s after the end: {reached}")
             # Every waypoint was flown, the first one too.
             assert max(closest) < 60, closest
