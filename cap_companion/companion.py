@@ -50,6 +50,10 @@ from .radio import DelayLine, RadioModel
 # An autopilot that ends its takeoff itself (PX4 switches to Hold) and has not done so after
 # this long at the takeoff altitude is taken over anyway.
 TAKEOFF_GRACE_S = 60.0
+# HEARTBEATs after the ACK of an accepted arm or mode command by which the vehicle shows
+# it: ArduPilot sends one at once, PX4 at its next 1 Hz beat, whose state may still be the
+# one from before the command; the second is after it on both.
+BEATS_TO_SHOW_A_COMMAND = 2
 CLOCKS = ("vehicle", "utc")
 PHASES = ("WAIT_VEHICLE", "PREFLIGHT", "TAKEOFF", "HOLD", "SEARCH", "RTL", "OVERRIDE", "DONE")
 
@@ -180,6 +184,15 @@ class VehicleStatus:
     # while armed), whatever its mode: PX4 holds in a failsafe's delay in the very mode
     # (AUTO.LOITER) a reposition flies, and a reposition would take the vehicle back.
     failsafe: bool = False
+    # The companion's own arm and mode commands the autopilot accepted (its COMMAND_ACK),
+    # counted on this link, and the autopilot's HEARTBEATs since the latest of each (with
+    # the mode it asked for): a command that took and was undone before any HEARTBEAT
+    # showed it is then told from one that did not take.
+    arms_accepted: int = 0
+    beats_since_arm: int = 0
+    modes_accepted: int = 0
+    mode_accepted: str = ""
+    beats_since_mode: int = 0
 
 
 @dataclass(frozen=True)
@@ -285,6 +298,9 @@ class Companion:
         # asks for a mode, any mode but that one and the one it began in is someone else's.
         self._mode_now = ""
         self._entry_mode = ""
+        # The autopilot's count of accepted arm and mode commands at the latest step, and
+        # when the phase began: only those accepted in the phase count for it.
+        self._accepted_now = self._entry_accepted = (0, 0)
         self._at_takeoff_alt_s = math.inf
         self._loiter_radius_m = DEFAULT_LOITER_RADIUS_M
         self._bank_limit_deg: float | None = None  # unreported: DEFAULT_BANK_LIMIT_DEG
@@ -335,6 +351,7 @@ class Companion:
         if status.bank_limit_deg is not None:
             self._bank_limit_deg = status.bank_limit_deg
         self._mode_now = status.mode
+        self._accepted_now = (status.arms_accepted, status.modes_accepted)
         self._flight_flow(tel, status, out)
         if self.phase == "SEARCH":
             self._search(tel, out)
@@ -357,16 +374,29 @@ class Companion:
         # away from them afterwards was made by someone else.
         self._own_mode_seen = self._armed_seen = False
         self._entry_mode = self._mode_now
+        self._entry_accepted = self._accepted_now
         self._speed_asks, self._speed_given_up = 0, False
 
-    def _mode_changed_by_others(self, mode: str, own: tuple[str, ...]) -> bool:
-        """Whether the vehicle's `mode` was set by someone else (a pilot, a ground station,
-        a failsafe) in a phase that asks for one of `own`: once one of those was seen, any
-        other mode was; before, any mode but the one the phase began in was, since the
-        companion asks for nothing else."""
-        if mode in own:
+    def _mode_changed_by_others(self, st: VehicleStatus, own: tuple[str, ...]) -> bool:
+        """Whether the vehicle's mode was set by someone else (a pilot, a ground station,
+        a failsafe) in a phase that asks for one of `own`: once one of those was seen, or
+        the autopilot accepted the companion's command for one of them and still shows
+        another mode BEATS_TO_SHOW_A_COMMAND heartbeats later, any other mode was; before,
+        any mode but the one the phase began in was, since the companion asks for nothing
+        else."""
+        if st.mode in own:
             return False
-        return self._own_mode_seen or mode != self._entry_mode
+        took = (st.modes_accepted > self._entry_accepted[1] and st.mode_accepted in own
+                and st.beats_since_mode >= BEATS_TO_SHOW_A_COMMAND)
+        return self._own_mode_seen or took or st.mode != self._entry_mode
+
+    def _disarmed_by_others(self, st: VehicleStatus) -> bool:
+        """Whether the vehicle was disarmed by someone else after the companion armed it:
+        it was seen armed, or the autopilot accepted the companion's arm command in this
+        phase and shows it disarmed BEATS_TO_SHOW_A_COMMAND heartbeats later."""
+        took = (st.arms_accepted > self._entry_accepted[0]
+                and st.beats_since_arm >= BEATS_TO_SHOW_A_COMMAND)
+        return not st.armed and (self._armed_seen or took)
 
     def _flight_flow(self, tel: Telemetry, st: VehicleStatus, out: StepOutput) -> None:
         m = self.mission
@@ -389,8 +419,7 @@ class Companion:
             # Disarmed, or taken out of its takeoff, by someone else: never armed again.
             # Airborne, the takeoff may end in GUIDED (PX4 ends it in Hold by itself).
             own = ("TAKEOFF", "GUIDED") if airborne else ("TAKEOFF",)
-            taken = ((self._armed_seen and not st.armed)
-                     or self._mode_changed_by_others(st.mode, own))
+            taken = self._disarmed_by_others(st) or self._mode_changed_by_others(st, own)
             self._armed_seen |= st.armed
             self._own_mode_seen |= st.mode == "TAKEOFF" and st.armed
             if taken:
@@ -429,7 +458,7 @@ class Companion:
                 return
             if st.mode == "GUIDED":
                 self._own_mode_seen = True
-            elif self._mode_changed_by_others(st.mode, ("GUIDED",)):
+            elif self._mode_changed_by_others(st, ("GUIDED",)):
                 # Someone else changed the mode (a pilot, a ground station, a failsafe): the
                 # companion stops commanding until the vehicle is handed back in GUIDED.
                 self._enter("OVERRIDE", tel, out, f"mode changed to {st.mode} by the "
@@ -465,7 +494,7 @@ class Companion:
                 self._enter("DONE", tel, out, "disarmed")
             elif st.mode == "RTL":
                 self._own_mode_seen = True
-            elif self._mode_changed_by_others(st.mode, ("RTL",)):
+            elif self._mode_changed_by_others(st, ("RTL",)):
                 self._enter("OVERRIDE", tel, out, f"mode changed to {st.mode} by the "
                             "autopilot or its operator")
             else:

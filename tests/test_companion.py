@@ -385,3 +385,64 @@ def test_a_mode_switched_before_rtl_took_at_the_mission_end_is_never_overruled()
     loiter = dataclasses.replace(st, mode="LOITER")  # before the RTL showed
     assert kinds(c.step(tel(151.0, alt=100), loiter)) == [] and c.phase == "OVERRIDE"
     _never_asks(c, loiter, 152)
+
+
+def _accepted(st: VehicleStatus, kind: str, beats: int, mode: str = "") -> VehicleStatus:
+    """`st` after the autopilot accepted one more of the companion's `kind` commands and
+    sent `beats` HEARTBEATs since (what the link's view counts)."""
+    if kind == "arm":
+        return dataclasses.replace(st, arms_accepted=st.arms_accepted + 1,
+                                   beats_since_arm=beats)
+    return dataclasses.replace(st, modes_accepted=st.modes_accepted + 1, mode_accepted=mode,
+                               beats_since_mode=beats)
+
+
+def test_a_disarm_before_any_heartbeat_showed_the_arming_is_never_re_armed():
+    # The autopilot accepted the arm command and its operator disarmed at once: no
+    # HEARTBEAT ever showed the vehicle armed (PX4 beats at 1 Hz). Two beats after the ACK
+    # it is disarmed: someone disarmed it. Before, the companion armed it again 10 s later.
+    c = make()
+    ground = VehicleStatus(mode="GUIDED", **PX4)  # PX4 on the ground reports Hold
+    assert kinds(c.step(tel(1), ground)) == [("arm", "")]
+    one_beat = _accepted(ground, "arm", 1)
+    assert kinds(c.step(tel(2), one_beat)) == [] and c.phase == "TAKEOFF"  # may be stale
+    two_beats = dataclasses.replace(one_beat, beats_since_arm=2)
+    assert kinds(c.step(tel(3), two_beats)) == [] and c.phase == "OVERRIDE"
+    _never_asks(c, two_beats, 4, alt=0.0)
+    # An arm command that was never accepted is asked again, as before.
+    c = make()
+    c.step(tel(1), ground)
+    silent = dataclasses.replace(ground, beats_since_arm=5)
+    assert kinds(c.step(tel(11), silent)) == [("arm", "")] and c.phase == "TAKEOFF"
+
+
+def test_a_mode_switched_back_before_any_heartbeat_showed_it_is_never_overruled():
+    # The autopilot accepted TAKEOFF, and its operator switched back to MANUAL before a
+    # HEARTBEAT showed TAKEOFF: two beats after the ACK it is MANUAL, someone else's mode.
+    c = make()
+    ground = VehicleStatus(connected=True, mode="MANUAL", prearm_ok=True)
+    assert kinds(c.step(tel(1), ground)) == [("set_mode", "TAKEOFF")]
+    back = _accepted(ground, "set_mode", 2, "TAKEOFF")
+    assert kinds(c.step(tel(2), back)) == [] and c.phase == "OVERRIDE"
+    _never_asks(c, back, 3, alt=0.0)
+    # The same after the climb: GUIDED accepted, back in TAKEOFF two beats later. (At the
+    # mission end the mode RTL began in is GUIDED, which hands the vehicle back anyway.)
+    c = make()
+    st = VehicleStatus(connected=True, mode="TAKEOFF", prearm_ok=True, armed=True)
+    c.step(tel(1, alt=5), st)
+    assert ("set_mode", "GUIDED") in kinds(c.step(tel(2, alt=40), st)) and c.phase == "HOLD"
+    assert kinds(c.step(tel(3, alt=45), _accepted(st, "set_mode", 1, "GUIDED"))) == []
+    back = _accepted(st, "set_mode", 2, "GUIDED")
+    assert kinds(c.step(tel(4, alt=50), back)) == [] and c.phase == "OVERRIDE"
+    _never_asks(c, back, 5)
+
+
+def test_a_command_accepted_in_an_earlier_phase_does_not_count_in_this_one():
+    # GUIDED accepted in HOLD; later the companion asks for RTL, which has not taken yet:
+    # the vehicle still in GUIDED is waited for and asked again, not taken for a takeover.
+    c, st = _searching()
+    st = _accepted(st, "set_mode", 40, "GUIDED")
+    c.step(tel(149.0, alt=100), st)
+    assert kinds(c.step(tel(150.0, alt=100), st)) == [("set_mode", "RTL")]
+    assert kinds(c.step(tel(160.0, alt=100), st)) == [("set_mode", "RTL")]
+    assert c.phase == "RTL"

@@ -215,14 +215,28 @@ class AutopilotView:
         name, self.mode_label = mode_names(msg.custom_mode, self.flavour)
         px4 = self.flavour == modes.FLAVOUR_PX4
         armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        st = self.status
         self.status = dataclasses.replace(
-            self.status, connected=True, mode=name, armed=armed,
+            st, connected=True, mode=name, armed=armed,
+            beats_since_arm=st.beats_since_arm + 1, beats_since_mode=st.beats_since_mode + 1,
             failsafe=armed and msg.system_status in FAILSAFE_STATES,
             fixed_wing_autopilot=(msg.type == mavlink.MAV_TYPE_FIXED_WING
                                   and bool(self.heartbeat_flavour or self.configured_flavour)),
             flavour=self.flavour, arm_before_takeoff=px4, takeoff_ends_itself=px4)
         self._update_readiness()
         return True
+
+    def accepted(self, kind: str, mode: str = "") -> None:
+        """The autopilot accepted the companion's command of `kind` (its COMMAND_ACK, read
+        before whatever followed it): an arm or a mode change is counted, and the HEARTBEATs
+        from here on (VehicleStatus.arms_accepted, beats_since_arm, ...)."""
+        st = self.status
+        if kind == "arm":
+            self.status = dataclasses.replace(st, arms_accepted=st.arms_accepted + 1,
+                                              beats_since_arm=0)
+        elif kind == "set_mode":
+            self.status = dataclasses.replace(st, modes_accepted=st.modes_accepted + 1,
+                                              mode_accepted=mode, beats_since_mode=0)
 
     def _on_sys_status(self, msg: Any) -> bool:
         present = msg.onboard_control_sensors_present

@@ -147,6 +147,13 @@ class CommandChannel:
                 slot.in_progress = True
                 deadline = time.monotonic() + self.in_progress_timeout_s
 
+    def awaiting(self, mav_command: int) -> Command | None:
+        """The command whose ACK the slot of `mav_command` waits for (None: none)."""
+        slot = self._slots.get(mav_command)
+        if slot is None or slot.ack is None or slot.ack.done() or slot.in_flight is None:
+            return None
+        return slot.in_flight.command
+
     def on_ack(self, mav_command: int, result: int) -> bool:
         """A COMMAND_ACK from the autopilot; False when nothing of that MAV_CMD waits."""
         slot = self._slots.get(mav_command)

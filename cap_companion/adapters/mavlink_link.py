@@ -262,7 +262,12 @@ class VehicleLink:
                 target_comp and target_comp != COMPANION_COMPONENT):
             self.counts["acks_for_others"] += 1
             return
-        self.commands.on_ack(msg.command, msg.result)
+        command = self.commands.awaiting(msg.command)
+        if (self.commands.on_ack(msg.command, msg.result) and command is not None
+                and msg.result == mavlink.MAV_RESULT_ACCEPTED):
+            # Counted here, as the ACK is read: every HEARTBEAT the view counts after it was
+            # sent after the autopilot acted on the command.
+            self.view.accepted(command.kind, command.mode)
 
     def _seen(self, msg: Any) -> None:
         """Count what arrives, per message id, over vehicle time (for the stream check)."""
