@@ -9,8 +9,10 @@ publishes, about once a wall second, the same topics as a merged run file
 (foxglove.Grid, field `pheromone`, frame `enu`: UAV K's own map, as the companion logs it).
 log_time is the run's time anchor + the swarm's vehicle time (a UAV's map: its own).
 
-Every UAV's pheromone topic is advertised from the start, so a client picks the UAV by the
-topic it subscribes to (the 3D panel's topic list); a map is decoded and sent only while some
+Every topic is advertised before the server starts (`SwarmPublisher.topics`; a channel made
+while a client is connected can lose that client's subscription, adapters/foxglove_live.py),
+and every UAV's pheromone topic with them, so a client picks the UAV by the topic it
+subscribes to (the 3D panel's topic list); a map is decoded and sent only while some
 client subscribes to its topic (the SDK's `has_sinks`), so 20 UAVs cost nothing for nobody.
 The status-line map is quantised to 1/255 (status_map.py): a view, not the logged float32.
 """
@@ -39,12 +41,34 @@ class SwarmPublisher:
         # Pheromone grids sent, by UAV (only while someone subscribes to the UAV's topic).
         self.maps_sent: dict[int, int] = {}
         self.bad_maps = 0  # status-line maps that could not be decoded
-        for k in range(cfg.n_uavs):  # advertised at once: the topic choice is the selection
-            view.channel(self.pheromone_topic(k), "foxglove.Grid")
+        # topic -> (schema name, schema): one table for the channels and every publish.
+        self._schemas = {topic: (name, schema) for topic, name, schema
+                         in self.topics(cfg.n_uavs)}
+        for topic, (name, schema) in self._schemas.items():
+            view.channel(topic, name, schema)
+
+    @classmethod
+    def topics(cls, n_uavs: int) -> list[tuple[str, str, dict[str, Any] | None]]:
+        """Every topic it publishes, (topic, schema name, schema or None): for LiveView to
+        advertise before any client connects (adapters/foxglove_live.py says why). Every
+        UAV's pheromone topic is among them: the topic a client picks is the selection."""
+        out: list[tuple[str, str, dict[str, Any] | None]] = []
+        for k in range(n_uavs):
+            out += [(f"/uav{k}/gps", "foxglove.LocationFix", None),
+                    (cls.pheromone_topic(k), "foxglove.Grid", None)]
+        out += [("/swarm/uavs", "foxglove.GeoJSON", GEOJSON_SCHEMA),
+                ("/swarm/links", "foxglove.GeoJSON", GEOJSON_SCHEMA),
+                ("/swarm/coverage", "foxglove.Grid", None),
+                ("/swarm/metrics", "cap.SwarmMetrics", METRICS_SCHEMA)]
+        return out
 
     @staticmethod
     def pheromone_topic(uav: int) -> str:
         return f"/uav{uav}/pheromone"
+
+    def _send(self, topic: str, message: dict[str, Any], stamp: int) -> None:
+        name, schema = self._schemas[topic]
+        self.view.publish(topic, name, message, stamp, schema)
 
     def publish(self, latest: dict[int, dict[str, Any]], counts: np.ndarray,
                 coverage: float) -> None:
@@ -59,7 +83,7 @@ class SwarmPublisher:
         pos = np.array([latest[k]["pos"] for k in have], np.float64)
         lat, lon = self.origin.to_lat_lon_deg(pos)
         for n, k in enumerate(have):
-            self.view.publish(f"/uav{k}/gps", "foxglove.LocationFix", location_fix(
+            self._send(f"/uav{k}/gps", location_fix(
                 stamp, float(lat[n]), float(lon[n]), self.origin.alt_amsl_m, f"uav{k}"), stamp)
         searching = [n for n, k in enumerate(have) if latest[k].get("phase") == "SEARCH"]
         links = np.zeros((len(have), len(have)), bool)
@@ -69,19 +93,16 @@ class SwarmPublisher:
             links[np.ix_(searching, searching)] = sub
             ncc = float(connectivity.n_components(sub[None])[0])
             anc = float(connectivity.mean_degree(sub[None])[0])
-        self.view.publish("/swarm/uavs", "foxglove.GeoJSON",
-                          {"geojson": feature_points(lat, lon, have)}, stamp, GEOJSON_SCHEMA)
-        self.view.publish("/swarm/links", "foxglove.GeoJSON",
-                          {"geojson": feature_lines(lat, lon, links)}, stamp, GEOJSON_SCHEMA)
-        self.view.publish("/swarm/coverage", "foxglove.Grid", grid_entry(
+        self._send("/swarm/uavs", {"geojson": feature_points(lat, lon, have)}, stamp)
+        self._send("/swarm/links", {"geojson": feature_lines(lat, lon, links)}, stamp)
+        self._send("/swarm/coverage", grid_entry(
             stamp, counts.astype(np.float32), cfg.swarm.grid.cell_size_m, "enu",
             field="entries"), stamp)
-        self.view.publish("/swarm/metrics", "cap.SwarmMetrics", {
+        self._send("/swarm/metrics", {
             "t_s": t_s, "mission_t_s": t_s - cfg.mission.start_s, "coverage": coverage,
             "ncc": ncc, "anc": anc, "flying": len(searching),
             "links": int(np.triu(links, 1).sum()),
-            "decisions": int(sum(latest[k].get("decisions", 0) for k in ids))},
-            stamp, METRICS_SCHEMA)
+            "decisions": int(sum(latest[k].get("decisions", 0) for k in ids))}, stamp)
         self._publish_maps(latest)
         self.published += 1
 
@@ -97,6 +118,5 @@ class SwarmPublisher:
                 self.bad_maps += 1  # a companion of another version; the rest goes on
                 continue
             stamp = timebase.log_time_ns(self.anchor_ns, float(line["t_s"]))
-            self.view.publish(topic, "foxglove.Grid", pheromone_grid(stamp, values, cell_m),
-                              stamp)
+            self._send(topic, pheromone_grid(stamp, values, cell_m), stamp)
             self.maps_sent[k] = self.maps_sent.get(k, 0) + 1

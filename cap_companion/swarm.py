@@ -380,7 +380,8 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
         from .adapters.foxglove_live import LiveView
         from .live_view import SwarmPublisher
 
-        view = LiveView(*foxglove, name=f"cap-swarm {run_id}")
+        view = LiveView(*foxglove, name=f"cap-swarm {run_id}",
+                        channels=SwarmPublisher.topics(cfg.n_uavs))
         publisher = SwarmPublisher(view, cfg, anchor_ns)
         print(f"cap-swarm: live view on ws://{foxglove[0]}:{view.port} (Foxglove: open "
               "connection, Foxglove WebSocket)", flush=True)

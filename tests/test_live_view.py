@@ -98,3 +98,34 @@ def test_a_client_gets_the_map_of_the_uav_it_subscribes_to_and_no_other_is_sent(
         stop.set()
         feeder.join(5)
         view.close()
+
+
+def test_every_topic_is_advertised_before_the_first_frame(tmp_path):
+    """A client that connects before the swarm's first frame is offered every topic at
+    once. A topic made later, while the client is connected, was a race in the SDK: its
+    subscription could be refused ("Unknown channel ID") and the topic never arrived (seen
+    once in CI, for /uav0/gps; 7 of 100 trials of the publisher on a loaded host)."""
+    import websockets
+
+    cfg = load_live_config(_config(tmp_path, n_uavs=3))
+    topics = SwarmPublisher.topics(cfg.n_uavs)
+    view = LiveView("127.0.0.1", 0, channels=topics)
+    SwarmPublisher(view, cfg, anchor_ns=1_700_000_000 * 10**9)  # no frame published
+
+    async def offered() -> set[str]:
+        seen: set[str] = set()
+        async with websockets.connect(f"ws://127.0.0.1:{view.port}",
+                                      subprotocols=["foxglove.sdk.v1"]) as ws:
+            while len(seen) < len(topics):
+                d = json.loads(await asyncio.wait_for(ws.recv(), 10))
+                if d["op"] == "advertise":
+                    seen.update(ch["topic"] for ch in d["channels"])
+        return seen
+
+    try:
+        seen = asyncio.run(offered())
+    finally:
+        view.close()
+    assert {f"/uav{k}/gps" for k in range(3)} | {"/swarm/uavs", "/swarm/links",
+                                                 "/swarm/coverage", "/swarm/metrics"} <= seen
+    assert seen == {t for t, _, _ in topics}

@@ -49,9 +49,10 @@ def live_run(tmp_path_factory) -> Path:
     def watch() -> None:  # a real client on the live view while the swarm flies
         for _ in range(600):
             try:
-                LIVE_VIEW["advertised"] = set()
+                LIVE_VIEW["advertised"], LIVE_VIEW["errors"] = set(), []
                 LIVE_VIEW["schemas"], LIVE_VIEW["got"] = asyncio.run(_foxglove_messages(
-                    f"ws://127.0.0.1:{port}", LIVE_TOPICS, 3, 300, LIVE_VIEW["advertised"]))
+                    f"ws://127.0.0.1:{port}", LIVE_TOPICS, 3, 300, LIVE_VIEW["advertised"],
+                    LIVE_VIEW["errors"]))
                 return
             except OSError as exc:
                 LIVE_VIEW["error"] = repr(exc)
@@ -418,10 +419,13 @@ def _layout_topics(n_uavs: int) -> dict[str, set[str]]:
 
 
 async def _foxglove_messages(url: str, topics: set[str], want: int, timeout_s: float,
-                             advertised: set[str] | None = None):
+                             advertised: set[str] | None = None,
+                             errors: list[str] | None = None):
     """A real WebSocket client speaking the Foxglove protocol: it subscribes to `topics` as
     they are advertised and decodes each message (opcode 1: subscription id, log time,
-    payload) until it has `want` of each. Every advertised topic goes into `advertised`."""
+    payload) until it has `want` of each. Every advertised topic goes into `advertised`,
+    and the text of every error status the server sends (level 2: a subscription it refused,
+    say) into `errors`."""
     import asyncio
     import struct
 
@@ -444,6 +448,8 @@ async def _foxglove_messages(url: str, topics: set[str], want: int, timeout_s: f
                 d = json.loads(frame)
                 if advertised is not None and d["op"] == "advertise":
                     advertised.update(ch["topic"] for ch in d["channels"])
+                if errors is not None and d["op"] == "status" and d.get("level") == 2:
+                    errors.append(d.get("message", ""))
                 new = [ch for ch in (d.get("channels", []) if d["op"] == "advertise" else [])
                        if ch["topic"] in topics and ch["topic"] not in schemas]
                 for ch in new:
@@ -500,6 +506,9 @@ def test_serve_plays_a_run_to_a_real_foxglove_websocket_client(live_run, tmp_pat
 def test_the_live_swarm_is_on_a_foxglove_websocket_while_it_flies(live_run):
     assert "got" in LIVE_VIEW, LIVE_VIEW
     schemas, got = LIVE_VIEW["schemas"], LIVE_VIEW["got"]
+    # No subscription refused: a topic made while the client was connected could lose it
+    # ("Unknown channel ID"), and that topic never arrived (adapters/foxglove_live.py).
+    assert LIVE_VIEW["errors"] == [], LIVE_VIEW["errors"]
     assert schemas["/uav0/gps"] == "foxglove.LocationFix"
     assert schemas["/swarm/links"] == "foxglove.GeoJSON"
     assert schemas["/swarm/coverage"] == "foxglove.Grid"

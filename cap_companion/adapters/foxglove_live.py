@@ -9,6 +9,7 @@ of the merged run file (cap_companion/merge.py), so docs/foxglove-layout.json sh
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from typing import Any
 
 from swarm_shared.mcap_log import FOXGLOVE_SCHEMAS
@@ -29,18 +30,28 @@ def parse_host_port(text: str, default_host: str = "127.0.0.1") -> tuple[str, in
 
 
 class LiveView:
-    """One server, one foxglove context (so two views in a process do not mix)."""
+    """One server, one foxglove context (so two views in a process do not mix).
+
+    `channels` ((topic, schema name, schema or None), ...) are made before the server
+    starts. Make every topic known in advance that way: the SDK (0.30) advertises a channel
+    made while a client is connected before it lets that client subscribe to it, and a
+    subscribe that comes in between is refused ("Unknown channel ID") and never retried by
+    the client, whose panel then stays empty (seen: 7 of 100 trials on a loaded host).
+    """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8765,
-                 name: str = "cap-swarm") -> None:
+                 name: str = "cap-swarm",
+                 channels: Iterable[tuple[str, str, dict[str, Any] | None]] = ()) -> None:
         import foxglove  # the SDK is only needed by who serves
 
         self._fox = foxglove
         self.context = foxglove.Context()
+        self._channels: dict[str, Any] = {}
+        for topic, schema_name, schema in channels:
+            self.channel(topic, schema_name, schema)
         self.server = foxglove.start_server(name=name, host=host, port=port,
                                             context=self.context)
         self.port = self.server.port
-        self._channels: dict[str, Any] = {}
 
     def channel(self, topic: str, schema_name: str, schema: dict[str, Any] | None = None) -> Any:
         """The channel of `topic` (made, and advertised to clients, on first use)."""
