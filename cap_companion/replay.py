@@ -332,7 +332,7 @@ def _serve(args: argparse.Namespace) -> int:
     import threading
 
     from .adapters.foxglove_live import LiveView, parse_host_port
-    from .serve import serve_run
+    from .serve import run_channels, serve_run
 
     try:
         host, port = parse_host_port(args.foxglove)
@@ -342,7 +342,8 @@ def _serve(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    view = LiveView(host, port, name=f"cap-replay {args.run_dir.name}")
+    view = LiveView(host, port, name=f"cap-replay {args.run_dir.name}",
+                    channels=run_channels(args.run_dir))
     print(f"cap-replay: serving {args.run_dir} on ws://{host}:{view.port} "
           f"at {args.speed:g}x", flush=True)
     try:

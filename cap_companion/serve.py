@@ -29,21 +29,29 @@ def _merged(run_dir: Path) -> Path:
     return path
 
 
-def serve_run(run_dir: Path, view: LiveView, speed: float, stop: threading.Event,
-              once: bool = False) -> dict[str, Any]:
-    """Play the run into `view` until `stop` (or after one pass with `once`)."""
-    if not speed > 0:
-        raise ValueError(f"--speed must be > 0, got {speed}")
-    path = _merged(run_dir)
-    # Every channel is advertised before the first message: a client sees the whole run's
-    # topics at once and subscribes before playback reaches them.
-    with open(path, "rb") as f:
+def run_channels(run_dir: Path) -> list[tuple[str, str, dict[str, Any] | None]]:
+    """Every JSON topic of the run's merged file (made if need be), (topic, schema name,
+    schema): for the LiveView to advertise before its server starts, so a client sees the
+    whole run's topics at once and subscribes before playback reaches them (and none is
+    made while it is connected: adapters/foxglove_live.py)."""
+    with open(_merged(run_dir), "rb") as f:
         summary = make_reader(f).get_summary()
+    out: list[tuple[str, str, dict[str, Any] | None]] = []
     if summary is not None:
         for ch in summary.channels.values():
             sch = summary.schemas.get(ch.schema_id)
             if ch.message_encoding == "json" and sch is not None:
-                view.channel(ch.topic, sch.name, json.loads(sch.data) if sch.data else None)
+                out.append((ch.topic, sch.name, json.loads(sch.data) if sch.data else None))
+    return out
+
+
+def serve_run(run_dir: Path, view: LiveView, speed: float, stop: threading.Event,
+              once: bool = False) -> dict[str, Any]:
+    """Play the run into `view` (made with `run_channels`) until `stop` (or after one pass
+    with `once`)."""
+    if not speed > 0:
+        raise ValueError(f"--speed must be > 0, got {speed}")
+    path = _merged(run_dir)
     passes = sent = 0
     while not stop.is_set():
         with open(path, "rb") as f:
