@@ -9,7 +9,7 @@ import contextlib
 
 import pytest
 
-from sim_vehicle.testing import Sim, connect, recv, wait_for
+from sim_vehicle.testing import Sim, connect, drain, recv, wait_for
 from tests.test_companion_loss import _events
 from tests.test_link_faults import CompanionProc, _config
 
@@ -39,6 +39,7 @@ def _standing_aside(comp: CompanionProc, obs) -> tuple[int, set[tuple[int, int]]
     wait_for(lambda: comp.poll().get("phase") == "OVERRIDE", 30, "the companion standing "
              "aside")
     decisions = comp.poll().get("decisions")
+    drain(obs)  # the 30 s count from now, not from a position buffered before
     t0 = recv(obs, "GLOBAL_POSITION_INT").time_boot_ms
     heartbeats = set()
     while True:

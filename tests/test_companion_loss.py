@@ -56,11 +56,16 @@ def test_warn_reports_an_unprotected_arduplane_and_require_refuses_to_take_off(t
         try:
             wait_for(lambda: strict.poll().get("t_s", 0) > 60, 60, "a minute of vehicle time")
             phase = strict.poll()["phase"]
-            hb = obs.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+            # Every HEARTBEAT of that minute, buffered since the observer connected.
+            beats = []
+            while (msg := obs.recv_match(blocking=False)) is not None:
+                if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                    beats.append(msg.base_mode)
         finally:
             assert strict.stop() == 0
             obs.close()
-    assert phase == "PREFLIGHT" and not hb.base_mode & 128  # never armed
+    assert phase == "PREFLIGHT" and len(beats) > 30
+    assert not any(mode & 128 for mode in beats)  # never armed
     names = [e["event"] for e in _events(require_dir / "run" / "uav0.mcap")]
     assert "refusing to take off: the autopilot would not notice the companion's loss" in names
 

@@ -14,6 +14,7 @@ from sim_vehicle.testing import (
     Sim,
     command,
     connect,
+    drain,
     free_udp_port,
     message_interval_us,
     recv,
@@ -154,8 +155,15 @@ def test_stream_rates_stay_with_the_port_across_reconnects() -> None:
             time.sleep(0.05)
         again = connect(sim.port(0, serial=0), source_system=sim.sysid())
         assert 9.0 < _rate_hz(sim_span(again, 10.0, "ATTITUDE")) < 11.0
-        seen = {m.get_type() for m in sim_span(again, 5.0, "GLOBAL_POSITION_INT")}
+        # Every message of 5 simulated s (sim_span keeps only the type it counts by).
+        drain(again)
+        first = recv(again, "GLOBAL_POSITION_INT").time_boot_ms
+        seen: set[str] = set()
+        while (msg := again.recv_match(blocking=True, timeout=10)) is not None:
+            seen.add(msg.get_type())
+            if msg.get_type() == "GLOBAL_POSITION_INT" and msg.time_boot_ms - first > 5000:
+                break
         assert message_interval_us(again, mav.MAVLINK_MSG_ID_VFR_HUD) == -1  # still off
-        assert "VFR_HUD" not in seen
+        assert "ATTITUDE" in seen and "VFR_HUD" not in seen
         other = connect(sim.port(0, serial=1))
         assert 3.5 < _rate_hz(sim_span(other, 10.0, "ATTITUDE")) < 4.5

@@ -159,7 +159,9 @@ def test_parameter_protocol_list_read_set_and_range_checks() -> None:
         assert "out of range" in text
         conn.mav.param_set_send(sim.sysid(), 1, b"NO_SUCH_PARAM", 1.0, 9)
         conn.mav.param_request_read_send(sim.sysid(), 1, b"AIRSPEED_CRUISE", -1)
-        assert recv(conn, "PARAM_VALUE").param_id == "AIRSPEED_CRUISE"
+        # A condition on the name: ArduPilot also sends PARAM_VALUEs nobody asked for (its
+        # flight statistics, every 30 s), which a bare read could take for the reply.
+        assert recv(conn, "PARAM_VALUE", cond=lambda m: m.param_id == "AIRSPEED_CRUISE")
         log = sim.wait_log("unknown parameter 'NO_SUCH_PARAM'")
         assert "AIRSPEED_CRUISE=500 out of range [12, 45]" in log
 

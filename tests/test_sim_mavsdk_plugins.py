@@ -88,7 +88,9 @@ def _wait_takeoff(v: SdkVehicle, flavour: str) -> None:
     recv(v.observer, "EXTENDED_SYS_STATE", MISSION_WALL_S,
          lambda m: m.landed_state == 2)  # MAV_LANDED_STATE_IN_AIR
     if flavour == "px4":
-        v.wait_sim_s(lambda: v.telemetry.flight_mode() == FlightMode.HOLD, 10,
+        # 30 s: the window starts at a position the observer may have buffered, and MAVSDK
+        # (on the other link) reads the Hold a heartbeat after the vehicle is in it.
+        v.wait_sim_s(lambda: v.telemetry.flight_mode() == FlightMode.HOLD, 30,
                      "PX4 to be in Hold after its takeoff")
     v.wait_sim_s(lambda: v.telemetry.position().relative_altitude_m > 40, 90, "takeoff climb")
 

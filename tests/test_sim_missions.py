@@ -46,12 +46,13 @@ def test_arduplane_mission_reporting_and_mission_start() -> None:
         assert recv(conn, "MISSION_ITEM_REACHED", 60, lambda m: m.seq == 2).seq == 2
         recv(conn, "MISSION_CURRENT", 10, lambda m: m.seq == 3 and m.mission_state == 3)
         assert command(conn, mavlink.MAV_CMD_MISSION_START, 2, 3) == mavlink.MAV_RESULT_DENIED
-        # MISSION_START in AUTO: accepted, and the mission goes on with item 3 for the next 20
-        # simulated seconds (a restart would reach items 1 and 2 again).
-        first = recv(conn, "GLOBAL_POSITION_INT").time_boot_ms
+        # MISSION_START in AUTO: accepted, and the mission goes on with item 3 for the 20
+        # simulated seconds after its ACK (a restart would reach items 1 and 2 again).
+        sent = recv(conn, "GLOBAL_POSITION_INT").time_boot_ms
         conn.mav.command_long_send(sysid, 1, mavlink.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0,
                                    0, 0)
         acks = []
+        first = None  # the vehicle time of the first position after the ACK
         while True:
             msg = recv(conn, ["MISSION_CURRENT", "MISSION_ITEM_REACHED", "GLOBAL_POSITION_INT",
                               "COMMAND_ACK"], 10)
@@ -61,7 +62,10 @@ def test_arduplane_mission_reporting_and_mission_start() -> None:
                 acks.append((msg.command, msg.result))
             elif kind == "MISSION_CURRENT":
                 assert msg.seq == 3, msg
-            elif msg.time_boot_ms - first > 20_000:
+            elif first is None and acks:
+                first = msg.time_boot_ms
+            elif (first is not None and msg.time_boot_ms - first > 20_000) or (
+                    first is None and msg.time_boot_ms - sent > 30_000):  # no ACK at all
                 break
         assert acks == [(mavlink.MAV_CMD_MISSION_START, 0)]
         recv(conn, "MISSION_ITEM_REACHED", 120, lambda m: m.seq == 3)

@@ -260,7 +260,8 @@ def test_sim_process_flies_the_defaults_file(tmp_path: Path) -> None:
         for i in range(2):
             conn = connect(sim.port(i))
             conn.mav.param_request_read_send(sim.sysid(i), 1, b"WP_LOITER_RAD", -1)
-            assert recv(conn, "PARAM_VALUE").param_value == 60
+            assert recv(conn, "PARAM_VALUE", cond=lambda m: m.param_id == "WP_LOITER_RAD"
+                        ).param_value == 60
             conn.mav.param_request_read_send(sim.sysid(i), 1, b"MAV_SYSID", -1)
             assert recv(conn, "PARAM_VALUE", cond=lambda m: m.param_id == "MAV_SYSID"
                         ).param_value == sim.sysid(i)
