@@ -164,7 +164,10 @@ def test_udp_link_drop_keeps_heartbeats_and_hellos_and_the_search_resumes(tmp_pa
              if cut_from < f.vehicle_t_s <= cut_to]
     span = cut_to - cut_from
     assert 0.8 * span <= len(beats) <= 1.2 * span + 1, (len(beats), span)
-    assert np.max(np.diff(beats)) < 3.0
+    # Never a gap the autopilot's link-loss failsafe would act on (FS_LONG_TIMEOUT, 5 s).
+    # Not tighter: at speedup 10 one vehicle second is 0.1 s of wall time, and a companion
+    # starved that long on a loaded host (seen: load average 12 on 2 cores) leaves a 3 s gap.
+    assert np.max(np.diff(beats)) < 5.0, np.max(np.diff(beats))
     cut_hellos = [t for t in stamps if cut_from < t <= cut_to]
     assert len(cut_hellos) >= 0.8 * span / 2.0, (len(cut_hellos), span)
     # No command reached the vehicle while cut, and the ones after it did.
