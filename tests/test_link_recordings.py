@@ -239,3 +239,54 @@ def test_px4s_local_frame_is_its_azimuthal_equidistant_projection():
             assert misfit > 0.2, misfit
         else:
             assert misfit < within_m, misfit
+
+
+@pytest.mark.parametrize(("parts", "system"), [
+    (("arduplane-4.7-sitl", "companion-serial0.mcap"), 1),
+    (("px4-sih-airplane", "companion-global-int-frames.mcap"), 8),
+])
+def test_the_real_autopilots_show_an_accepted_command_before_its_second_heartbeat(parts,
+                                                                                 system):
+    """The companion takes a vehicle still disarmed, or not in the mode asked for, two
+    HEARTBEATs after the autopilot accepted its arm or mode command for someone else's doing
+    (companion.BEATS_TO_SHOW_A_COMMAND). On the real autopilots nobody else acted: at the
+    second HEARTBEAT after every accepted ACK of their flights (here, at the first as well)
+    the vehicle was armed, or in the mode asked for, so the rule never took the companion's
+    own command for a takeover. The companion's commands are read from the recording's
+    outgoing frames; each ACK is counted as VehicleLink counts it, before what follows."""
+    from cap_companion.adapters.autopilot_view import mode_names
+    from cap_companion.companion import BEATS_TO_SHOW_A_COMMAND
+
+    link = VehicleLink("udpout:127.0.0.1:9", system, GeoOrigin(0.0, 0.0, 0.0))
+    asked: dict[int, tuple[str, str]] = {}  # MAV_CMD -> (kind, mode) of the last one sent
+    shown: list[tuple[str, str]] = []  # (asked, shown) at each beat counted up to
+    for frame in recorded_frames(trace_path(*parts)):
+        if frame.outgoing:
+            for m in _PARSER.parse_buffer(frame.data) or []:
+                if m.get_type() != "COMMAND_LONG":
+                    continue
+                if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and m.param1 == 1:
+                    asked[m.command] = ("arm", "")
+                elif m.command == mavlink.MAV_CMD_DO_SET_MODE:
+                    custom = (int(m.param2) if link.view.flavour != "px4"
+                              else int(m.param2) << 16 | int(m.param3) << 24)
+                    asked[m.command] = ("set_mode", mode_names(custom, link.view.flavour)[0])
+                elif m.command == mavlink.MAV_CMD_NAV_TAKEOFF:  # PX4's takeoff
+                    asked[m.command] = ("set_mode", "TAKEOFF")
+            continue
+        for m in link.mav.parse_buffer(frame.data) or []:
+            before = link.view.status
+            link._handle(m)  # message by message (receive() takes a whole frame)
+            if (m.get_type() == "COMMAND_ACK" and m.command in asked
+                    and m.result == mavlink.MAV_RESULT_ACCEPTED):
+                link.view.accepted(*asked.pop(m.command))
+            st = link.view.status
+            for beats in (1, BEATS_TO_SHOW_A_COMMAND):
+                if st.arms_accepted and st.beats_since_arm == beats != before.beats_since_arm:
+                    shown.append(("armed", "armed" if st.armed else "disarmed"))
+                if (st.modes_accepted and st.beats_since_mode == beats
+                        != before.beats_since_mode):
+                    shown.append((st.mode_accepted, st.mode))
+    assert ("armed", "armed") in shown and ("GUIDED", "GUIDED") in shown
+    assert {"TAKEOFF", "RTL"} <= {asked_mode for asked_mode, _ in shown}
+    assert all(asked_ == got for asked_, got in shown), [s for s in shown if s[0] != s[1]]
