@@ -54,6 +54,9 @@ TAKEOFF_GRACE_S = 60.0
 # it: ArduPilot sends one at once, PX4 at its next 1 Hz beat, whose state may still be the
 # one from before the command; the second is after it on both.
 BEATS_TO_SHOW_A_COMMAND = 2
+# A vehicle clock that goes back by more than this restarted: the autopilot rebooted (a
+# smaller step back is a report out of order).
+REBOOT_BACKSTEP_S = 10.0
 CLOCKS = ("vehicle", "utc")
 PHASES = ("WAIT_VEHICLE", "PREFLIGHT", "TAKEOFF", "HOLD", "SEARCH", "RTL", "OVERRIDE", "DONE")
 
@@ -289,6 +292,7 @@ class Companion:
         self._hold_point: tuple[float, float] | None = None
         self._speed_asks, self._speed_given_up = 0, False
         self._last_tel: Telemetry | None = None
+        self._newest_t_s = -math.inf  # the newest telemetry time stepped on
         self._last_coast_hello_s = -math.inf
         # The newest stamp of a hello heard from the swarm (-inf: none yet): while coasting,
         # how far the swarm's clock is known to have moved.
@@ -352,6 +356,9 @@ class Companion:
             self._bank_limit_deg = status.bank_limit_deg
         self._mode_now = status.mode
         self._accepted_now = (status.arms_accepted, status.modes_accepted)
+        if tel.t_s < self._newest_t_s - REBOOT_BACKSTEP_S:
+            self._clock_restarted(tel, status, out)
+        self._newest_t_s = max(self._newest_t_s, tel.t_s)
         self._flight_flow(tel, status, out)
         if self.phase == "SEARCH":
             self._search(tel, out)
@@ -376,6 +383,29 @@ class Companion:
         self._entry_mode = self._mode_now
         self._entry_accepted = self._accepted_now
         self._speed_asks, self._speed_given_up = 0, False
+
+    def _clock_restarted(self, tel: Telemetry, st: VehicleStatus, out: StepOutput) -> None:
+        """The vehicle clock went back: the autopilot rebooted (on the UTC mission clock a
+        reboot never shows here). Everything timed on its last boot is dropped: retry times,
+        which would hold every command back for as long as that boot had run, the search's
+        map and neighbour table, and hellos waiting for their time. On the ground the flight
+        starts over (a finished one stays finished); in the air the companion stands aside,
+        since its mission clock restarted with the autopilot's."""
+        out.records.append(("events", {"t_s": tel.t_s, "event": "autopilot rebooted",
+                                       "from_t_s": self._newest_t_s}))
+        self._newest_t_s = -math.inf
+        self._last_ask.clear()
+        self._last_grid_log = self._last_coast_hello_s = self._swarm_heard_t_s = -math.inf
+        self._at_takeoff_alt_s = math.inf
+        self.agents, self._last_tel = None, None
+        self._delay, self._pending = DelayLine(), []
+        if self.phase in ("WAIT_VEHICLE", "DONE"):
+            return
+        if st.armed:
+            if self.phase != "OVERRIDE":
+                self._enter("OVERRIDE", tel, out, "the autopilot rebooted in flight")
+        else:
+            self._enter("WAIT_VEHICLE", tel, out, "the autopilot rebooted")
 
     def _mode_changed_by_others(self, st: VehicleStatus, own: tuple[str, ...]) -> bool:
         """Whether the vehicle's mode was set by someone else (a pilot, a ground station,

@@ -45,7 +45,7 @@ from . import status_map
 from .adapters.mavlink_commands import CommandOutcome
 from .adapters.mavlink_link import VehicleLink
 from .adapters.udp_hello import HelloTransport, HelloTransportConfig
-from .companion import Command, Telemetry, VehicleStatus, warm_up
+from .companion import REBOOT_BACKSTEP_S, Command, Telemetry, VehicleStatus, warm_up
 from .hello_gate import epoch_of
 from .live_config import LiveConfig, resolved_yaml
 from .vehicle import Vehicle, VehicleClock
@@ -468,7 +468,10 @@ class CompanionRuntime:
 
     def _heartbeat_due(self, t_s: float) -> None:
         """One HEARTBEAT per second of vehicle time: what a link-loss failsafe counts."""
-        if math.floor(t_s) > math.floor(self._last_heartbeat_s):
+        # A clock gone back (a reboot) starts the count again: comparing with the last boot
+        # would hold every HEARTBEAT back for as long as that boot had run.
+        if (math.floor(t_s) > math.floor(self._last_heartbeat_s)
+                or t_s < self._last_heartbeat_s - REBOOT_BACKSTEP_S):
             self._last_heartbeat_s = t_s
             self.link.heartbeat()
 

@@ -193,6 +193,21 @@ class Sim:
                 raise RuntimeError("sim-vehicle exited:\n" + self.log_text())
         raise RuntimeError("no free instance number found")
 
+    def restart(self) -> Sim:
+        """Stop the process and start it again on the same instance (ports, system ids), as
+        ArduPilot SITL reboots: its links drop and its clock starts again from 0."""
+        self.stop()
+        env = dict(os.environ)
+        env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+        cmd = [sys.executable, "-m", "sim_vehicle.cli", "--count", str(self.count),
+               "--instance", str(self.instance), "--speedup", str(self.speedup),
+               "--boot-s", str(self.boot_s), *self.args]
+        self.log_path.write_text("")
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self._log,
+                                     stderr=subprocess.STDOUT)
+        self.wait_log("ready:", START_TIMEOUT_S)
+        return self
+
     def port(self, i: int = 0, serial: int = 0) -> int:
         """TCP port of SERIAL`serial` of vehicle i."""
         return serial_tcp_port(self.instance, i, serial) if serial else tcp_port(self.instance, i)

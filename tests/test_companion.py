@@ -446,3 +446,39 @@ def test_a_command_accepted_in_an_earlier_phase_does_not_count_in_this_one():
     assert kinds(c.step(tel(150.0, alt=100), st)) == [("set_mode", "RTL")]
     assert kinds(c.step(tel(160.0, alt=100), st)) == [("set_mode", "RTL")]
     assert c.phase == "RTL"
+
+
+def test_an_autopilot_rebooted_on_the_ground_starts_the_flight_over():
+    # Asked for TAKEOFF late in a long boot; the autopilot reboots (its clock from 300 s to
+    # 2 s) and boots again. The companion starts over and asks at once once it is ready:
+    # before, it took the new boot's INITIALISING for someone else's mode and gave up.
+    c = make()
+    ground = VehicleStatus(connected=True, mode="MANUAL", prearm_ok=True)
+    c.step(tel(299), dataclasses.replace(ground, prearm_ok=False))
+    assert kinds(c.step(tel(300), ground)) == [("set_mode", "TAKEOFF")]
+    booting = VehicleStatus(connected=True, mode="INITIALISING")
+    out = c.step(tel(2), booting)
+    assert c.phase == "PREFLIGHT" and kinds(out) == []
+    assert ("events", {"t_s": 2.0, "event": "autopilot rebooted", "from_t_s": 300.0}) in \
+        out.records
+    assert kinds(c.step(tel(25), ground)) == [("set_mode", "TAKEOFF")] and c.phase == "TAKEOFF"
+    # A finished flight stays finished.
+    c = make()
+    c.phase = "DONE"
+    c.step(tel(500), ground)
+    c.step(tel(3), ground)
+    assert c.phase == "DONE"
+
+
+def test_an_autopilot_rebooted_in_flight_is_left_to_its_operator():
+    # Armed and flying, its clock back at 4 s: the mission clock restarted with it. In a
+    # mode that does not hand the vehicle back, the companion stands aside; in GUIDED (an
+    # autopilot that came back in it) it holds again on the new clock, with a new map.
+    c, st = _searching()
+    loiter = dataclasses.replace(st, mode="LOITER")
+    out = c.step(tel(4.0, alt=100), loiter)
+    assert c.phase == "OVERRIDE" and kinds(out) == [] and c.agents is None
+    _never_asks(c, loiter, 5)
+    c, st = _searching()
+    c.step(tel(4.0, alt=100), st)
+    assert c.phase == "HOLD" and c.agents is None

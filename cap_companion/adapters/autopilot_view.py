@@ -42,7 +42,7 @@ from mavlink_vocab import modes
 from swarm_shared import timebase
 from swarm_shared.geo import GeoOrigin
 
-from ..companion import Telemetry, VehicleStatus
+from ..companion import REBOOT_BACKSTEP_S, Telemetry, VehicleStatus
 
 FLAVOUR_OF_AUTOPILOT = {mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: modes.FLAVOUR_ARDUPILOT,
                         mavlink.MAV_AUTOPILOT_PX4: modes.FLAVOUR_PX4}
@@ -52,7 +52,6 @@ PREARM_BIT = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 FAILSAFE_STATES = (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY)
 STATUSTEXT_CHUNK_BYTES = 50  # a full chunk: more of the same text follows
 STATUSTEXT_CHUNK_WAIT_S = 1.0  # vehicle seconds after which a text ends on a full chunk
-REBOOT_BACKSTEP_S = 10.0
 # A GPS-disciplined UTC and the boot clock keep one offset to well under a millisecond (the
 # recorded ArduPlane: 0.1 ms over 900 s); a step beyond this is a clock set anew.
 UTC_DISAGREE_S = 0.5

@@ -1,0 +1,63 @@
+"""An autopilot that reboots under a running companion, on real parts: a real sim-vehicle
+restarted on the same ports, as ArduPilot SITL reboots (its links drop, its clock starts
+again from 0), and a real cap-companion on the default vehicle clock. The companion must
+reconnect, say so (an `autopilot rebooted` event), start its flight over, and keep its one
+HEARTBEAT per vehicle second on the new boot (what the autopilot's link-loss failsafe
+counts): before, every HEARTBEAT was held back until the new boot's clock passed the old
+one's."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from sim_vehicle.testing import Sim, wait_for
+from tests.recordings import mavlink_header, recorded_frames
+from tests.test_link_faults import CompanionProc, _config
+
+REBOOT_AT_S = 80.0  # vehicle seconds of the first boot
+
+
+@pytest.mark.slow
+def test_a_companion_follows_its_autopilot_through_a_reboot(tmp_path):
+    with Sim(count=1, speedup=10.0) as sim:
+        # Waiting for its operator on the ground (a real aircraft's setting): a bench reboot.
+        cfg = _config(tmp_path, sim.instance, mission={"start_s": 300, "duration_s": 600,
+                                                       "auto_takeoff": False})
+        comp = CompanionProc(cfg, f"tcp:127.0.0.1:{sim.port()}", tmp_path)
+        try:
+            wait_for(lambda: comp.poll().get("t_s", 0) > REBOOT_AT_S, 60, "the first boot")
+            sim.restart()
+            wait_for(lambda: 0 < comp.poll().get("t_s", 1e9) < REBOOT_AT_S / 2, 60,
+                     "the companion on the new boot")
+            wait_for(lambda: comp.poll().get("t_s", 0) > 40, 60, "40 s of the new boot")
+            phase = comp.poll()["phase"]
+        finally:
+            assert comp.stop() == 0
+    path = tmp_path / "run" / "uav0.mcap"
+    with open(path, "rb") as f:
+        events = [json.loads(json.loads(m.data)["message"]) for _, ch, m in
+                  make_reader(f).iter_messages(log_time_order=False)
+                  if ch.topic == "/uav0/events"]
+    (reboot,) = [e for e in events if e["event"] == "autopilot rebooted"]
+    assert reboot["from_t_s"] > REBOOT_AT_S and reboot["t_s"] < REBOOT_AT_S / 2
+    phases = [(e["from"], e["to"]) for e in events if e["event"] == "phase"]
+    assert ("PREFLIGHT", "WAIT_VEHICLE") in phases and phases[-1] == ("WAIT_VEHICLE",
+                                                                      "PREFLIGHT"), phases
+    assert phase == "PREFLIGHT"
+    # The companion's HEARTBEATs on the new boot, stamped with its vehicle time: one a second.
+    newest, beats, rebooted = -np.inf, [], False
+    for frame in recorded_frames(path):
+        t_s = frame.log_time_ns / 1e9
+        rebooted |= t_s < newest - 10.0
+        newest = t_s if rebooted and not beats else max(newest, t_s)
+        head = mavlink_header(frame.data)
+        if rebooted and frame.outgoing and head is not None and head[2] == 0:
+            beats.append(t_s)
+    assert beats, "no HEARTBEAT from the companion on the new boot"
+    span = beats[-1] - beats[0]
+    assert span > 25 and len(beats) >= 0.8 * span, (len(beats), span)
+    assert np.max(np.diff(beats)) < 5.0
