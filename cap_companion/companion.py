@@ -293,6 +293,9 @@ class Companion:
         self._speed_asks, self._speed_given_up = 0, False
         self._last_tel: Telemetry | None = None
         self._newest_t_s = -math.inf  # the newest telemetry time stepped on
+        # The seq a new search core starts its hellos at: after a reboot the seq goes on, so
+        # that receivers do not take the hellos of this companion's session for replays.
+        self._next_hello_seq = 0
         self._last_coast_hello_s = -math.inf
         # The newest stamp of a hello heard from the swarm (-inf: none yet): while coasting,
         # how far the swarm's clock is known to have moved.
@@ -397,6 +400,8 @@ class Companion:
         self._last_ask.clear()
         self._last_grid_log = self._last_coast_hello_s = self._swarm_heard_t_s = -math.inf
         self._at_takeoff_alt_s = math.inf
+        if self.agents is not None:
+            self._next_hello_seq = int(self.agents.hello_seq[0])
         self.agents, self._last_tel = None, None
         self._delay, self._pending = DelayLine(), []
         if self.phase in ("WAIT_VEHICLE", "DONE"):
@@ -588,6 +593,7 @@ class Companion:
                                  np.array([self.uav_id]), np.array([self.run_key]), pos,
                                  loiter_radius_m=self._loiter_radius_m,
                                  bank_limit_deg=self._bank_limit_deg)
+            self.agents.hello_seq[:] = self._next_hello_seq
             self._last_tick = math.floor(tel.t_s / sw.pheromone.step_s) - 1
             out.records.append(("events", {
                 "t_s": tel.t_s, "event": "search_start", "pos_enu_m": list(tel.pos_enu_m),

@@ -482,3 +482,17 @@ def test_an_autopilot_rebooted_in_flight_is_left_to_its_operator():
     c, st = _searching()
     c.step(tel(4.0, alt=100), st)
     assert c.phase == "HOLD" and c.agents is None
+
+
+def test_hellos_after_a_reboot_go_on_with_their_seq():
+    # Receivers refuse a hello of the same session whose seq does not grow (a replay): a
+    # companion back in its search after a reboot continues its seq.
+    c, st = _searching()
+    for t in range(122, 130):
+        c.step(tel(float(t), alt=100), st)
+    sent = int(c.agents.hello_seq[0])
+    assert sent > 0
+    c.step(tel(4.0, alt=100), st)  # rebooted; back in GUIDED: HOLD on the new clock
+    for t in range(5, 110):
+        c.step(tel(float(t), alt=100), st)
+    assert c.phase == "SEARCH" and int(c.agents.hello_seq[0]) > sent
