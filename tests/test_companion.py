@@ -482,6 +482,11 @@ def test_an_autopilot_rebooted_in_flight_is_left_to_its_operator():
     c, st = _searching()
     c.step(tel(4.0, alt=100), st)
     assert c.phase == "HOLD" and c.agents is None
+    # Back disarmed after it had flown: never armed again, whatever auto_takeoff says.
+    c, st = _searching()
+    ground = VehicleStatus(connected=True, mode="MANUAL", prearm_ok=True)
+    assert kinds(c.step(tel(4.0), ground)) == [] and c.phase == "DONE"
+    _never_asks(c, ground, 5, alt=0.0)
 
 
 def test_hellos_after_a_reboot_go_on_with_their_seq():
