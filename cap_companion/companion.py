@@ -391,9 +391,9 @@ class Companion:
         """The vehicle clock went back: the autopilot rebooted (on the UTC mission clock a
         reboot never shows here). Everything timed on its last boot is dropped: retry times,
         which would hold every command back for as long as that boot had run, the search's
-        map and neighbour table, and hellos waiting for their time. Before the takeoff the
-        flight starts over; armed, the companion stands aside, since its mission clock
-        restarted with the autopilot's; disarmed after it had flown, it is done."""
+        map and neighbour table, and hellos waiting for their time. Before it armed the
+        vehicle the flight starts over; armed, the companion stands aside, since its mission
+        clock restarted with the autopilot's; disarmed after it had armed it, it is done."""
         out.records.append(("events", {"t_s": tel.t_s, "event": "autopilot rebooted",
                                        "from_t_s": self._newest_t_s}))
         self._newest_t_s = -math.inf
@@ -409,9 +409,9 @@ class Companion:
         if st.armed:
             if self.phase != "OVERRIDE":
                 self._enter("OVERRIDE", tel, out, "the autopilot rebooted in flight")
-        elif self.phase in ("PREFLIGHT", "TAKEOFF"):
+        elif self.phase == "PREFLIGHT" or (self.phase == "TAKEOFF" and not self._armed_seen):
             self._enter("WAIT_VEHICLE", tel, out, "the autopilot rebooted")
-        else:  # it had flown: a disarmed autopilot is never armed again
+        else:  # it had armed it: a disarmed autopilot is never armed again
             self._enter("DONE", tel, out, "the autopilot rebooted, disarmed")
 
     def _mode_changed_by_others(self, st: VehicleStatus, own: tuple[str, ...]) -> bool:

@@ -487,6 +487,12 @@ def test_an_autopilot_rebooted_in_flight_is_left_to_its_operator():
     ground = VehicleStatus(connected=True, mode="MANUAL", prearm_ok=True)
     assert kinds(c.step(tel(4.0), ground)) == [] and c.phase == "DONE"
     _never_asks(c, ground, 5, alt=0.0)
+    # The same in the climb-out, still in TAKEOFF.
+    c = make()
+    st = VehicleStatus(connected=True, mode="TAKEOFF", prearm_ok=True, armed=True)
+    c.step(tel(299, alt=0), dataclasses.replace(st, armed=False))
+    c.step(tel(300, alt=10), st)
+    assert kinds(c.step(tel(2), ground)) == [] and c.phase == "DONE"
 
 
 def test_hellos_after_a_reboot_go_on_with_their_seq():
