@@ -441,6 +441,11 @@ class CompanionRuntime:
         autopilot's parameters and it is known whether its failsafe watches this companion,
         and, with "require", for good when it does not."""
         policy = self.cfg.link.loss_failsafe
+        if (st.ready and self._loss is not None and policy == "require"
+                and not self._loss[0] and self.link.loss_protection()[0]):
+            # The operator made the failsafe watch the companion (a PARAM_SET the link saw,
+            # or parameters read again after a reboot): judged afresh, and the takeoff goes.
+            self._loss = None
         if st.ready and self._loss is None:
             self._loss = self._judge_loss(policy)
         held = (not st.ready or self._loss is None

@@ -61,3 +61,33 @@ def test_a_companion_follows_its_autopilot_through_a_reboot(tmp_path):
     span = beats[-1] - beats[0]
     assert span > 25 and len(beats) >= 0.8 * span, (len(beats), span)
     assert np.max(np.diff(beats)) < 5.0
+
+
+@pytest.mark.slow
+def test_a_refused_takeoff_goes_once_a_reboot_brings_the_failsafe_parameters(tmp_path):
+    """`link.loss_failsafe: require` refuses to take off while the autopilot's link-loss
+    failsafe would not notice the companion's loss (ArduPlane's defaults). The operator
+    sets MAV_GCS_SYSID and FS_GCS_ENABL where the companion does not see it (stored, here:
+    the simulator's parameters on its restart) and reboots: the companion reads the
+    parameters again, judges afresh, and takes off. Before, it stayed refused until it was
+    restarted itself."""
+    with Sim(count=1, speedup=10.0) as sim:
+        cfg = _config(tmp_path, sim.instance, link={"loss_failsafe": "require"},
+                      mission={"start_s": 300, "duration_s": 600})
+        comp = CompanionProc(cfg, f"tcp:127.0.0.1:{sim.port()}", tmp_path)
+        try:
+            wait_for(lambda: comp.poll().get("t_s", 0) > 40, 60, "40 s refused")
+            assert comp.poll()["phase"] == "PREFLIGHT"
+            sim.args += ("--param", f"MAV_GCS_SYSID={sim.sysid()}", "--param", "FS_GCS_ENABL=1")
+            sim.restart()
+            wait_for(lambda: comp.poll().get("phase") in ("TAKEOFF", "HOLD"), 60,
+                     "the takeoff after the reboot")
+        finally:
+            assert comp.stop() == 0
+    with open(tmp_path / "run" / "uav0.mcap", "rb") as f:
+        events = [json.loads(json.loads(m.data)["message"]) for _, ch, m in
+                  make_reader(f).iter_messages(log_time_order=False)
+                  if ch.topic == "/uav0/events"]
+    verdicts = [e["covered"] for e in events if e["event"] == "companion loss protection"]
+    assert verdicts == [False, True], verdicts
+    assert [e for e in events if e["event"] == "autopilot rebooted"]

@@ -120,6 +120,7 @@ class VehicleLink:
         self._quieted: set[int] = set()
         self._param_rounds = 0
         self._params_done = False
+        self._reboots_read = 0  # the autopilot reboots its parameters were read after
         self.counts = {"rx": 0, "tx": 0, "ignored_other_system": 0, "bad_frames": 0,
                        "acks_for_others": 0, "timesync_requests": 0, "timesync_answered": 0,
                        "stream_requests": 0, "signing_refused": 0,
@@ -212,6 +213,14 @@ class VehicleLink:
             return
         first = not self.view.status.connected
         changed = self.view.feed(msg)
+        if self.view.counts.reboots != self._reboots_read:
+            # Its parameters may have changed with the reboot (set where this link did not
+            # see them, and stored): read them all again; not ready until then.
+            self._reboots_read = self.view.counts.reboots
+            self.view.params.clear()
+            self._param_rounds = 0
+            self._params_done = False
+            self._request_params()
         for text in self.view.take_warnings():
             log.warning("autopilot %d: %s", self.target_system, text)
             self.on_event("warning", "autopilot", problem=text)
