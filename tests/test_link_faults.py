@@ -267,9 +267,12 @@ def test_slow_acks_and_a_reconnect_never_resend_a_superseded_target(tmp_path):
     # How late a goto's ACK came, in vehicle seconds from the position it was decided on
     # (what the batch's command_delay_s models): ACKs held 2.5 s of wall time at speedup
     # 10 make it ten vehicle seconds and more; a prompt link takes a fraction of one.
+    # Superseded gotos count too: the one in flight still has its ACK awaited, and with a
+    # decision every ~0.8 s of wall time nearly every goto of the held window is superseded
+    # (a CI run once had no other retried goto answered).
     late = [o["acked_after_vehicle_s"] for o in gotos
-            if o["result"] == 0 and o["attempts"] > 1 and not o["superseded"]]
-    assert late and max(late) >= 8.0, [(o["acked_after_vehicle_s"], o["latency_s"])
-                                       for o in gotos if o["attempts"] > 1]
+            if o["result"] == 0 and o["acked_after_vehicle_s"] is not None]
+    assert late and max(late) >= 8.0, [(o["acked_after_vehicle_s"], o["latency_s"],
+                                        o["superseded"]) for o in gotos if o["result"] == 0]
     prompt = [o["acked_after_vehicle_s"] for o in at_once]
     assert prompt and min(prompt) < 5.0, prompt
