@@ -166,18 +166,21 @@ class Sim:
         self._log = tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False)  # noqa: SIM115
         self.log_path = Path(self._log.name)
 
-    def start(self) -> Sim:
+    def _spawn(self, instance: int) -> None:
+        """Start the process on `instance`, its log emptied."""
         env = dict(os.environ)
         env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+        cmd = [sys.executable, "-m", "sim_vehicle.cli", "--count", str(self.count),
+               "--instance", str(instance), "--speedup", str(self.speedup),
+               "--boot-s", str(self.boot_s), *self.args]
+        self.log_path.write_text("")
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self._log,
+                                     stderr=subprocess.STDOUT)
+        self.instance = instance
+
+    def start(self) -> Sim:
         for _attempt in range(20):
-            instance = free_instance(self.count)
-            cmd = [sys.executable, "-m", "sim_vehicle.cli", "--count", str(self.count),
-                   "--instance", str(instance), "--speedup", str(self.speedup),
-                   "--boot-s", str(self.boot_s), *self.args]
-            self.log_path.write_text("")
-            self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self._log,
-                                         stderr=subprocess.STDOUT)
-            self.instance = instance
+            self._spawn(free_instance(self.count))
             deadline = time.monotonic() + START_TIMEOUT_S
             while time.monotonic() < deadline:
                 text = self.log_text()
@@ -197,14 +200,7 @@ class Sim:
         """Stop the process and start it again on the same instance (ports, system ids), as
         ArduPilot SITL reboots: its links drop and its clock starts again from 0."""
         self.stop()
-        env = dict(os.environ)
-        env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-        cmd = [sys.executable, "-m", "sim_vehicle.cli", "--count", str(self.count),
-               "--instance", str(self.instance), "--speedup", str(self.speedup),
-               "--boot-s", str(self.boot_s), *self.args]
-        self.log_path.write_text("")
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self._log,
-                                     stderr=subprocess.STDOUT)
+        self._spawn(self.instance)
         self.wait_log("ready:", START_TIMEOUT_S)
         return self
 

@@ -218,9 +218,7 @@ class VehicleLink:
             # see them, and stored): read them all again; not ready until then.
             self._reboots_read = self.view.counts.reboots
             self.view.params.clear()
-            self._param_rounds = 0
-            self._params_done = False
-            self._request_params()
+            self._read_params_afresh()
         for text in self.view.take_warnings():
             log.warning("autopilot %d: %s", self.target_system, text)
             self.on_event("warning", "autopilot", problem=text)
@@ -239,9 +237,7 @@ class VehicleLink:
                 self.on_event("info", "autopilot connected", flavour=v.flavour,
                               heartbeat_flavour=v.heartbeat_flavour, autopilot=v.autopilot_id,
                               type=v.vehicle_type, mode=v.mode_label)
-                self._param_rounds = 0
-                self._params_done = False
-                self._request_params()
+                self._read_params_afresh()
         elif changed == "SYSTEM_TIME":
             v = self.view
             assert v.utc_epoch_s is not None and v.clock_offset_s is not None
@@ -344,6 +340,13 @@ class VehicleLink:
         """Ask for each needed stream the autopilot sends too slowly, at the rate needed."""
         for msg_id in self.streams_short(restart=True):
             self._interval(msg_id, 1e6 / self._needed()[msg_id])
+
+    def _read_params_afresh(self) -> None:
+        """Start the parameter reads over (a new autopilot, or one that rebooted): the link
+        is not ready until they are done."""
+        self._param_rounds = 0
+        self._params_done = False
+        self._request_params()
 
     def _request_params(self) -> None:
         """Ask for every parameter not read yet, by all its names at once (the current
