@@ -56,6 +56,10 @@ LAG_REPORT_WALL_S = 3.0
 # /sim/clock samples: at speedup 20 one wall second is 20 simulated ones, too coarse to
 # place a companion's host-clock stamps in simulated time while the pace is uneven.
 CLOCK_SAMPLE_WALL_S = 0.1
+# Simulated seconds a vehicle is silent when it reboots (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN):
+# ArduPilot waits 200 ms after its ACK, then restarts (SITL re-executes itself, a board runs
+# its bootloader first).
+REBOOT_DOWN_S = 1.0
 
 log = logging.getLogger("sim-vehicle")
 
@@ -252,6 +256,10 @@ class SimServer:
         self._last_flush = 0.0
         self.clock: SimClock | None = None
         self._serial0_clients: set[int] = set()  # vehicles whose SERIAL0 has had a client
+        # Rebooted vehicles that boot only once a client is on their SERIAL0 again (as SITL,
+        # with the clock waiting for clients), and the earliest time they may.
+        self._boot_waits: dict[int, float] = {}
+        self._was_down = np.zeros(n, dtype=bool)
         self.pacer = Pacer(cfg.pace_max_lag_s) if cfg.pace_max_lag_s is not None else None
         self._holder: Link | None = None
 
@@ -272,11 +280,42 @@ class SimServer:
     # --- Sink interface used by Protocol ----------------------------------------------------
 
     def send(self, link: Link, frame: bytes) -> None:
-        link.queue(frame)
+        if not self.ap.down[link.vehicle]:
+            link.queue(frame)
 
     def broadcast(self, vehicle: int, frame: bytes) -> None:
+        if self.ap.down[vehicle]:
+            return
         for link in self.links[vehicle]:
             link.queue(frame)
+
+    def reboot(self, vehicle: int) -> None:
+        """Vehicle `vehicle` restarts its autopilot (the COMMAND_ACK already queued): what it
+        has queued goes out, its TCP clients are disconnected (SITL re-executes itself, which
+        closes them), its UDP links stay open but silent, and every link and serial port
+        starts again from the stream rates of its parameters. It boots REBOOT_DOWN_S later;
+        with the clock waiting for clients, not before a client is on its SERIAL0 again."""
+        for link in list(self.links[vehicle]):
+            self._flush(link)
+            if link.udp:
+                self.protocol.drop_link(link)
+                if self.pacer is not None:
+                    self.pacer.forget(link)
+            else:
+                self._close_link(link, "disconnected: the autopilot reboots")
+        self.schedule.reset_vehicle(vehicle)
+        ready_s = self.ap.t_s + REBOOT_DOWN_S
+        if self.cfg.wait_for_client:
+            self._serial0_clients.discard(vehicle)
+            self._boot_waits[vehicle] = ready_s
+            self.ap.reboot(vehicle, math.inf)
+        else:
+            self.ap.reboot(vehicle, ready_s)
+        self._was_down[vehicle] = True
+        self.note(vehicle, "info", "rebooting (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)")
+        if self.recorder is not None:
+            self.recorder.event(Event(self.ap.t_s, vehicle, "reboot", "Rebooting",
+                                      Severity.INFO, False, {}))
 
     def note(self, vehicle: int, level: str, text: str, key: str | None = None) -> None:
         """A log line about vehicle `vehicle`; with a key, repeats are summarised."""
@@ -301,9 +340,9 @@ class SimServer:
         if self.recorder is not None:
             self.recorder.command(self.ap.t_s, vehicle, kind, data)
 
-    def timesync_reply(self, link: object, ts1_ns: int) -> None:
-        if self.pacer is not None:
-            self.pacer.answered(link, ts1_ns / 1e9)
+    def timesync_reply(self, link: Link, ts1_ns: int) -> None:
+        if self.pacer is not None:  # our requests carry the vehicle's boot clock
+            self.pacer.answered(link, ts1_ns / 1e9 + self.ap.booted_at_s[link.vehicle])
 
     def _log(self, level: str, line: str) -> None:
         getattr(log, level if level != "fatal" else "critical")(line)
@@ -390,8 +429,10 @@ class SimServer:
         if serial == 0:
             self._serial0_clients.add(vehicle)
             self._start_clock_once_connected()
+            if vehicle in self._boot_waits:
+                self.ap.boot_at(vehicle, self._boot_waits.pop(vehicle))
         # Greet at once so a client's wait_heartbeat does not wait for the next second.
-        link.queue(self.telemetry.pack("HEARTBEAT", vehicle))
+        self.send(link, self.telemetry.pack("HEARTBEAT", vehicle))
 
     def _start_clock_once_connected(self) -> None:
         clock = self.clock
@@ -448,6 +489,8 @@ class SimServer:
 
     def _dispatch(self, link: Link, msg: mavlink.MAVLink_message, wall_s: float) -> None:
         i = link.vehicle
+        if self.ap.down[i]:
+            return  # rebooting: nothing runs to hear it
         sysid = self.sysids[i]
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
@@ -550,8 +593,15 @@ class SimServer:
         ap.step(self.clock.step_s, wall_s)
         for event in ap.drain_events():
             self._publish_event(event)
+        down = ap.down
+        if self._was_down.any():
+            for i in np.flatnonzero(self._was_down & ~down):
+                self.note(int(i), "info", "booted again")
+            self._was_down = down.copy()
         schedule = self.schedule
         due = schedule.due(ap.t_s)
+        if self._was_down.any():
+            due[:, down[schedule.vehicle[:due.shape[1]]]] = False
         if due.size:
             links = schedule.links
             for slot, data in self.telemetry.encode_links(due, schedule.vehicle,
@@ -574,6 +624,8 @@ class SimServer:
         pacer, t = self.pacer, self.ap.t_s
         assert pacer is not None
         for i, links in enumerate(self.links):
+            if self.ap.down[i]:
+                continue
             for link in links:
                 if pacer.due(link, t) and link.queue(self.telemetry.pack("TIMESYNC", i)):
                     pacer.sent(link, t, wall_s)

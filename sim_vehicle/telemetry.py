@@ -310,6 +310,18 @@ class StreamSchedule:
         self._free.append(slot)
         self._count_links()
 
+    def reset_vehicle(self, vehicle: int) -> None:
+        """A reboot of `vehicle`: its open links and the rates its serial ports kept go back
+        to its parameters' rates, as a booting ArduPilot starts from its SRx_ parameters."""
+        for channel in [c for c in self._kept if isinstance(c, tuple) and c[0] == vehicle]:
+            del self._kept[channel]
+        for slot, link in enumerate(self.links):
+            if link is not None and self.vehicle[slot] == vehicle:
+                self.group_hz[:, slot] = np.nan
+                self.override_s[:, slot] = np.nan
+                self._fresh[slot] = True
+        self._dirty = True
+
     # --- rates ------------------------------------------------------------------------------
 
     def _intervals(self) -> np.ndarray:
@@ -475,7 +487,7 @@ class TelemetryEncoder:
             45.0 + 8.0 * st.climb_m_s + 5.0 * (ap.airspeed_target_m_s() - airspeed), 0, 100), 0)
         hlat, hlon = ap.geo.to_lat_lon_deg(ap.home_enu_m)
         # Before its GPS fix ArduPlane reports position 0, 0 (no EKF origin yet).
-        fixed = 1.0 if ap.gps_fixed else 0.0
+        fixed = ap.gps_fixed.astype(np.float64)
         target_enu, target_alt = ap.position_targets()
         tlat, tlon = ap.geo.to_lat_lon_deg(target_enu)
         wp_dist, wp_bearing, xtrack, alt_error = ap.nav_controller_errors(
@@ -483,13 +495,11 @@ class TelemetryEncoder:
         # North, east, down from the EKF origin (none before the fix: not sent then), from
         # the latitude and longitude sent, as ArduPilot's flat earth or PX4's projection has
         # them.
-        if ap.ekf_origin_lat_lon_deg is None:
-            local_ned = np.zeros((3, ap.n))
-        else:
-            north_east_m = px4_north_east_m if self.flavour == FLAVOUR_PX4 \
-                else ardupilot_north_east_m
-            north, east = north_east_m(lat, lon, *ap.ekf_origin_lat_lon_deg)
-            local_ned = np.stack([north, east, ap.ekf_origin_alt_amsl_m - alt_amsl])
+        # A vehicle with no origin yet gets numbers from a stale one, never sent.
+        north_east_m = px4_north_east_m if self.flavour == FLAVOUR_PX4 \
+            else ardupilot_north_east_m
+        north, east = north_east_m(lat, lon, *ap.ekf_origin_lat_lon_deg)
+        local_ned = np.stack([north, east, ap.ekf_origin_alt_amsl_m - alt_amsl])
         # Every field within its wire type, whatever the state holds (an absurd home
         # altitude must cost a wrong number, never the process): all integer fields are
         # clipped in one (fields, N) array, all float fields in another.
@@ -651,7 +661,7 @@ class TelemetryEncoder:
         ap = self.ap
         self.snapshot()
         px4 = self.flavour == FLAVOUR_PX4
-        if ap.initialising:
+        if ap.initialising[i]:
             return MAV_STATE_BOOT if px4 else MAV_STATE_CALIBRATING
         if ap.fs_active[i] or self._battery_critical[i]:
             return MAV_STATE_CRITICAL
@@ -662,31 +672,27 @@ class TelemetryEncoder:
     def _unavailable(self) -> dict[int, list[bool]]:
         """Stream rows -> per vehicle: nothing to send now."""
         ap = self.ap
-        no_home = not ap.gps_fixed  # home is set at the GPS fix
+        no_home = (~ap.gps_fixed).tolist()  # home is set at the GPS fix
         if self.flavour == FLAVOUR_PX4:
             no_target = ~ap.armed | (ap.nav == NAV_PARKED)
         else:
             no_target = ap.mode == int(Mode.MANUAL)
         return {_ROW["FENCE_STATUS"]: [not on for on in self._fence_on],
-                _ROW["HOME_POSITION"]: [no_home] * ap.n,
+                _ROW["HOME_POSITION"]: no_home,
                 # ArduPlane streams its second AHRS once its EKF has a position (recorded:
                 # first on each link one stream period after the fix was).
-                _ROW["AHRS2"]: [not ap.ekf_has_position] * ap.n,
+                _ROW["AHRS2"]: (~ap.ekf_has_position).tolist(),
                 # The local position needs the EKF's (recorded: from the first home on).
-                _ROW["LOCAL_POSITION_NED"]: [not ap.ekf_has_position] * ap.n,
+                _ROW["LOCAL_POSITION_NED"]: (~ap.ekf_has_position).tolist(),
                 _ROW["POSITION_TARGET_GLOBAL_INT"]: no_target.tolist(),
                 _ROW["NAV_CONTROLLER_OUTPUT"]: no_target.tolist()}
-
-    @property
-    def _time_boot_ms(self) -> int:
-        return int(self.ap.t_s * 1000) & 0xFFFFFFFF
 
     def _heartbeat(self, i: int) -> bytes:
         ap = self.ap
         armed = bool(ap.armed[i])
         mode = int(ap.mode[i])
         status = self._system_status(i)
-        if ap.initialising and self.flavour != FLAVOUR_PX4:
+        if ap.initialising[i] and self.flavour != FLAVOUR_PX4:
             custom, base = ARDUPLANE_INITIALISING, INITIALISING_BASE_MODE
         else:
             custom, base = custom_mode(mode, self.flavour), base_mode(mode, armed, self.flavour)
@@ -697,12 +703,12 @@ class TelemetryEncoder:
     def _sys_status(self, i: int) -> bytes:
         s = self._snap
         health = _SENSORS | (SENSOR_PREARM_CHECK if s["prearm"][i] else 0)
-        if not self.ap.gps_fixed:
+        if not self.ap.gps_fixed[i]:
             health &= ~SENSOR_GPS
         if self.ap.batt_failsafe[i]:  # ArduPilot: unhealthy once a battery failsafe ran
             health &= ~SENSOR_BATTERY
         present = enabled = _SENSORS | SENSOR_PREARM_CHECK
-        if not self.ap.gps_detected:  # as ArduPilot: a GPS not found yet is not present
+        if not self.ap.gps_detected[i]:  # as ArduPilot: a GPS not found yet is not present
             present &= ~SENSOR_GPS
             enabled &= ~SENSOR_GPS
         if self.flavour != FLAVOUR_PX4:
@@ -738,13 +744,14 @@ class TelemetryEncoder:
 
     def _gps_raw_int(self, i: int) -> bytes:
         s = self._snap
-        if not self.ap.gps_fixed:  # no position, no satellites: no GPS yet, or no fix
-            fix_type = 1 if self.ap.gps_detected else 0
+        boot_us = self.ap.boot_ms(i) * 1000
+        if not self.ap.gps_fixed[i]:  # no position, no satellites: no GPS yet, or no fix
+            fix_type = 1 if self.ap.gps_detected[i] else 0
             return self.framers[i].pack(
-                mavlink.MAVLink_gps_raw_int_message, int(self.ap.t_s * 1e6), 0, 0, 0, 65535,
+                mavlink.MAVLink_gps_raw_int_message, boot_us, 0, 0, 0, 65535,
                 65535, 0, 0, fix_type, 0, 0, 0, 0, 0, 0, 0)
         return self.framers[i].pack(
-            mavlink.MAVLink_gps_raw_int_message, int(self.ap.t_s * 1e6), s["lat"][i],
+            mavlink.MAVLink_gps_raw_int_message, boot_us, s["lat"][i],
             s["lon"][i], s["alt_mm"][i], 121, 200, s["gs_cm"][i], s["cog_cdeg"][i], 3, 12,
             s["alt_mm"][i], 300, 500, 100, 10000, 0)
 
@@ -780,14 +787,14 @@ class TelemetryEncoder:
     def _global_position_int(self, i: int) -> bytes:
         s = self._snap
         return self.framers[i].pack(
-            mavlink.MAVLink_global_position_int_message, self._time_boot_ms, s["lat"][i],
+            mavlink.MAVLink_global_position_int_message, self.ap.boot_ms(i), s["lat"][i],
             s["lon"][i], s["alt_mm"][i], s["rel_mm"][i], s["vn_cm"][i], s["ve_cm"][i],
             s["vd_cm"][i], s["hdg_cdeg"][i])
 
     def _attitude(self, i: int) -> bytes:
         s = self._snap
         return self.framers[i].pack(
-            mavlink.MAVLink_attitude_message, self._time_boot_ms, s["roll"][i], s["pitch"][i],
+            mavlink.MAVLink_attitude_message, self.ap.boot_ms(i), s["roll"][i], s["pitch"][i],
             s["yaw"][i], s["body_p"][i], s["body_q"][i], s["body_r"][i])
 
     def _vfr_hud(self, i: int) -> bytes:
@@ -798,20 +805,20 @@ class TelemetryEncoder:
 
     def _system_time(self, i: int) -> bytes:
         # Unix time comes from the GPS: 0 until the fix, as ArduPlane and PX4 report it.
-        unix_us = self.epoch_unix_us + int(self.ap.t_s * 1e6) if self.ap.gps_fixed else 0
+        unix_us = self.epoch_unix_us + int(self.ap.t_s * 1e6) if self.ap.gps_fixed[i] else 0
         return self.framers[i].pack(
-            mavlink.MAVLink_system_time_message, unix_us, self._time_boot_ms)
+            mavlink.MAVLink_system_time_message, unix_us, self.ap.boot_ms(i))
 
     def _position_target(self, i: int) -> bytes:
         s = self._snap
         if self.flavour == FLAVOUR_PX4:  # PX4: GLOBAL_INT, everything "used", NaN unset
             nan = math.nan
             return self.framers[i].pack(
-                mavlink.MAVLink_position_target_global_int_message, self._time_boot_ms,
+                mavlink.MAVLink_position_target_global_int_message, self.ap.boot_ms(i),
                 s["target_lat"][i], s["target_lon"][i], s["target_alt_m"][i], nan, nan, nan,
                 nan, nan, nan, nan, nan, 0, FRAME_GLOBAL_INT)
         return self.framers[i].pack(
-            mavlink.MAVLink_position_target_global_int_message, self._time_boot_ms,
+            mavlink.MAVLink_position_target_global_int_message, self.ap.boot_ms(i),
             s["target_lat"][i], s["target_lon"][i], s["target_alt_m"][i], 0.0, 0.0, 0.0, 0.0,
             0.0, 0.0, 0.0, 0.0, ARDUPLANE_TARGET_TYPE_MASK, FRAME_GLOBAL)
 
@@ -823,9 +830,9 @@ class TelemetryEncoder:
             s["wp_bearing"][i], s["wp_bearing"][i], s["wp_dist"][i])
 
     def _timesync(self, i: int) -> bytes:
-        # A request (tc1 = 0) stamped with the simulated clock in ns.
+        # A request (tc1 = 0) stamped with the vehicle's boot clock in ns, as ArduPilot's.
         return self.framers[i].pack(mavlink.MAVLink_timesync_message, 0,
-                                    int(self.ap.t_s * 1e9))
+                                    self.ap.boot_ns(i))
 
     def _ahrs2(self, i: int) -> bytes:
         s = self._snap
@@ -836,7 +843,7 @@ class TelemetryEncoder:
     def _local_position_ned(self, i: int) -> bytes:
         s = self._snap
         return self.framers[i].pack(
-            mavlink.MAVLink_local_position_ned_message, self._time_boot_ms, s["local_n"][i],
+            mavlink.MAVLink_local_position_ned_message, self.ap.boot_ms(i), s["local_n"][i],
             s["local_e"][i], s["local_d"][i], s["vn"][i], s["ve"][i], s["vd"][i])
 
     def _wind(self, i: int) -> bytes:
@@ -855,7 +862,7 @@ class TelemetryEncoder:
         return self.framers[i].pack(
             mavlink.MAVLink_home_position_message, s["home_lat"][i], s["home_lon"][i],
             s["home_alt_mm"][i], 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-            int(self.ap.t_s * 1e6))
+            self.ap.boot_ns(i) // 1000)
 
     def home_changed(self, i: int) -> bytes:
         """What ArduPilot sends on every link when home is set (the GPS fix, DO_SET_HOME,
@@ -877,7 +884,7 @@ class TelemetryEncoder:
         """GPS_GLOBAL_ORIGIN of vehicle i (its EKF origin); b"" before the GPS fix."""
         # Packed on demand, not in the per-step snapshot: it is sent only on events.
         ap = self.ap
-        if ap.ekf_origin_lat_lon_deg is None:
+        if not ap.ekf_origin_set[i]:
             return b""
         lat, lon = (a[i:i + 1] for a in ap.ekf_origin_lat_lon_deg)
         (lat_e7,), (lon_e7,), (alt_mm,) = _clipped_ints(
@@ -885,7 +892,7 @@ class TelemetryEncoder:
              (ap.ekf_origin_alt_amsl_m[i:i + 1] * 1000, _I32)], 1)
         try:
             return self.framers[i].pack(mavlink.MAVLink_gps_global_origin_message, lat_e7,
-                                        lon_e7, alt_mm, int(ap.t_s * 1e6))
+                                        lon_e7, alt_mm, ap.boot_ns(i) // 1000)
         except PACK_ERRORS as exc:
             self._fault(i, _ROW["HOME_POSITION"], exc)
             return b""

@@ -13,12 +13,20 @@ import json
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from pymavlink import mavutil
 
-from sim_vehicle.testing import Sim, wait_for
+from sim_vehicle.testing import Sim, command, connect, sim_span, wait_for
 from tests.recordings import mavlink_header, recorded_frames
 from tests.test_link_faults import CompanionProc, _config
 
 REBOOT_AT_S = 80.0  # vehicle seconds of the first boot
+
+
+def _events(path) -> list[dict]:
+    with open(path, "rb") as f:
+        return [json.loads(json.loads(m.data)["message"]) for _, ch, m in
+                make_reader(f).iter_messages(log_time_order=False)
+                if ch.topic == "/uav0/events"]
 
 
 @pytest.mark.slow
@@ -38,10 +46,7 @@ def test_a_companion_follows_its_autopilot_through_a_reboot(tmp_path):
         finally:
             assert comp.stop() == 0
     path = tmp_path / "run" / "uav0.mcap"
-    with open(path, "rb") as f:
-        events = [json.loads(json.loads(m.data)["message"]) for _, ch, m in
-                  make_reader(f).iter_messages(log_time_order=False)
-                  if ch.topic == "/uav0/events"]
+    events = _events(path)
     (reboot,) = [e for e in events if e["event"] == "autopilot rebooted"]
     assert reboot["from_t_s"] > REBOOT_AT_S and reboot["t_s"] < REBOOT_AT_S / 2
     phases = [(e["from"], e["to"]) for e in events if e["event"] == "phase"]
@@ -61,6 +66,37 @@ def test_a_companion_follows_its_autopilot_through_a_reboot(tmp_path):
     span = beats[-1] - beats[0]
     assert span > 25 and len(beats) >= 0.8 * span, (len(beats), span)
     assert np.max(np.diff(beats)) < 5.0
+
+
+@pytest.mark.slow
+def test_a_ground_station_reboots_the_companions_vehicle_alone(tmp_path):
+    """The usual way a reboot comes: a ground station beside the companion sends
+    MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (after changing parameters that need one), here to
+    vehicle 0 of a two-vehicle simulator. The companion's link is cut by the reboot; it
+    reconnects, says the autopilot rebooted, and starts its flight over on the new boot,
+    while the other vehicle's clock runs on untouched."""
+    with Sim(count=2, speedup=10.0) as sim:
+        cfg = _config(tmp_path, sim.instance, mission={"start_s": 300, "duration_s": 600,
+                                                       "auto_takeoff": False})
+        comp = CompanionProc(cfg, f"tcp:127.0.0.1:{sim.port()}", tmp_path)
+        other = connect(sim.port(1))
+        try:
+            wait_for(lambda: comp.poll().get("t_s", 0) > REBOOT_AT_S, 60, "the first boot")
+            gcs = connect(sim.port(0, serial=1))
+            assert command(gcs, mavutil.mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1) == 0
+            wait_for(lambda: 0 < comp.poll().get("t_s", 1e9) < REBOOT_AT_S / 2, 60,
+                     "the companion on the new boot")
+            wait_for(lambda: comp.poll().get("t_s", 0) > 20, 60, "20 s of the new boot")
+            phase = comp.poll()["phase"]
+            stamps = [m.time_boot_ms for m in sim_span(other, 2.0)]
+        finally:
+            assert comp.stop() == 0
+    assert phase == "PREFLIGHT"
+    (reboot,) = [e for e in _events(tmp_path / "run" / "uav0.mcap")
+                 if e["event"] == "autopilot rebooted"]
+    assert reboot["from_t_s"] > REBOOT_AT_S and reboot["t_s"] < REBOOT_AT_S / 2
+    # Vehicle 1 was never rebooted: its clock is the first boot's, well past vehicle 0's.
+    assert stamps == sorted(stamps) and stamps[0] > (REBOOT_AT_S + 20) * 1000
 
 
 @pytest.mark.slow
@@ -84,10 +120,7 @@ def test_a_refused_takeoff_goes_once_a_reboot_brings_the_failsafe_parameters(tmp
                      "the takeoff after the reboot")
         finally:
             assert comp.stop() == 0
-    with open(tmp_path / "run" / "uav0.mcap", "rb") as f:
-        events = [json.loads(json.loads(m.data)["message"]) for _, ch, m in
-                  make_reader(f).iter_messages(log_time_order=False)
-                  if ch.topic == "/uav0/events"]
+    events = _events(tmp_path / "run" / "uav0.mcap")
     verdicts = [e["covered"] for e in events if e["event"] == "companion loss protection"]
     assert verdicts == [False, True], verdicts
     assert [e for e in events if e["event"] == "autopilot rebooted"]

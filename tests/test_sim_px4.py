@@ -32,6 +32,7 @@ class FakeSink:
         self.parser.robust_parsing = True
         self.sent: list = []
         self.notes: list[str] = []
+        self.reboots: list[int] = []  # vehicles the protocol asked to restart
 
     def send(self, link: object, frame: bytes) -> None:
         self.sent.extend(self.parser.parse_buffer(frame) or [])
@@ -47,6 +48,9 @@ class FakeSink:
 
     def record(self, vehicle: int, kind: str, data: dict) -> None:
         pass
+
+    def reboot(self, vehicle: int) -> None:
+        self.reboots.append(vehicle)
 
     def take(self, mtype: str) -> list:
         out = [m for m in self.sent if m.get_type() == mtype]

@@ -1,5 +1,10 @@
 """Boot as ArduPlane goes through it: INITIALISING, then a GPS fix (home, GPS time), then
-pre-arm checks passing once the AHRS has settled; and whether a vehicle is flying.
+pre-arm checks passing once the AHRS has settled; a reboot of one vehicle; and whether a
+vehicle is flying.
+
+Each vehicle has its own boot clock (`boot_age_s`, what its time_boot_ms reports): all start
+together at t = 0, and a reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) starts one vehicle's
+again while the others fly on.
 
 The recorded ArduPlane 4.7 SITL reported custom mode 16 (INITIALISING, system_status
 CALIBRATING) for its first second or two, had its GPS fix at 41 % of the time it took to pass
@@ -29,44 +34,106 @@ FLYING_SPEED_M_S = 5.0
 
 
 class BootMixin(AutopilotState):
-    """Boot phases, pre-arm checks, and the flying test."""
+    """Boot phases, pre-arm checks, reboots, and the flying test."""
 
     @property
     def init_s(self) -> float:
         return min(INIT_FRACTION * self.boot_s, INIT_MAX_S)
 
     @property
-    def initialising(self) -> bool:
-        """Still INITIALISING: no mode changes, no arming (all vehicles boot together)."""
-        return self.t_s < self.init_s
+    def boot_age_s(self) -> np.ndarray:
+        """(N,) simulated seconds since each vehicle booted; negative while one is down in
+        a reboot (`down`)."""
+        return self.t_s - self.booted_at_s
+
+    @property
+    def down(self) -> np.ndarray:
+        """(N,) rebooting: the autopilot is not running, so it sends and hears nothing."""
+        return self.t_s < self.booted_at_s
+
+    def boot_ms(self, i: int) -> int:
+        """Vehicle i's time_boot_ms now (a uint32, as on the wire)."""
+        return int(max(self.t_s - self.booted_at_s[i], 0.0) * 1000) & 0xFFFFFFFF
+
+    def boot_ns(self, i: int) -> int:
+        """Vehicle i's boot clock in ns (TIMESYNC; in us, GPS_GLOBAL_ORIGIN)."""
+        return int(max(self.t_s - self.booted_at_s[i], 0.0) * 1e9)
+
+    @property
+    def initialising(self) -> np.ndarray:
+        """(N,) still INITIALISING: no mode changes, no arming."""
+        return self.boot_age_s < self.init_s
 
     @property
     def gps_fix_s(self) -> float:
         return GPS_FIX_FRACTION * self.boot_s
 
     @property
-    def gps_detected(self) -> bool:
-        """The autopilot has found its GPS (no fix yet before `gps_fixed`)."""
-        return self.t_s >= self.gps_fix_s - GPS_DETECTED_BEFORE_FIX_S
+    def gps_detected(self) -> np.ndarray:
+        """(N,) the autopilot has found its GPS (no fix yet before `gps_fixed`)."""
+        return self.boot_age_s >= self.gps_fix_s - GPS_DETECTED_BEFORE_FIX_S
 
     @property
-    def gps_fixed(self) -> bool:
-        """The GPS has a 3-D fix: position, home and GPS time are known from here on."""
-        return self.t_s >= self.gps_fix_s
+    def gps_fixed(self) -> np.ndarray:
+        """(N,) the GPS has a 3-D fix: position, home and GPS time are known from here on."""
+        return self.boot_age_s >= self.gps_fix_s
 
     @property
     def ekf_position_s(self) -> float:
         return self.gps_fix_s + EKF_POSITION_AFTER_FIX_S
 
     @property
-    def ekf_has_position(self) -> bool:
-        """The EKF has a position: home has been told, the second AHRS streams."""
-        return self.t_s >= self.ekf_position_s
+    def ekf_has_position(self) -> np.ndarray:
+        """(N,) the EKF has a position: home has been told, the second AHRS streams."""
+        return self.boot_age_s >= self.ekf_position_s
+
+    def reboot(self, i: int, boots_at_s: float) -> None:
+        """Vehicle i goes down now and boots again at simulated time `boots_at_s` (inf:
+        until `boot_at` says when). What its autopilot keeps in
+        storage survives: parameters (ArduPilot and PX4 save every PARAM_SET), the mission,
+        the uploaded fence and the flight statistics. Everything it only knew in memory is
+        gone: it boots disarmed in its first mode, INITIALISING, with no GPS fix, no home
+        and no EKF origin until its new fix, and home is then where the vehicle stands. The
+        caller refuses a reboot while armed, as both autopilots do, so the vehicle is
+        on the ground."""
+        self.booted_at_s[i] = max(boots_at_s, self.t_s)
+        self.mode[i] = int(self.boot_mode)
+        self.armed[i] = False
+        self._park(i)
+        here = self.state.pos_enu_m[i].copy()
+        for array in (self.origin_enu_m, self.target_enu_m, self.center_enu_m,
+                      self.takeoff_start_m, self.last_wp_enu_m, self.home_enu_m):
+            array[i] = here
+        for array in (self.radius_override_m, self.airspeed_override_m_s,
+                      self.accept_radius_m, self.hold_s, self.hold_start_s,
+                      self.takeoff_alt_request_m, self.batt_low_since_s,
+                      self.batt_crt_since_s, self.batt_fs_due_s):
+            array[i] = np.nan
+        self.loiter_dir[i] = 0.0
+        self.hold_needs_alt[i] = self.arrival_pending[i] = False
+        self.mission_seq[i] = 0
+        self.mission_complete[i] = False
+        self._jumps[i] = {}
+        self.last_hb_t_s[i] = self.last_hb_wall_s[i] = -np.inf
+        self.fs_active[i] = self.fs_pending[i] = False
+        self.fence_breached[i] = False
+        self.fence_breach_count[i] = 0
+        # Simplified: one count serves the pack and its monitor here, so the monitor goes on
+        # counting where a real one starts again from 0 mAh (and reads full) after a boot.
+        self.batt_failsafe[i] = 0
+        self.batt_fs_active[i] = False
+        self.batt_action_rank[i] = np.iinfo(np.int64).max
+        self.ekf_origin_set[i] = False
+
+    def boot_at(self, i: int, at_s: float) -> None:
+        """A vehicle that is down boots at `at_s` (not before now)."""
+        if self.down[i]:
+            self.booted_at_s[i] = max(at_s, self.t_s)
 
     def prearm_ok(self) -> np.ndarray:
         """(N,) pre-arm checks pass (the SYS_STATUS PREARM_CHECK health bit); ARMING_CHECK
         0 skips them."""
-        ok = np.full(self.n, self.t_s >= self.boot_s) & self.battery_prearm_ok()
+        ok = (self.boot_age_s >= self.boot_s) & self.battery_prearm_ok()
         if self.fence is not None or self._any_zones:
             ok &= ~self.fence_enabled() | ~self._outside_fence(self.state.pos_enu_m)
         return ok | (self.params.array("ARMING_CHECK") == 0)
@@ -75,7 +142,7 @@ class BootMixin(AutopilotState):
         problems: list[str] = []
         if self.params.value("ARMING_CHECK", i) == 0:
             return problems
-        if self.t_s < self.boot_s:
+        if self.boot_age_s[i] < self.boot_s:
             problems.append("waiting for GPS and AHRS to settle")
         if not self.inside_fence(self.state.pos_enu_m[i], i):
             problems.append("vehicle outside the fence")

@@ -69,7 +69,7 @@ class ModesMixin(AutopilotState):
             self._resume_mission(i)
 
     def set_mode(self, i: int, mode: Mode, reason: str = "GCS") -> Outcome:
-        if self.initialising:
+        if self.initialising[i]:
             return INITIALISING_REFUSAL
         if mode == Mode.AUTO and not self._has_mission(i):
             return Outcome(Result.FAILED, "AUTO: mission is empty")
@@ -93,7 +93,7 @@ class ModesMixin(AutopilotState):
     def arm(self, i: int, force: bool = False) -> Outcome:
         if self.armed[i]:
             return ACCEPTED
-        if self.initialising:
+        if self.initialising[i]:
             return INITIALISING_REFUSAL
         problems = self.prearm_failures(i)
         if problems and not force:

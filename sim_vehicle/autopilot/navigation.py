@@ -46,14 +46,20 @@ class NavigationMixin(AutopilotState):
         self._step_battery(dt_s)
         self._check_battery_failsafe()
         self._step_stats(dt_s)
-        if self.ekf_origin_enu_m is None and self.gps_fixed:
+        fixed_now = ~self.ekf_origin_set & self.gps_fixed
+        if fixed_now.any():
             # The EKF origin: where home is when the GPS fix comes; it never moves after.
-            self.ekf_origin_enu_m = self.home_enu_m.copy()
-            self.ekf_origin_alt_amsl_m = self.home_alt_amsl_m.copy()
-            self.ekf_origin_lat_lon_deg = self.geo.to_lat_lon_deg(self.ekf_origin_enu_m)
-        if self.t_s - dt_s < self.ekf_position_s <= self.t_s:
-            for i in range(self.n):  # the first home, told as any later one is
-                self._event(i, "home", "Home set", statustext=False)
+            self.ekf_origin_set |= fixed_now
+            self.ekf_origin_enu_m[fixed_now] = self.home_enu_m[fixed_now]
+            self.ekf_origin_alt_amsl_m[fixed_now] = self.home_alt_amsl_m[fixed_now]
+            lat, lon = self.geo.to_lat_lon_deg(self.ekf_origin_enu_m)
+            self.ekf_origin_lat_lon_deg[0][fixed_now] = lat[fixed_now]
+            self.ekf_origin_lat_lon_deg[1][fixed_now] = lon[fixed_now]
+        age = self.boot_age_s
+        # The first home of each boot, told as any later one is.
+        for i in np.flatnonzero((age - dt_s < self.ekf_position_s)
+                                & (self.ekf_position_s <= age)):
+            self._event(i, "home", "Home set", statustext=False)
 
     def _advance_navigation(self) -> None:
         st = self.state

@@ -69,19 +69,24 @@ class AutopilotState:
         self.home_enu_m = home.copy()
         self.home_alt_amsl_m = np.broadcast_to(
             np.asarray(home_alt_amsl_m, dtype=np.float64), (n,)).copy()
-        # The EKF origin (GPS_GLOBAL_ORIGIN), set at the GPS fix (navigation.step).
-        self.ekf_origin_enu_m: np.ndarray | None = None
-        self.ekf_origin_alt_amsl_m: np.ndarray | None = None
-        # ... and its latitude and longitude (deg), worked out once: it never moves.
-        self.ekf_origin_lat_lon_deg: tuple[np.ndarray, np.ndarray] | None = None
+        # Each vehicle's boot clock starts here (BootMixin.boot_age_s); a reboot moves it.
+        self.booted_at_s = np.zeros(n)
+        # The EKF origin (GPS_GLOBAL_ORIGIN), set at each vehicle's GPS fix (navigation.step)
+        # to where home is then; it never moves until a reboot. Meaningless while not set.
+        self.ekf_origin_set = np.zeros(n, dtype=bool)
+        self.ekf_origin_enu_m = home.copy()
+        self.ekf_origin_alt_amsl_m = self.home_alt_amsl_m.copy()
+        # ... and its latitude and longitude (deg), worked out when it is set.
+        self.ekf_origin_lat_lon_deg: tuple[np.ndarray, np.ndarray] = (np.zeros(n),
+                                                                       np.zeros(n))
         self.state = dynamics.initial_state(home, heading_rad, 0.0, 0.0)
         self.bank_command_rad = np.zeros(n)  # the last step's bank demand (nav_roll)
         self.prev_state = self.state
 
         # ArduPlane boots into MANUAL (its INITIAL_MODE); the recorded PX4 plane stood
         # disarmed in Hold (AUTO.LOITER: no RC, so no manual mode to be in).
-        start = Mode.LOITER if flavour == FLAVOUR_PX4 else Mode.MANUAL
-        self.mode = np.full(n, int(start), dtype=np.int64)
+        self.boot_mode = Mode.LOITER if flavour == FLAVOUR_PX4 else Mode.MANUAL
+        self.mode = np.full(n, int(self.boot_mode), dtype=np.int64)
         self.armed = np.zeros(n, dtype=bool)
         self.landed = np.full(n, int(Landed.ON_GROUND), dtype=np.int64)
         self.nav = np.full(n, NAV_PARKED, dtype=np.int64)

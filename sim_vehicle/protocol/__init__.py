@@ -81,6 +81,7 @@ class Protocol(CommandsMixin, ParametersMixin, MissionTransferMixin, MessagesMix
             mavlink.MAV_CMD_DO_CHANGE_ALTITUDE: self._cmd_change_altitude,
             mavlink.MAV_CMD_DO_SET_HOME: self._cmd_set_home,
             mavlink.MAV_CMD_DO_FENCE_ENABLE: self._cmd_fence_enable,
+            mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self._cmd_reboot,
         }
 
     # --- entry point ------------------------------------------------------------------------

@@ -41,6 +41,7 @@ class Sink(TypingProtocol):
     def note(self, vehicle: int, level: str, text: str, key: str | None = None) -> None: ...
     def record(self, vehicle: int, kind: str, data: dict) -> None: ...
     def timesync_reply(self, link: object, ts1_ns: int) -> None: ...
+    def reboot(self, vehicle: int) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,7 @@ class ProtocolBase:
         self.fence_uploads: dict[int, missions.Upload] = {}  # MISSION_TYPE_FENCE
         self._statustext_id = 0
         self._after_ack: list[Callable[[], bytes]] = []
+        self._reboot_after = False  # set by a reboot command: the sink restarts the vehicle
 
     # --- helpers --------------------------------------------------------------------------
 

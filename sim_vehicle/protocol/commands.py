@@ -94,6 +94,7 @@ class CommandsMixin(ProtocolBase):
 
     def _run_command(self, i: int, link: object, cmd: Command) -> None:
         self._after_ack = []
+        self._reboot_after = False
         before = self._mode_and_arming(i)
         handler = self._commands.get(cmd.command)
         if handler is None:
@@ -113,6 +114,31 @@ class CommandsMixin(ProtocolBase):
             "params": [*cmd.params, cmd.lat_deg, cmd.lon_deg, cmd.alt_m], "frame": cmd.frame,
             "from": list(cmd.source), "result": int(outcome.result),
             "result_name": outcome.result.name, "reason": outcome.reason})
+        if self._reboot_after:  # last: the ACK and the record go first
+            self.sink.reboot(i)
+
+    def _cmd_reboot(self, i: int, link: object, cmd: Command) -> Outcome:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN for the autopilot (param1). ArduPilot
+        (GCS_MAVLINK::handle_preflight_reboot): FAILED while armed, UNSUPPORTED but for 1
+        (reboot) and 3 (reboot into the bootloader), else ACCEPTED and a restart. PX4
+        (Commander): 0 is ACCEPTED and does nothing, 1 and 3 restart it when disarmed,
+        anything else is DENIED (shutdown, 2, needs power control a simulator has not).
+        3 restarts as 1 does, as SITL does: a board would wait in its bootloader."""
+        action = cmd.params[0]
+        armed = bool(self.ap.armed[i])
+        if self.flavour == FLAVOUR_PX4:
+            if action == 0:
+                return ACCEPTED
+            if action not in (1, 3) or armed:
+                return Outcome(Result.DENIED, "reboot: vehicle is armed" if armed
+                               else f"reboot: param1 {action:g} is not supported")
+        else:
+            if armed:
+                return Outcome(Result.FAILED, "reboot refused: vehicle is armed")
+            if action not in (1, 3):
+                return Outcome(Result.UNSUPPORTED, f"reboot: param1 {action:g}")
+        self._reboot_after = True
+        return ACCEPTED
 
     def _mode_and_arming(self, i: int) -> tuple[int, bool]:
         return int(self.ap.mode[i]), bool(self.ap.armed[i])

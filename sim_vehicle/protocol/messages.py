@@ -66,9 +66,9 @@ class MessagesMixin(ProtocolBase):
 
     def _timesync(self, i: int, link: object, msg: mavlink.MAVLink_message,
                   wall_s: float) -> None:
-        if msg.tc1 == 0:  # a request: answer with our (simulated) clock in ns
+        if msg.tc1 == 0:  # a request: answer with the vehicle's boot clock in ns
             self._reply(i, link, mavlink.MAVLink_timesync_message(
-                int(self.ap.t_s * 1e9), msg.ts1))
+                self.ap.boot_ns(i), msg.ts1))
         else:  # an answer to one of ours: how far behind this client is (pacing)
             self.sink.timesync_reply(link, msg.ts1)
     def _request_data_stream(self, i: int, link: object, msg: mavlink.MAVLink_message,
