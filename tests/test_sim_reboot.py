@@ -17,6 +17,7 @@ from sim_vehicle.testing import (
     Sim,
     command,
     connect,
+    drain,
     message_interval_us,
     position,
     recv,
@@ -73,6 +74,7 @@ def test_arduplane_reboots_one_vehicle_and_keeps_what_it_stores():
         assert command(v0, ARM, 0) == ACCEPTED
         assert command(v0, REBOOT, 0) == UNSUPPORTED  # ArduPilot takes only 1 and 3
         assert command(v0, REBOOT, 2) == UNSUPPORTED  # no shutdown
+        drain(v1)
         t1_before = position(v1).time_boot_ms
         assert command(v0, REBOOT, 1) == ACCEPTED
         assert _closed_by_peer(v0, 10.0), "the rebooted vehicle kept its TCP client"
@@ -100,15 +102,21 @@ def test_arduplane_reboots_one_vehicle_and_keeps_what_it_stores():
 @pytest.mark.slow
 def test_a_rebooted_sitl_vehicle_waits_for_its_serial0_client_when_the_clock_does():
     # With --wait-for-client, SITL does not run until SERIAL0 has a client, after a reboot
-    # too: the new boot's clock starts at the reconnect, not at the reboot.
-    with Sim(count=1, speedup=10.0, args=("--wait-for-client",)) as sim:
+    # too: the new boot's clock starts at the reconnect, not at the reboot. Vehicle 1, never
+    # rebooted, measures the wait in vehicle time.
+    with Sim(count=2, speedup=10.0, args=("--wait-for-client",)) as sim:
+        # The clock starts once both SERIAL0s have a client: open vehicle 1's first.
+        v1 = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sim.port(1)}", source_system=255,
+                                        source_component=190, autoreconnect=False)
         v0 = connect(sim.port(0))
         wait_until(v0, lambda m: m.time_boot_ms > FIRST_BOOT_S * 1000, 30)
         assert command(v0, REBOOT, 1) == ACCEPTED
+        drain(v1)  # unread since it connected: the next position is fresh
+        rebooted_ms = position(v1).time_boot_ms
         assert _closed_by_peer(v0, 10.0)
-        time.sleep(1.0)  # 10 vehicle seconds at 10x, with nobody on SERIAL0
+        wait_until(v1, lambda m: m.time_boot_ms > rebooted_ms + 10_000, 30)
         v0 = connect(sim.port(0))
-        assert position(v0).time_boot_ms < 5_000
+        assert position(v0).time_boot_ms < 5_000  # 10 vehicle s passed with nobody there
 
 
 @pytest.mark.slow
