@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_vocab.modes import (
     ARDUPLANE_INITIALISING,
+    FLAVOUR_ARDUPILOT,
     FLAVOUR_PX4,
     INITIALISING_BASE_MODE,
     Mode,
@@ -43,6 +44,11 @@ MAV_STATE_ACTIVE = 4
 MAV_STATE_CRITICAL = 5
 # POSITION_TARGET_GLOBAL_INT.type_mask as ArduPlane sends it (only lat, lon, alt are used).
 ARDUPLANE_TARGET_TYPE_MASK = 0xFDF8
+# GPS_RAW_INT with a fix: (fix_type, satellites_visible, eph, epv, h_acc mm, v_acc mm,
+# vel_acc mm/s, hdg_acc degE5), as each recorded autopilot sent them all flight: ArduPlane
+# SITL's simulated u-blox reports an RTK fixed solution (6), PX4 SIH a 3-D fix.
+GPS_QUALITY = {FLAVOUR_ARDUPILOT: (6, 10, 121, 200, 300, 300, 0, 0),
+               FLAVOUR_PX4: (3, 10, 70, 110, 900, 1780, 400, 0)}
 
 # MAV_SYS_STATUS_SENSOR bits of a GPS + airspeed fixed-wing with a healthy AHRS.
 _SENSORS = (0x01 | 0x02 | 0x04 | 0x08 | 0x10 | 0x20 | 0x400 | 0x800 | 0x1000 | 0x2000
@@ -750,10 +756,11 @@ class TelemetryEncoder:
             return self.framers[i].pack(
                 mavlink.MAVLink_gps_raw_int_message, boot_us, 0, 0, 0, 65535,
                 65535, 0, 0, fix_type, 0, 0, 0, 0, 0, 0, 0)
+        fix_type, sats, eph, epv, h_acc, v_acc, vel_acc, hdg_acc = GPS_QUALITY[self.flavour]
         return self.framers[i].pack(
             mavlink.MAVLink_gps_raw_int_message, boot_us, s["lat"][i],
-            s["lon"][i], s["alt_mm"][i], 121, 200, s["gs_cm"][i], s["cog_cdeg"][i], 3, 12,
-            s["alt_mm"][i], 300, 500, 100, 10000, 0)
+            s["lon"][i], s["alt_mm"][i], eph, epv, s["gs_cm"][i], s["cog_cdeg"][i], fix_type,
+            sats, s["alt_mm"][i], h_acc, v_acc, vel_acc, hdg_acc, 0)
 
     def _mission_current(self, i: int) -> bytes:
         ap = self.ap

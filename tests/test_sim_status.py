@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, Mode
 from sim_vehicle.autopilot.boot import GPS_FIX_FRACTION, INIT_FRACTION, INIT_MAX_S
+from tests.recordings import recorded_frames, trace_path
 from tests.test_sim_px4 import HOME_AMSL, Rig
 
 BOOT_S = 1.0  # the rig's
@@ -70,7 +71,7 @@ def test_arduplane_boots_initialising_then_gets_its_gps_fix_then_passes_prearm()
     assert rig.command_long(mavlink.MAV_CMD_GET_HOME_POSITION) == mavlink.MAV_RESULT_ACCEPTED
     assert _last(rig, "HOME_POSITION").altitude == round(HOME_AMSL * 1000)
     assert _last(rig, "SYSTEM_TIME").time_unix_usec > 0
-    assert _last(rig, "GPS_RAW_INT").fix_type == 3
+    assert _last(rig, "GPS_RAW_INT").fix_type == 6  # RTK fixed, as ArduPlane SITL reports
     assert _last(rig, "GLOBAL_POSITION_INT").lat != 0
     status = _last(rig, "SYS_STATUS").onboard_control_sensors_health
     assert status & 0x20 and not status & 0x10000000  # GPS healthy, pre-arm not yet
@@ -199,3 +200,33 @@ def test_arduplane_says_each_speed_change_px4_does_not() -> None:
             assert rig.command_long(mavlink.MAV_CMD_DO_CHANGE_SPEED, 0, 20, -1) == 0
             rig.run(0.1)
         assert [m.text for m in rig.sink.take("STATUSTEXT")] == said, flavour
+
+
+GPS_QUALITY_FIELDS = ("fix_type", "satellites_visible", "eph", "epv", "h_acc", "v_acc",
+                      "vel_acc", "hdg_acc")
+
+
+def _recorded_gps_quality(path) -> set[tuple[int, ...]]:
+    """The GPS_RAW_INT quality fields of every fixed report in a recording."""
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    seen = set()
+    for frame in recorded_frames(path):
+        if frame.outgoing:
+            continue
+        for msg in parser.parse_buffer(frame.data) or []:
+            if msg.get_type() == "GPS_RAW_INT" and msg.fix_type >= 3:
+                seen.add(tuple(getattr(msg, f) for f in GPS_QUALITY_FIELDS))
+    return seen
+
+
+@pytest.mark.parametrize("flavour, recording", [
+    (FLAVOUR_ARDUPILOT, ("arduplane-4.7-sitl", "observer-serial1.tlog")),
+    (FLAVOUR_PX4, ("px4-sih-airplane", "companion-global-int-frames.mcap")),
+])
+def test_gps_raw_int_reports_the_fix_quality_the_recorded_autopilot_did(flavour, recording):
+    (recorded,) = _recorded_gps_quality(trace_path(*recording))  # one set, all flight
+    rig = Rig(flavour)
+    rig.run(BOOT_S + 1.0)  # past the fix
+    msg = _last(rig, "GPS_RAW_INT")
+    assert tuple(getattr(msg, f) for f in GPS_QUALITY_FIELDS) == recorded
