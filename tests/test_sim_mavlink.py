@@ -359,6 +359,7 @@ def test_two_vehicles_have_their_own_ports_and_ids_and_share_one_clock() -> None
         assert set_mode(b, TAKEOFF) == 0
         assert command(b, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
         heartbeat_mode(b, TAKEOFF)
+        drain(a)  # a's state after b armed and took off, not a buffered earlier one
         hb_a = recv(a, "HEARTBEAT", cond=lambda m: m.get_srcComponent() == 1)
         assert hb_a.custom_mode == 0 and not hb_a.base_mode & 128
 
@@ -392,6 +393,7 @@ def test_link_loss_failsafe_after_companion_heartbeats_stop() -> None:
         for _ in range(20):  # 2 s of wall time = 40 s simulated, still beating: no failsafe
             beat()
             time.sleep(0.1)
+        drain(conn)  # what came during the window: the mode now, and a failsafe text after it
         assert recv(conn, "HEARTBEAT", cond=lambda m: m.get_srcComponent() == 1
                     ).custom_mode == TAKEOFF
         companion.close()  # silence

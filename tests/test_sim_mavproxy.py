@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from sim_vehicle.protocol import float_bytes_to_int
-from sim_vehicle.testing import Sim, connect, offset, recv, wait_armable
+from sim_vehicle.testing import Sim, connect, drain, offset, recv, wait_armable
 from tests.link_harness import mavproxy_console
 
 HOME = (-35.3632621, 149.1652374, 584.0)
@@ -122,6 +122,7 @@ def test_mavproxy_param_wp_fence_mode_rtl(flavour: str, tmp_path: Path) -> None:
             mp.wait_log("Requesting 5 fence items", WALL_S, mark)
             mark = mp.send("fence enable")  # DO_FENCE_ENABLE
             mp.wait_log("ACCEPTED", WALL_S, mark)
+            drain(obs)  # SYS_STATUS from after the enable
             if px4:  # the recorded PX4 marks no geofence in SYS_STATUS
                 status = recv(obs, "SYS_STATUS", WALL_S)
                 assert not (status.onboard_control_sensors_present

@@ -88,6 +88,7 @@ def test_arduplane_reboots_one_vehicle_and_keeps_what_it_stores():
         fresh = position(v0).time_boot_ms
         # A new boot: behind the other vehicle's clock by the first boot's length.
         assert fresh < 10_000, fresh
+        drain(v1)
         assert position(v1).time_boot_ms - fresh > (FIRST_BOOT_S - 2.0) * 1000
         hb = recv(v0, "HEARTBEAT", 10, lambda m: m.get_srcComponent() == 1)
         assert hb.custom_mode == 0  # MANUAL, its first mode

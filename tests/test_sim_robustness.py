@@ -145,6 +145,7 @@ def test_one_bad_command_stops_neither_vehicle_and_heartbeat_stays_at_1_hz() -> 
                 attitudes += 1
         assert 5 <= beats <= 7, beats
         assert attitudes >= 100  # 20 Hz physics: one per step
+        drain(b)  # unread since it connected: the next position is from after a's commands
         assert recv(b, "GLOBAL_POSITION_INT").lat != 0  # the other vehicle flies on
         assert sim.alive()
     assert sim.proc.returncode == 0
