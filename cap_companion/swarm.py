@@ -53,7 +53,25 @@ from .supervisor import (
 from .warmup import warm_compiled_core
 
 BIN = Path(sys.executable).parent
+# The longest wait for the next companion to report while they start: the start fails only
+# when none more came up for this long. A fixed deadline for all of them failed 20 companions
+# on a host so loaded that they took over 180 s in all, while they still came up one by one.
 COMPANION_START_S = 180.0
+
+
+class StartWatch:
+    """Whether starting companions has stalled: no further one reporting for `stall_s`
+    (seconds of the caller's monotonic clock, passed in)."""
+
+    def __init__(self, stall_s: float, now_s: float) -> None:
+        self.stall_s = stall_s
+        self.count = 0
+        self.since_s = now_s
+
+    def stalled(self, count: int, now_s: float) -> bool:
+        if count > self.count:
+            self.count, self.since_s = count, now_s
+        return now_s - self.since_s > self.stall_s
 
 
 def _tool(name: str) -> list[str]:
@@ -390,11 +408,15 @@ def run(cfg: LiveConfig, out_dir: Path, run_id: str, quiet: bool = False,
         # Companions first: N processes loading numpy at once would starve a running
         # simulator's clock. They retry the vehicle link until the simulator listens.
         companions.start_all()
-        deadline = time.monotonic() + COMPANION_START_S
+        watch = StartWatch(COMPANION_START_S, time.monotonic())
         while progress.reporting() < cfg.n_uavs and not stop.is_set():
-            if time.monotonic() > deadline or len(companions.alive()) < cfg.n_uavs:
-                raise RuntimeError(f"only {progress.reporting()} of {cfg.n_uavs} companions "
-                                   "started (see uav<K>.log)")
+            started = progress.reporting()
+            if len(companions.alive()) < cfg.n_uavs:
+                raise RuntimeError(f"only {started} of {cfg.n_uavs} companions started: "
+                                   "one exited (see uav<K>.log)")
+            if watch.stalled(started, time.monotonic()):
+                raise RuntimeError(f"only {started} of {cfg.n_uavs} companions started, and "
+                                   f"none more in {COMPANION_START_S:.0f} s (see uav<K>.log)")
             time.sleep(0.1)
         with open(out_dir / "sim.log", "w") as sim_log:
             sim = subprocess.Popen(sim_cmd, stdout=sim_log, stderr=subprocess.STDOUT,

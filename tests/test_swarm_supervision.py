@@ -18,6 +18,7 @@ import yaml
 
 from cap_companion import replay
 from cap_companion.supervisor import mcap_is_finished
+from cap_companion.swarm import StartWatch
 from sim_vehicle.testing import free_instance, free_udp_ports, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -183,3 +184,16 @@ def test_restart_brings_a_companion_back_and_a_killed_simulator_fails_the_run(tm
     for name in ("uav0.mcap", "uav0-1.mcap", "uav1.mcap", "uav2.mcap"):
         assert mcap_is_finished(out / name), name
     _no_process_left(out)
+
+
+def test_starting_companions_fails_only_when_none_more_comes_up_for_the_stall_window():
+    # Times are the caller's monotonic seconds, passed in.
+    slow = StartWatch(180.0, now_s=0.0)
+    assert not any(slow.stalled(k, 100.0 * k) for k in range(1, 21))  # one per 100 s: fine
+    none = StartWatch(180.0, now_s=0.0)
+    assert not none.stalled(0, 179.0)
+    assert none.stalled(0, 181.0)
+    stuck = StartWatch(180.0, now_s=0.0)
+    assert not stuck.stalled(5, 50.0)
+    assert not stuck.stalled(5, 229.0)
+    assert stuck.stalled(5, 231.0)  # 181 s since the fifth
