@@ -149,3 +149,22 @@ def test_mavproxy_param_wp_fence_mode_rtl(flavour: str, tmp_path: Path) -> None:
         finally:
             obs.close()
         assert sim.alive()
+
+
+def test_mavproxy_reboots_the_vehicle_and_commands_it_on_the_new_boot() -> None:
+    # MAVProxy's `reboot` (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, param1 1): the simulator cuts
+    # its TCP clients, as SITL does when it restarts; MAVProxy reconnects by itself and
+    # commands the vehicle on the new boot.
+    home = "{},{},{}".format(*HOME)
+    with Sim(speedup=10, args=("--home", home)) as sim, \
+            mavproxy_console(sim.port(), MODULES + ",misc") as mp:
+        obs = connect(sim.port(serial=1))
+        recv(obs, "GLOBAL_POSITION_INT", WALL_S, lambda m: m.time_boot_ms > 20_000)
+        mp.send("reboot")
+        sim.wait_log("booted again", WALL_S)
+        obs = connect(sim.port(serial=1))  # SERIAL1's client was cut too
+        assert recv(obs, "GLOBAL_POSITION_INT", WALL_S).time_boot_ms < 10_000
+        recv(obs, "SYS_STATUS", WALL_S, lambda m: m.onboard_control_sensors_health & 0x20)
+        mp.send("rtl")  # after the GPS fix: a mode change MAVProxy sends on the new link
+        recv(obs, "HEARTBEAT", WALL_S, lambda m: m.get_srcComponent() == 1
+             and m.custom_mode == 11)
