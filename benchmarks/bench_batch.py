@@ -5,7 +5,10 @@ Prints the figures and, last, one JSON line (with the sweep's CPU seconds, `cpu_
 its wall time). Options: --runs, --uavs, --duration-s, --workers, --beta, --no-host-probe.
 The host probe (host_probe.py, before and after the timed sweep) says how much a second
 worker gave on this host at the time: the VM's two vCPUs have given anywhere from 1.0x to
-2.0x one within a session.
+2.0x one within a session. Its single-process time says how fast one vCPU was: on
+2026-12-24 it went from 0.49 s to 0.83 s within the hour, and this benchmark from 4.2 to
+2.3-2.7 runs/s with the same code. `runs_per_s_at_reference_probe` scales the result to a
+host whose probe takes REFERENCE_PROBE_S, so runs on hosts of different speed compare.
 """
 
 from __future__ import annotations
@@ -21,6 +24,10 @@ import time
 import host_probe
 
 from cap_companion.batch import sweep
+
+# The probe's single-process time on the host where the 4 runs/s target was first met
+# (2026-12-24: 4.13-4.53 runs/s there).
+REFERENCE_PROBE_S = 0.49
 
 
 def _cpu_s() -> float:
@@ -72,13 +79,22 @@ def main() -> int:
         "tc_s_mean": rows[0]["tc_s_mean"], "ncc_mean": rows[0]["ncc_mean"],
         "anc_mean": rows[0]["anc_mean"],
         "host_pair_speedup": [p["pair_speedup"] for p in probes],
+        "host_probe_single_s": [p["single_s"] for p in probes],
     }
+    if probes:
+        probe_s = sum(p["single_s"] for p in probes) / len(probes)
+        result["reference_probe_s"] = REFERENCE_PROBE_S
+        result["runs_per_s_at_reference_probe"] = round(
+            args.runs / wall * probe_s / REFERENCE_PROBE_S, 3)
     print(f"{args.runs} runs x {args.uavs} UAVs x {args.duration_s:g} s on {args.workers} "
           f"workers: {wall:.1f} s wall, {result['runs_per_s']} runs/s, {cpu_s:.1f} s of CPU, "
           f"peak worker RSS {peak_rss_mb:.0f} MB")
     if probes:
         print("a second worker gave " + " and ".join(f"{p['pair_speedup']:.2f}x" for p in probes)
-              + " one on this host (host probe before and after)")
+              + " one on this host (host probe before and after); one vCPU took "
+              + " and ".join(f"{p['single_s']:.2f} s" for p in probes)
+              + f" for the probe: {result['runs_per_s_at_reference_probe']} runs/s on a host "
+              f"whose probe takes {REFERENCE_PROBE_S} s")
     print(json.dumps(result))
     return 0
 

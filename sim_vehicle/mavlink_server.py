@@ -280,11 +280,11 @@ class SimServer:
     # --- Sink interface used by Protocol ----------------------------------------------------
 
     def send(self, link: Link, frame: bytes) -> None:
-        if not self.ap.down[link.vehicle]:
+        if not self.ap.is_down(link.vehicle):
             link.queue(frame)
 
     def broadcast(self, vehicle: int, frame: bytes) -> None:
-        if self.ap.down[vehicle]:
+        if self.ap.is_down(vehicle):
             return
         for link in self.links[vehicle]:
             link.queue(frame)
@@ -489,7 +489,7 @@ class SimServer:
 
     def _dispatch(self, link: Link, msg: mavlink.MAVLink_message, wall_s: float) -> None:
         i = link.vehicle
-        if self.ap.down[i]:
+        if self.ap.is_down(i):
             return  # rebooting: nothing runs to hear it
         sysid = self.sysids[i]
         mtype = msg.get_type()
@@ -624,7 +624,7 @@ class SimServer:
         pacer, t = self.pacer, self.ap.t_s
         assert pacer is not None
         for i, links in enumerate(self.links):
-            if self.ap.down[i]:
+            if self.ap.is_down(i):
                 continue
             for link in links:
                 if pacer.due(link, t) and link.queue(self.telemetry.pack("TIMESYNC", i)):

@@ -15,6 +15,7 @@ import pytest
 from mcap.reader import make_reader
 from pymavlink import mavutil
 
+from mavlink_vocab.ports import px4_onboard_ports
 from sim_vehicle.testing import Sim, command, connect, sim_span, wait_for
 from tests.recordings import mavlink_header, recorded_frames
 from tests.test_link_faults import CompanionProc, _config
@@ -97,6 +98,32 @@ def test_a_ground_station_reboots_the_companions_vehicle_alone(tmp_path):
     assert reboot["from_t_s"] > REBOOT_AT_S and reboot["t_s"] < REBOOT_AT_S / 2
     # Vehicle 1 was never rebooted: its clock is the first boot's, well past vehicle 0's.
     assert stamps == sorted(stamps) and stamps[0] > (REBOOT_AT_S + 20) * 1000
+
+
+@pytest.mark.slow
+def test_a_px4_companion_on_udp_follows_a_reboot_its_link_never_saw_drop(tmp_path):
+    """PX4's onboard link is UDP: a reboot does not cut it, the vehicle goes quiet for a
+    moment and then speaks from a new boot (Hold, clock from 0). Nothing tells the
+    companion's link it was rebooted but the clock; it follows as over TCP."""
+    with Sim(count=1, speedup=10.0, args=("--flavour", "px4", "--px4-udp")) as sim:
+        _, remote = px4_onboard_ports(sim.instance)
+        cfg = _config(tmp_path, sim.instance, mission={"start_s": 300, "duration_s": 600,
+                                                       "auto_takeoff": False})
+        comp = CompanionProc(cfg, f"udpin:127.0.0.1:{remote}", tmp_path)
+        try:
+            wait_for(lambda: comp.poll().get("t_s", 0) > REBOOT_AT_S, 60, "the first boot")
+            gcs = connect(sim.port())
+            assert command(gcs, mavutil.mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1) == 0
+            wait_for(lambda: 0 < comp.poll().get("t_s", 1e9) < REBOOT_AT_S / 2, 60,
+                     "the companion on the new boot")
+            wait_for(lambda: comp.poll().get("t_s", 0) > 20, 60, "20 s of the new boot")
+            phase = comp.poll()["phase"]
+        finally:
+            assert comp.stop() == 0
+    assert phase == "PREFLIGHT"
+    events = _events(tmp_path / "run" / "uav0.mcap")
+    (reboot,) = [e for e in events if e["event"] == "autopilot rebooted"]
+    assert reboot["from_t_s"] > REBOOT_AT_S and reboot["t_s"] < REBOOT_AT_S / 2
 
 
 @pytest.mark.slow

@@ -51,6 +51,10 @@ class BootMixin(AutopilotState):
         """(N,) rebooting: the autopilot is not running, so it sends and hears nothing."""
         return self.t_s < self.booted_at_s
 
+    def is_down(self, i: int) -> bool:
+        """`down` of vehicle i alone (the server asks per message)."""
+        return self.t_s < self.booted_at_s[i]
+
     def boot_ms(self, i: int) -> int:
         """Vehicle i's time_boot_ms now (a uint32, as on the wire)."""
         return int(max(self.t_s - self.booted_at_s[i], 0.0) * 1000) & 0xFFFFFFFF
