@@ -251,6 +251,36 @@ def test_mavsdk_action_takeoff_goto_rtl_and_telemetry(flavour: str) -> None:
         assert sim.alive()
 
 
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
+def test_mavsdk_reboot_is_refused_armed_then_restarts_the_vehicle_and_mavsdk_reconnects(
+        flavour: str) -> None:
+    # Action.reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN): refused while armed on both
+    # autopilots; disarmed, the simulator cuts its TCP clients as SITL does, and MAVSDK's
+    # tcpout connection must find the new boot by itself: an arm through it afterwards.
+    home = "{},{},{}".format(*HOME)
+    with Sim(speedup=SPEEDUP, args=("--flavour", flavour, "--home", home)) as sim:
+        v = SdkVehicle(sim)
+        try:
+            wait_for(lambda: v.telemetry.health().is_armable, 15, "is_armable")
+            v.action.arm()
+            with pytest.raises(ActionError):
+                v.action.reboot()
+            v.action.disarm()
+            v.action.reboot()
+            sim.wait_log("booted again", 30)
+            v.observer.close()
+            v.observer = connect(sim.port(serial=1))  # SERIAL1's client was cut too
+            assert recv(v.observer, "GLOBAL_POSITION_INT", 10).time_boot_ms < 10_000
+            recv(v.observer, "SYS_STATUS", 30,
+                 lambda m: m.onboard_control_sensors_health & 0x10000000)  # pre-arm again
+            v.action.arm()
+            recv(v.observer, "HEARTBEAT", 10,
+                 lambda m: m.get_srcComponent() == 1 and m.base_mode & 128)
+        finally:
+            v.close()
+        assert sim.alive()
+
+
 # --- geofence ---------------------------------------------------------------------------
 
 def _fence() -> GeofenceData:
