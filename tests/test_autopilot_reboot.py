@@ -9,6 +9,7 @@ one's."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -30,33 +31,49 @@ def _events(path) -> list[dict]:
                 if ch.topic == "/uav0/events"]
 
 
+def _through_a_reboot(tmp_path, sim: Sim, url: str, reboot: Callable[[], object],
+                      new_boot_s: float) -> tuple[str, list[dict]]:
+    """A companion on vehicle 0 waiting for its operator on the ground (a real aircraft's
+    setting: a bench reboot); `reboot()` once its vehicle clock passes REBOOT_AT_S. Returns
+    its phase `new_boot_s` vehicle seconds into the new boot and its events, whose one
+    `autopilot rebooted` is checked here."""
+    cfg = _config(tmp_path, sim.instance, mission={"start_s": 300, "duration_s": 600,
+                                                   "auto_takeoff": False})
+    comp = CompanionProc(cfg, url, tmp_path)
+    try:
+        wait_for(lambda: comp.poll().get("t_s", 0) > REBOOT_AT_S, 60, "the first boot")
+        reboot()
+        wait_for(lambda: 0 < comp.poll().get("t_s", 1e9) < REBOOT_AT_S / 2, 60,
+                 "the companion on the new boot")
+        wait_for(lambda: comp.poll().get("t_s", 0) > new_boot_s, 60,
+                 f"{new_boot_s:g} s of the new boot")
+        phase = comp.poll()["phase"]
+    finally:
+        assert comp.stop() == 0
+    events = _events(tmp_path / "run" / "uav0.mcap")
+    (rebooted,) = [e for e in events if e["event"] == "autopilot rebooted"]
+    assert rebooted["from_t_s"] > REBOOT_AT_S and rebooted["t_s"] < REBOOT_AT_S / 2
+    return phase, events
+
+
+def _command_reboot(port: int) -> None:
+    """A ground station on `port` sends MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 1)."""
+    gcs = connect(port)
+    assert command(gcs, mavutil.mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1) == 0
+
+
 @pytest.mark.slow
 def test_a_companion_follows_its_autopilot_through_a_reboot(tmp_path):
     with Sim(count=1, speedup=10.0) as sim:
-        # Waiting for its operator on the ground (a real aircraft's setting): a bench reboot.
-        cfg = _config(tmp_path, sim.instance, mission={"start_s": 300, "duration_s": 600,
-                                                       "auto_takeoff": False})
-        comp = CompanionProc(cfg, f"tcp:127.0.0.1:{sim.port()}", tmp_path)
-        try:
-            wait_for(lambda: comp.poll().get("t_s", 0) > REBOOT_AT_S, 60, "the first boot")
-            sim.restart()
-            wait_for(lambda: 0 < comp.poll().get("t_s", 1e9) < REBOOT_AT_S / 2, 60,
-                     "the companion on the new boot")
-            wait_for(lambda: comp.poll().get("t_s", 0) > 40, 60, "40 s of the new boot")
-            phase = comp.poll()["phase"]
-        finally:
-            assert comp.stop() == 0
-    path = tmp_path / "run" / "uav0.mcap"
-    events = _events(path)
-    (reboot,) = [e for e in events if e["event"] == "autopilot rebooted"]
-    assert reboot["from_t_s"] > REBOOT_AT_S and reboot["t_s"] < REBOOT_AT_S / 2
+        phase, events = _through_a_reboot(tmp_path, sim, f"tcp:127.0.0.1:{sim.port()}",
+                                          sim.restart, 40)
     phases = [(e["from"], e["to"]) for e in events if e["event"] == "phase"]
     assert ("PREFLIGHT", "WAIT_VEHICLE") in phases and phases[-1] == ("WAIT_VEHICLE",
                                                                       "PREFLIGHT"), phases
     assert phase == "PREFLIGHT"
     # The companion's HEARTBEATs on the new boot, stamped with its vehicle time: one a second.
     newest, beats, rebooted = -np.inf, [], False
-    for frame in recorded_frames(path):
+    for frame in recorded_frames(tmp_path / "run" / "uav0.mcap"):
         t_s = frame.log_time_ns / 1e9
         rebooted |= t_s < newest - 10.0
         newest = t_s if rebooted and not beats else max(newest, t_s)
@@ -77,25 +94,11 @@ def test_a_ground_station_reboots_the_companions_vehicle_alone(tmp_path):
     reconnects, says the autopilot rebooted, and starts its flight over on the new boot,
     while the other vehicle's clock runs on untouched."""
     with Sim(count=2, speedup=10.0) as sim:
-        cfg = _config(tmp_path, sim.instance, mission={"start_s": 300, "duration_s": 600,
-                                                       "auto_takeoff": False})
-        comp = CompanionProc(cfg, f"tcp:127.0.0.1:{sim.port()}", tmp_path)
         other = connect(sim.port(1))
-        try:
-            wait_for(lambda: comp.poll().get("t_s", 0) > REBOOT_AT_S, 60, "the first boot")
-            gcs = connect(sim.port(0, serial=1))
-            assert command(gcs, mavutil.mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1) == 0
-            wait_for(lambda: 0 < comp.poll().get("t_s", 1e9) < REBOOT_AT_S / 2, 60,
-                     "the companion on the new boot")
-            wait_for(lambda: comp.poll().get("t_s", 0) > 20, 60, "20 s of the new boot")
-            phase = comp.poll()["phase"]
-            stamps = [m.time_boot_ms for m in sim_span(other, 2.0)]
-        finally:
-            assert comp.stop() == 0
+        phase, _ = _through_a_reboot(tmp_path, sim, f"tcp:127.0.0.1:{sim.port()}",
+                                     lambda: _command_reboot(sim.port(0, serial=1)), 20)
+        stamps = [m.time_boot_ms for m in sim_span(other, 2.0)]
     assert phase == "PREFLIGHT"
-    (reboot,) = [e for e in _events(tmp_path / "run" / "uav0.mcap")
-                 if e["event"] == "autopilot rebooted"]
-    assert reboot["from_t_s"] > REBOOT_AT_S and reboot["t_s"] < REBOOT_AT_S / 2
     # Vehicle 1 was never rebooted: its clock is the first boot's, well past vehicle 0's.
     assert stamps == sorted(stamps) and stamps[0] > (REBOOT_AT_S + 20) * 1000
 
@@ -107,23 +110,9 @@ def test_a_px4_companion_on_udp_follows_a_reboot_its_link_never_saw_drop(tmp_pat
     companion's link it was rebooted but the clock; it follows as over TCP."""
     with Sim(count=1, speedup=10.0, args=("--flavour", "px4", "--px4-udp")) as sim:
         _, remote = px4_onboard_ports(sim.instance)
-        cfg = _config(tmp_path, sim.instance, mission={"start_s": 300, "duration_s": 600,
-                                                       "auto_takeoff": False})
-        comp = CompanionProc(cfg, f"udpin:127.0.0.1:{remote}", tmp_path)
-        try:
-            wait_for(lambda: comp.poll().get("t_s", 0) > REBOOT_AT_S, 60, "the first boot")
-            gcs = connect(sim.port())
-            assert command(gcs, mavutil.mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1) == 0
-            wait_for(lambda: 0 < comp.poll().get("t_s", 1e9) < REBOOT_AT_S / 2, 60,
-                     "the companion on the new boot")
-            wait_for(lambda: comp.poll().get("t_s", 0) > 20, 60, "20 s of the new boot")
-            phase = comp.poll()["phase"]
-        finally:
-            assert comp.stop() == 0
+        phase, _ = _through_a_reboot(tmp_path, sim, f"udpin:127.0.0.1:{remote}",
+                                     lambda: _command_reboot(sim.port()), 20)
     assert phase == "PREFLIGHT"
-    events = _events(tmp_path / "run" / "uav0.mcap")
-    (reboot,) = [e for e in events if e["event"] == "autopilot rebooted"]
-    assert reboot["from_t_s"] > REBOOT_AT_S and reboot["t_s"] < REBOOT_AT_S / 2
 
 
 @pytest.mark.slow
