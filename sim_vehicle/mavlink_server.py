@@ -60,6 +60,9 @@ CLOCK_SAMPLE_WALL_S = 0.1
 # ArduPilot waits 200 ms after its ACK, then restarts (SITL re-executes itself, a board runs
 # its bootloader first).
 REBOOT_DOWN_S = 1.0
+# Wall seconds a rebooting vehicle's TCP client gets to take what was queued for it (the
+# reboot's ACK last) before the connection is closed: ArduPilot's 200 ms before it restarts.
+REBOOT_CLOSE_WALL_S = 0.2
 
 log = logging.getLogger("sim-vehicle")
 
@@ -188,6 +191,7 @@ class Link:
         self.dropped_bytes = 0
         self.writing = False
         self.closed = False
+        self.close_at_wall_s = math.inf  # a reboot closes it once flushed, or at this time
 
     def queue(self, data: bytes) -> bool:
         if self.closed:
@@ -255,7 +259,9 @@ class SimServer:
         self._stop = False
         self._last_flush = 0.0
         self.clock: SimClock | None = None
-        self._serial0_clients: set[int] = set()  # vehicles whose SERIAL0 has had a client
+        # Vehicles whose SERIAL0 has had a client since their last boot (the first-boot
+        # clock start counts them; a reboot takes its vehicle out).
+        self._serial0_clients: set[int] = set()
         # Rebooted vehicles that boot only once a client is on their SERIAL0 again (as SITL,
         # with the clock waiting for clients), and the earliest time they may.
         self._boot_waits: dict[int, float] = {}
@@ -301,8 +307,8 @@ class SimServer:
                 self.protocol.drop_link(link)
                 if self.pacer is not None:
                     self.pacer.forget(link)
-            else:
-                self._close_link(link, "disconnected: the autopilot reboots")
+            else:  # closed by _flush_all once it has taken the ACK
+                link.close_at_wall_s = time.monotonic() + REBOOT_CLOSE_WALL_S
         self.schedule.reset_vehicle(vehicle)
         ready_s = self.ap.t_s + REBOOT_DOWN_S
         if self.cfg.wait_for_client:
@@ -341,7 +347,9 @@ class SimServer:
             self.recorder.command(self.ap.t_s, vehicle, kind, data)
 
     def timesync_reply(self, link: Link, ts1_ns: int) -> None:
-        if self.pacer is not None:  # our requests carry the vehicle's boot clock
+        # Our requests carry the vehicle's boot clock. An echo ahead of it answers a request
+        # of a boot before a reboot, which pacing has forgotten.
+        if self.pacer is not None and ts1_ns <= self.ap.boot_ns(link.vehicle):
             self.pacer.answered(link, ts1_ns / 1e9 + self.ap.booted_at_s[link.vehicle])
 
     def _log(self, level: str, line: str) -> None:
@@ -576,10 +584,15 @@ class SimServer:
             link.dropped_bytes += len(data)  # nobody listening yet, or a full buffer
 
     def _flush_all(self) -> None:
+        now = time.monotonic()
         for links in self.links:
-            for link in links:
+            for link in list(links):
                 if link.pending:
                     self._flush(link)
+                if link.close_at_wall_s < math.inf and not link.closed and (
+                        not link.pending or now >= link.close_at_wall_s):
+                    self._close_link(link, "disconnected: the autopilot reboots")
+                    continue
                 if link.dropped_bytes and not link.udp:
                     self.note(link.vehicle, "warning", f"client {link.peer} is not reading: "
                               f"{link.dropped_bytes} bytes of telemetry dropped",

@@ -317,14 +317,21 @@ class StreamSchedule:
         self._count_links()
 
     def reset_vehicle(self, vehicle: int) -> None:
-        """A reboot of `vehicle`: its open links and the rates its serial ports kept go back
-        to its parameters' rates, as a booting ArduPilot starts from its SRx_ parameters."""
-        for channel in [c for c in self._kept if isinstance(c, tuple) and c[0] == vehicle]:
-            del self._kept[channel]
+        """A reboot of `vehicle`: what it held in memory only is gone from its open links and
+        from the rates its serial ports kept. SET_MESSAGE_INTERVAL always is; a
+        REQUEST_DATA_STREAM rate survives on ArduPilot, which saves it to the channel's
+        stream parameter (GCS_MAVLINK_Plane::persist_streamrates), not on PX4."""
+        keep_groups = self.ap.flavour != FLAVOUR_PX4
+        for channel, (group_hz, override_s) in list(self._kept.items()):
+            if isinstance(channel, tuple) and channel[0] == vehicle:
+                override_s[:] = np.nan
+                if not keep_groups:
+                    group_hz[:] = np.nan
         for slot, link in enumerate(self.links):
             if link is not None and self.vehicle[slot] == vehicle:
-                self.group_hz[:, slot] = np.nan
                 self.override_s[:, slot] = np.nan
+                if not keep_groups:
+                    self.group_hz[:, slot] = np.nan
                 self._fresh[slot] = True
         self._dirty = True
 
@@ -501,7 +508,7 @@ class TelemetryEncoder:
         # North, east, down from the EKF origin (none before the fix: not sent then), from
         # the latitude and longitude sent, as ArduPilot's flat earth or PX4's projection has
         # them.
-        # A vehicle with no origin yet gets numbers from a stale one, never sent.
+        # A vehicle with no origin yet (0, 0, or its last boot's) gets numbers never sent.
         north_east_m = px4_north_east_m if self.flavour == FLAVOUR_PX4 \
             else ardupilot_north_east_m
         north, east = north_east_m(lat, lon, *ap.ekf_origin_lat_lon_deg)

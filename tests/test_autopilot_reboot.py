@@ -22,6 +22,7 @@ from tests.recordings import mavlink_header, recorded_frames
 from tests.test_link_faults import CompanionProc, _config
 
 REBOOT_AT_S = 80.0  # vehicle seconds of the first boot
+COMMANDED_REBOOT_AT_S = 40.0  # the same, where a ground station commands the reboot
 
 
 def _events(path) -> list[dict]:
@@ -32,18 +33,19 @@ def _events(path) -> list[dict]:
 
 
 def _through_a_reboot(tmp_path, sim: Sim, url: str, reboot: Callable[[], object],
-                      new_boot_s: float) -> tuple[str, list[dict]]:
+                      new_boot_s: float, reboot_at_s: float = REBOOT_AT_S
+                      ) -> tuple[str, list[dict]]:
     """A companion on vehicle 0 waiting for its operator on the ground (a real aircraft's
-    setting: a bench reboot); `reboot()` once its vehicle clock passes REBOOT_AT_S. Returns
-    its phase `new_boot_s` vehicle seconds into the new boot and its events, whose one
-    `autopilot rebooted` is checked here."""
+    setting: a bench reboot); `reboot()` once its vehicle clock passes `reboot_at_s`.
+    Returns its phase `new_boot_s` vehicle seconds into the new boot and its events, whose
+    one `autopilot rebooted` is checked here."""
     cfg = _config(tmp_path, sim.instance, mission={"start_s": 300, "duration_s": 600,
                                                    "auto_takeoff": False})
     comp = CompanionProc(cfg, url, tmp_path)
     try:
-        wait_for(lambda: comp.poll().get("t_s", 0) > REBOOT_AT_S, 60, "the first boot")
+        wait_for(lambda: comp.poll().get("t_s", 0) > reboot_at_s, 60, "the first boot")
         reboot()
-        wait_for(lambda: 0 < comp.poll().get("t_s", 1e9) < REBOOT_AT_S / 2, 60,
+        wait_for(lambda: 0 < comp.poll().get("t_s", 1e9) < reboot_at_s / 2, 60,
                  "the companion on the new boot")
         wait_for(lambda: comp.poll().get("t_s", 0) > new_boot_s, 60,
                  f"{new_boot_s:g} s of the new boot")
@@ -52,7 +54,7 @@ def _through_a_reboot(tmp_path, sim: Sim, url: str, reboot: Callable[[], object]
         assert comp.stop() == 0
     events = _events(tmp_path / "run" / "uav0.mcap")
     (rebooted,) = [e for e in events if e["event"] == "autopilot rebooted"]
-    assert rebooted["from_t_s"] > REBOOT_AT_S and rebooted["t_s"] < REBOOT_AT_S / 2
+    assert rebooted["from_t_s"] > reboot_at_s and rebooted["t_s"] < reboot_at_s / 2
     return phase, events
 
 
@@ -96,11 +98,12 @@ def test_a_ground_station_reboots_the_companions_vehicle_alone(tmp_path):
     with Sim(count=2, speedup=10.0) as sim:
         other = connect(sim.port(1))
         phase, _ = _through_a_reboot(tmp_path, sim, f"tcp:127.0.0.1:{sim.port()}",
-                                     lambda: _command_reboot(sim.port(0, serial=1)), 20)
+                                     lambda: _command_reboot(sim.port(0, serial=1)), 15,
+                                     reboot_at_s=COMMANDED_REBOOT_AT_S)
         stamps = [m.time_boot_ms for m in sim_span(other, 2.0)]
     assert phase == "PREFLIGHT"
     # Vehicle 1 was never rebooted: its clock is the first boot's, well past vehicle 0's.
-    assert stamps == sorted(stamps) and stamps[0] > (REBOOT_AT_S + 20) * 1000
+    assert stamps == sorted(stamps) and stamps[0] > (COMMANDED_REBOOT_AT_S + 15) * 1000
 
 
 @pytest.mark.slow
@@ -111,7 +114,8 @@ def test_a_px4_companion_on_udp_follows_a_reboot_its_link_never_saw_drop(tmp_pat
     with Sim(count=1, speedup=10.0, args=("--flavour", "px4", "--px4-udp")) as sim:
         _, remote = px4_onboard_ports(sim.instance)
         phase, _ = _through_a_reboot(tmp_path, sim, f"udpin:127.0.0.1:{remote}",
-                                     lambda: _command_reboot(sim.port()), 20)
+                                     lambda: _command_reboot(sim.port()), 15,
+                                     reboot_at_s=COMMANDED_REBOOT_AT_S)
     assert phase == "PREFLIGHT"
 
 

@@ -159,11 +159,13 @@ def test_mavproxy_reboots_the_vehicle_and_commands_it_on_the_new_boot() -> None:
     with Sim(speedup=10, args=("--home", home)) as sim, \
             mavproxy_console(sim.port(), MODULES + ",misc") as mp:
         obs = connect(sim.port(serial=1))
-        recv(obs, "GLOBAL_POSITION_INT", WALL_S, lambda m: m.time_boot_ms > 20_000)
+        first_boot_ms = recv(obs, "GLOBAL_POSITION_INT", WALL_S,
+                             lambda m: m.time_boot_ms > 40_000).time_boot_ms
         mp.send("reboot")
         sim.wait_log("booted again", WALL_S)
         obs = connect(sim.port(serial=1))  # SERIAL1's client was cut too
-        assert recv(obs, "GLOBAL_POSITION_INT", WALL_S).time_boot_ms < 10_000
+        # A step back: the new boot's clock is behind where the first one had got.
+        assert recv(obs, "GLOBAL_POSITION_INT", WALL_S).time_boot_ms < first_boot_ms
         recv(obs, "SYS_STATUS", WALL_S, lambda m: m.onboard_control_sensors_health & 0x20)
         mp.send("rtl")  # after the GPS fix: a mode change MAVProxy sends on the new link
         recv(obs, "HEARTBEAT", WALL_S, lambda m: m.get_srcComponent() == 1

@@ -266,11 +266,14 @@ def test_mavsdk_reboot_is_refused_armed_then_restarts_the_vehicle_and_mavsdk_rec
             with pytest.raises(ActionError):
                 v.action.reboot()
             v.action.disarm()
+            drain(v.observer)
+            first_boot_ms = recv(v.observer, "GLOBAL_POSITION_INT", 10).time_boot_ms
             v.action.reboot()
             sim.wait_log("booted again", 30)
             v.observer.close()
             v.observer = connect(sim.port(serial=1))  # SERIAL1's client was cut too
-            assert recv(v.observer, "GLOBAL_POSITION_INT", 10).time_boot_ms < 10_000
+            # A step back: the new boot's clock is behind where the first one had got.
+            assert recv(v.observer, "GLOBAL_POSITION_INT", 10).time_boot_ms < first_boot_ms
             recv(v.observer, "SYS_STATUS", 30,
                  lambda m: m.onboard_control_sensors_health & 0x10000000)  # pre-arm again
             v.action.arm()

@@ -12,7 +12,9 @@ import time
 
 import pytest
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4, Mode
 from sim_vehicle.testing import (
     Sim,
     command,
@@ -25,6 +27,7 @@ from sim_vehicle.testing import (
     wait_armable,
     wait_until,
 )
+from tests.test_sim_px4 import Rig
 
 REBOOT = mavutil.mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
 ARM = mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM
@@ -86,10 +89,10 @@ def test_arduplane_reboots_one_vehicle_and_keeps_what_it_stores():
 
         v0 = connect(sim.port(0))
         fresh = position(v0).time_boot_ms
-        # A new boot: behind the other vehicle's clock by the first boot's length.
-        assert fresh < 10_000, fresh
+        # A new boot: behind the other vehicle's clock by the first boot's length (both read
+        # fresh, so a slow test process changes neither).
         drain(v1)
-        assert position(v1).time_boot_ms - fresh > (FIRST_BOOT_S - 2.0) * 1000
+        assert position(v1).time_boot_ms - fresh > (FIRST_BOOT_S - 2.0) * 1000, fresh
         hb = recv(v0, "HEARTBEAT", 10, lambda m: m.get_srcComponent() == 1)
         assert hb.custom_mode == 0  # MANUAL, its first mode
         assert not hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -117,13 +120,17 @@ def test_a_rebooted_sitl_vehicle_waits_for_its_serial0_client_when_the_clock_doe
         assert _closed_by_peer(v0, 10.0)
         wait_until(v1, lambda m: m.time_boot_ms > rebooted_ms + 10_000, 30)
         v0 = connect(sim.port(0))
-        assert position(v0).time_boot_ms < 5_000  # 10 vehicle s passed with nobody there
+        age_ms = position(v0).time_boot_ms
+        drain(v1)
+        booted_ms = position(v1).time_boot_ms - age_ms  # the boot, on vehicle 1's clock
+        # It booted at the reconnect, 10 vehicle s or more after the reboot, not 1 s after.
+        assert booted_ms > rebooted_ms + 9_000, (rebooted_ms, booted_ms)
 
 
 @pytest.mark.slow
 def test_px4_answers_reboot_as_its_commander_does():
-    with Sim(count=1, speedup=10.0, args=("--flavour", "px4")) as sim:
-        v0 = connect(sim.port(0))
+    with Sim(count=2, speedup=10.0, args=("--flavour", "px4")) as sim:
+        v0, v1 = connect(sim.port(0)), connect(sim.port(1))
         wait_until(v0, lambda m: m.time_boot_ms > FIRST_BOOT_S * 1000, 30)
         assert command(v0, REBOOT, 0) == ACCEPTED  # "do nothing for the autopilot"
         assert command(v0, REBOOT, 2) == DENIED  # shutdown: no power control
@@ -135,4 +142,71 @@ def test_px4_answers_reboot_as_its_commander_does():
         assert command(v0, REBOOT, 1) == ACCEPTED
         assert _closed_by_peer(v0, 10.0)
         v0 = connect(sim.port(0))
-        assert position(v0).time_boot_ms < 10_000
+        fresh = position(v0).time_boot_ms
+        drain(v1)
+        assert position(v1).time_boot_ms - fresh > (FIRST_BOOT_S - 2.0) * 1000, fresh
+
+
+# --- in process: the answers, and what a reboot resets -----------------------------------
+
+@pytest.mark.parametrize("flavour, answers", [
+    (FLAVOUR_ARDUPILOT, {0: UNSUPPORTED, 1: ACCEPTED, 2: UNSUPPORTED, 3: ACCEPTED}),
+    (FLAVOUR_PX4, {0: ACCEPTED, 1: ACCEPTED, 2: DENIED, 3: ACCEPTED, 1.5: ACCEPTED}),
+])
+def test_reboot_answers_and_restarts_only_when_it_says_so(flavour, answers):
+    for param1, result in answers.items():
+        rig = Rig(flavour)
+        rig.run(2.0)
+        assert rig.command_long(REBOOT, param1) == result, param1
+        restarts = result == ACCEPTED and int(param1) != 0
+        assert rig.sink.reboots == ([0] if restarts else []), param1
+    rig = Rig(flavour)
+    rig.run(2.0)
+    assert rig.command_long(ARM, 1) == ACCEPTED
+    assert rig.command_long(REBOOT, 1) == (DENIED if flavour == FLAVOUR_PX4 else FAILED)
+    assert rig.sink.reboots == []
+
+
+def test_a_reboot_forgets_what_the_autopilot_held_in_memory_and_keeps_what_it_stored():
+    rig = Rig(FLAVOUR_ARDUPILOT)
+    rig.run(40.0)
+    ap = rig.ap
+    assert rig.param_set("WP_LOITER_RAD", 77.0)  # stored
+    assert rig.command_long(mavlink.MAV_CMD_DO_FENCE_ENABLE, 1) == ACCEPTED  # this boot only
+    assert ap.params.value("FENCE_ENABLE", 0) == 1
+    ap.missions[0] = ["an item"]  # stored
+    ap.mission_seq[0] = 1
+    ap.fence_breached[0], ap.fence_breach_count[0], ap.fence_breach_t_s[0] = True, 2, 30.0
+    ap.fs_active[0], ap.batt_failsafe[0] = True, 1
+    ap.state.pos_enu_m[0] = (250.0, -40.0)  # it was carried elsewhere, on the ground
+    runtime_s = ap.params.value("STAT_RUNTIME", 0)
+    assert runtime_s >= 30  # one save in the first boot
+
+    ap.reboot(0, ap.t_s + 1.0)
+    assert ap.down[0] and ap.is_down(0)
+    rig.run(0.5)
+    assert ap.down[0]
+    rig.run(1.5)  # booted, past its GPS fix (the rig boots in 1 s)
+    assert not ap.down[0] and ap.boot_ms(0) < 1500
+    assert ap.mode[0] == int(Mode.MANUAL) and not ap.armed[0]
+    assert ap.params.value("WP_LOITER_RAD", 0) == 77.0
+    assert ap.params.value("FENCE_ENABLE", 0) == 0
+    assert ap.missions[0] == ["an item"] and ap.mission_seq[0] == 0
+    assert not ap.fence_breached[0] and ap.fence_breach_count[0] == 0
+    assert not ap.fs_active[0] and ap.batt_failsafe[0] == 0
+    # Home and the EKF origin are set afresh at the new fix, where the vehicle stands.
+    assert ap.ekf_origin_set[0]
+    assert tuple(ap.home_enu_m[0]) == tuple(ap.ekf_origin_enu_m[0]) == (250.0, -40.0)
+    # Statistics are totals: the next save, 30 s into the new boot, goes on from the last.
+    rig.run(31.0)
+    assert ap.params.value("STAT_RUNTIME", 0) >= runtime_s + 30
+
+
+def test_a_parameter_set_after_a_fence_enable_command_is_the_one_a_reboot_keeps():
+    rig = Rig(FLAVOUR_ARDUPILOT)
+    rig.run(2.0)
+    assert rig.command_long(mavlink.MAV_CMD_DO_FENCE_ENABLE, 1) == ACCEPTED
+    assert rig.param_set("FENCE_ENABLE", 1.0)  # now stored on
+    rig.ap.reboot(0, rig.ap.t_s + 1.0)
+    rig.run(2.0)
+    assert rig.ap.params.value("FENCE_ENABLE", 0) == 1

@@ -122,6 +122,11 @@ class BootMixin(AutopilotState):
         self.fs_active[i] = self.fs_pending[i] = False
         self.fence_breached[i] = False
         self.fence_breach_count[i] = 0
+        self.fence_breach_t_s[i] = 0.0
+        # Values changed for this boot only (DO_FENCE_ENABLE) go back to the stored ones.
+        for name, stored in self.unsaved[i].items():
+            self.params.set(i, name, stored)
+        self.unsaved[i].clear()
         # Simplified: one count serves the pack and its monitor here, so the monitor goes on
         # counting where a real one starts again from 0 mAh (and reads full) after a boot.
         self.batt_failsafe[i] = 0

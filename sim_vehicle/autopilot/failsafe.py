@@ -131,7 +131,7 @@ class FailsafeMixin:
         for i in np.flatnonzero(breach & ~self.fence_breached):
             self.fence_breached[i] = True
             self.fence_breach_count[i] += 1
-            self.fence_breach_t_s[i] = self.t_s
+            self.fence_breach_t_s[i] = self.boot_age_s[i]  # ArduPilot: millis()
             # FENCE_ACTION 1 RTL; 2 LOITER and -1 (no action) only via PX4's GF_ACTION
             act = {1: Mode.RTL, 2: Mode.LOITER}.get(int(self.params.value("FENCE_ACTION", i)))
             self._event(i, "fence_breach", "Fence breached" + (f": {act.name}" if act else ""),

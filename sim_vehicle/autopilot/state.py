@@ -125,7 +125,11 @@ class AutopilotState:
         self._any_zones = False  # _has_zones.any(), kept by set_geofence for the step
         self.fence_breached = np.zeros(n, dtype=bool)
         self.fence_breach_count = np.zeros(n, dtype=np.int64)
-        self.fence_breach_t_s = np.zeros(n)
+        self.fence_breach_t_s = np.zeros(n)  # vehicle's boot clock, s
+        # Parameters changed by a command for the running boot only, not stored: name ->
+        # the stored value a reboot brings back (ArduPilot's DO_FENCE_ENABLE changes the
+        # fence's runtime state, not FENCE_ENABLE in storage).
+        self.unsaved: list[dict[str, float]] = [{} for _ in range(n)]
         # Battery (battery.py): the pack's draw and what the monitor integrated of it.
         self.batt_current_a = np.zeros(n)
         self.batt_voltage_v = params.array("SIM_BATT_VOLTAGE").copy()  # full, at rest
@@ -143,6 +147,7 @@ class AutopilotState:
         self.batt_action_rank = np.full(n, np.iinfo(np.int64).max, dtype=np.int64)
         self._batt_thresholds_cache: tuple[int, tuple[bool, bool]] | None = None
         self.stat_flying_s = np.zeros(n)  # flight statistics (stats.py)
+        self.stat_run_s = np.zeros(n)
         self._events: list[Event] = []
 
     # --- derived settings ----------------------------------------------------------------

@@ -127,6 +127,7 @@ class CommandsMixin(ProtocolBase):
         action = cmd.params[0]
         armed = bool(self.ap.armed[i])
         if self.flavour == FLAVOUR_PX4:
+            action = int(action)  # PX4 takes param1 as an int (NaN raises: DENIED)
             if action == 0:
                 return ACCEPTED
             if action not in (1, 3) or armed:
@@ -370,4 +371,8 @@ class CommandsMixin(ProtocolBase):
             return ACCEPTED  # "disable the floor only": there is no floor fence here
         if value not in (0, 1):
             return Outcome(Result.DENIED, f"DO_FENCE_ENABLE param1 {value:g} not 0/1/2")
-        return self._set_param(i, link, "FENCE_ENABLE", value, reply=False)
+        stored = self.params.value("FENCE_ENABLE", i)
+        outcome = self._set_param(i, link, "FENCE_ENABLE", value, reply=False)
+        if outcome.ok:  # for this boot only: a reboot brings back the stored value
+            self.ap.unsaved[i].setdefault("FENCE_ENABLE", stored)
+        return outcome

@@ -89,6 +89,8 @@ class ParametersMixin(ProtocolBase):
             self.sink.record(i, "param", {"name": name, "value": value, "ok": False,
                                           "reason": str(exc)})
             return Outcome(Result.DENIED, str(exc))
+        if reply:  # from the wire: stored, whatever a command had changed for this boot
+            self.ap.unsaved[i].pop(spec.name, None)
         vehicles = range(self.ap.n) if spec.scope == "sim" else (i,)
         for v in vehicles if self.params.offers(spec.name) else ():
             self.sink.broadcast(v, self.framers[v].message(self._param_value(v, spec.name)))
