@@ -317,6 +317,7 @@ class SimServer:
             self.ap.reboot(vehicle, math.inf)
         else:
             self.ap.reboot(vehicle, ready_s)
+        self.telemetry.invalidate()
         self._was_down[vehicle] = True
         self.note(vehicle, "info", "rebooting (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)")
         if self.recorder is not None:
@@ -439,6 +440,7 @@ class SimServer:
             self._start_clock_once_connected()
             if vehicle in self._boot_waits:
                 self.ap.boot_at(vehicle, self._boot_waits.pop(vehicle))
+                self.telemetry.invalidate()  # it may boot now, before the next step
         # Greet at once so a client's wait_heartbeat does not wait for the next second.
         self.send(link, self.telemetry.pack("HEARTBEAT", vehicle))
 

@@ -463,6 +463,11 @@ class TelemetryEncoder:
 
     # --- the batched snapshot ---------------------------------------------------------------
 
+    def invalidate(self) -> None:
+        """The state changed between steps in a way the next message must see (a vehicle
+        rebooted, or booted): the snapshot is taken again."""
+        self._snap_t = math.nan
+
     def snapshot(self) -> dict[str, list]:
         """Per-vehicle wire values of the current state, computed once per simulated time."""
         ap = self.ap
@@ -500,7 +505,8 @@ class TelemetryEncoder:
             45.0 + 8.0 * st.climb_m_s + 5.0 * (ap.airspeed_target_m_s() - airspeed), 0, 100), 0)
         hlat, hlon = ap.geo.to_lat_lon_deg(ap.home_enu_m)
         # Before its GPS fix ArduPlane reports position 0, 0 (no EKF origin yet).
-        fixed = ap.gps_fixed.astype(np.float64)
+        gps_fixed = ap.gps_fixed
+        fixed = gps_fixed.astype(np.float64)
         target_enu, target_alt = ap.position_targets()
         tlat, tlon = ap.geo.to_lat_lon_deg(target_enu)
         wp_dist, wp_bearing, xtrack, alt_error = ap.nav_controller_errors(
@@ -548,6 +554,10 @@ class TelemetryEncoder:
         snap = dict(zip(ints, _clipped_ints(list(ints.values()), ap.n), strict=True))
         snap.update(zip(reals, _clipped_reals(list(reals.values()), ap.n), strict=True))
         snap["prearm"] = ap.prearm_ok().tolist()
+        # The boot phases, per vehicle, once per step: messages read them per vehicle.
+        snap["initialising"] = ap.initialising.tolist()
+        snap["gps_fixed"] = gps_fixed.tolist()
+        snap["gps_detected"] = ap.gps_detected.tolist()
         self._snap = snap
         self._fence_on = ap.fence_enabled().tolist()
         self._flying = ap.flying().tolist()
@@ -672,9 +682,9 @@ class TelemetryEncoder:
         flying, else STANDBY (armed on the ground too). PX4: BOOT while it boots, ACTIVE
         whenever armed (CRITICAL in a failsafe), else STANDBY."""
         ap = self.ap
-        self.snapshot()
+        s = self.snapshot()
         px4 = self.flavour == FLAVOUR_PX4
-        if ap.initialising[i]:
+        if s["initialising"][i]:
             return MAV_STATE_BOOT if px4 else MAV_STATE_CALIBRATING
         if ap.fs_active[i] or self._battery_critical[i]:
             return MAV_STATE_CRITICAL
@@ -685,7 +695,7 @@ class TelemetryEncoder:
     def _unavailable(self) -> dict[int, list[bool]]:
         """Stream rows -> per vehicle: nothing to send now."""
         ap = self.ap
-        no_home = (~ap.gps_fixed).tolist()  # home is set at the GPS fix
+        no_home = [not fixed for fixed in self._snap["gps_fixed"]]  # home: at the fix
         if self.flavour == FLAVOUR_PX4:
             no_target = ~ap.armed | (ap.nav == NAV_PARKED)
         else:
@@ -705,7 +715,7 @@ class TelemetryEncoder:
         armed = bool(ap.armed[i])
         mode = int(ap.mode[i])
         status = self._system_status(i)
-        if ap.initialising[i] and self.flavour != FLAVOUR_PX4:
+        if self._snap["initialising"][i] and self.flavour != FLAVOUR_PX4:
             custom, base = ARDUPLANE_INITIALISING, INITIALISING_BASE_MODE
         else:
             custom, base = custom_mode(mode, self.flavour), base_mode(mode, armed, self.flavour)
@@ -716,12 +726,12 @@ class TelemetryEncoder:
     def _sys_status(self, i: int) -> bytes:
         s = self._snap
         health = _SENSORS | (SENSOR_PREARM_CHECK if s["prearm"][i] else 0)
-        if not self.ap.gps_fixed[i]:
+        if not s["gps_fixed"][i]:
             health &= ~SENSOR_GPS
         if self.ap.batt_failsafe[i]:  # ArduPilot: unhealthy once a battery failsafe ran
             health &= ~SENSOR_BATTERY
         present = enabled = _SENSORS | SENSOR_PREARM_CHECK
-        if not self.ap.gps_detected[i]:  # as ArduPilot: a GPS not found yet is not present
+        if not s["gps_detected"][i]:  # as ArduPilot: a GPS not found yet is not present
             present &= ~SENSOR_GPS
             enabled &= ~SENSOR_GPS
         if self.flavour != FLAVOUR_PX4:
@@ -758,8 +768,8 @@ class TelemetryEncoder:
     def _gps_raw_int(self, i: int) -> bytes:
         s = self._snap
         boot_us = self.ap.boot_ms(i) * 1000
-        if not self.ap.gps_fixed[i]:  # no position, no satellites: no GPS yet, or no fix
-            fix_type = 1 if self.ap.gps_detected[i] else 0
+        if not s["gps_fixed"][i]:  # no position, no satellites: no GPS yet, or no fix
+            fix_type = 1 if s["gps_detected"][i] else 0
             return self.framers[i].pack(
                 mavlink.MAVLink_gps_raw_int_message, boot_us, 0, 0, 0, 65535,
                 65535, 0, 0, fix_type, 0, 0, 0, 0, 0, 0, 0)
@@ -819,7 +829,8 @@ class TelemetryEncoder:
 
     def _system_time(self, i: int) -> bytes:
         # Unix time comes from the GPS: 0 until the fix, as ArduPlane and PX4 report it.
-        unix_us = self.epoch_unix_us + int(self.ap.t_s * 1e6) if self.ap.gps_fixed[i] else 0
+        fixed = self._snap["gps_fixed"][i]
+        unix_us = self.epoch_unix_us + int(self.ap.t_s * 1e6) if fixed else 0
         return self.framers[i].pack(
             mavlink.MAVLink_system_time_message, unix_us, self.ap.boot_ms(i))
 
