@@ -321,6 +321,15 @@ def command(conn: mavutil.mavfile, cmd: int, *params: float, target: int | None 
     return ack.result
 
 
+def read_param(conn: mavutil.mavfile, name: str, target: int | None = None,
+               timeout_s: float = 10.0) -> object:
+    """PARAM_REQUEST_READ by name; the PARAM_VALUE of that name (not another one the
+    autopilot sends unasked meanwhile)."""
+    conn.mav.param_request_read_send(target if target is not None else conn.target_system,
+                                     1, name.encode(), -1)
+    return recv(conn, "PARAM_VALUE", timeout_s, lambda m: m.param_id == name)
+
+
 def message_interval_us(conn: mavutil.mavfile, msg_id: int, timeout_s: float = 10.0) -> int:
     """The interval the vehicle streams message `msg_id` at on this link (GET_MESSAGE_INTERVAL;
     -1 off, 0 not sent). The vehicle handles a link's messages in order, so once this answer

@@ -18,7 +18,7 @@ from sim_vehicle.testing import (  # noqa: E402
     connect,
     distance_m,
     offset,
-    recv,
+    read_param,
     sim_span,
     wait_for,
 )
@@ -158,11 +158,6 @@ def _sdk_system(sim: Sim):
     return sdk, system
 
 
-def _read(conn, sysid: int, name: str):
-    conn.mav.param_request_read_send(sysid, 1, name.encode(), -1)
-    return recv(conn, "PARAM_VALUE", cond=lambda m: m.param_id == name)
-
-
 def test_mavsdk_reads_and_writes_px4_integer_parameters_byte_wise() -> None:
     from mavsdk.plugins.param.param import Param
 
@@ -191,9 +186,9 @@ def test_mavsdk_reads_and_writes_px4_integer_parameters_byte_wise() -> None:
             conn = connect(sim.port())  # a second client sees the same, byte-wise
             for name, value in (("NAV_DLL_ACT", 2), ("COM_DL_LOSS_T", 25),
                                 ("MAV_SYS_ID", sim.sysid())):
-                pv = _read(conn, sim.sysid(), name)
+                pv = read_param(conn, target=sim.sysid(), name=name)
                 assert pv.param_type == 6 and float_bytes_to_int(pv.param_value) == value
-            pv = _read(conn, sim.sysid(), "NAV_LOITER_RAD")
+            pv = read_param(conn, target=sim.sysid(), name="NAV_LOITER_RAD")
             assert pv.param_type == 9 and pv.param_value == pytest.approx(120.0)
             conn.close()
         finally:
@@ -214,7 +209,7 @@ def test_mavsdk_reads_and_writes_ardupilot_integer_parameters_as_casts() -> None
             param.set_param_int("FS_GCS_ENABL", 1)
             assert param.get_param_int("FS_GCS_ENABL") == 1
             conn = connect(sim.port())
-            pv = _read(conn, sim.sysid(), "FS_GCS_ENABL")
+            pv = read_param(conn, target=sim.sysid(), name="FS_GCS_ENABL")
             assert pv.param_type == 2 and pv.param_value == 1.0  # INT8, C cast
             conn.close()
         finally:

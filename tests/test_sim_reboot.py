@@ -22,6 +22,7 @@ from sim_vehicle.testing import (
     drain,
     message_interval_us,
     position,
+    read_param,
     recv,
     sim_span,
     wait_armable,
@@ -52,11 +53,6 @@ def _closed_by_peer(conn: mavutil.mavfile, wall_s: float) -> bool:
         except ConnectionResetError:
             return True
     return False
-
-
-def _param(conn: mavutil.mavfile, name: str) -> float:
-    conn.mav.param_request_read_send(conn.target_system, 1, name.encode(), -1)
-    return recv(conn, "PARAM_VALUE", 10, lambda m: m.param_id == name).param_value
 
 
 @pytest.mark.slow
@@ -96,7 +92,7 @@ def test_arduplane_reboots_one_vehicle_and_keeps_what_it_stores():
         hb = recv(v0, "HEARTBEAT", 10, lambda m: m.get_srcComponent() == 1)
         assert hb.custom_mode == 0  # MANUAL, its first mode
         assert not hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        assert _param(v0, "WP_LOITER_RAD") == 77.0
+        assert read_param(v0, "WP_LOITER_RAD").param_value == 77.0
         assert message_interval_us(v0, VFR_HUD) > 0  # the port's rates start afresh
         log = sim.log_text()
     assert "rebooting (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)" in log
