@@ -8,28 +8,20 @@ one's."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 
 import numpy as np
 import pytest
-from mcap.reader import make_reader
 from pymavlink import mavutil
 
 from mavlink_vocab.ports import px4_onboard_ports
 from sim_vehicle.testing import Sim, command, connect, sim_span, wait_for
 from tests.recordings import mavlink_header, recorded_frames
+from tests.test_companion_loss import _events
 from tests.test_link_faults import CompanionProc, _config
 
 REBOOT_AT_S = 80.0  # vehicle seconds of the first boot
 COMMANDED_REBOOT_AT_S = 40.0  # the same, where a ground station commands the reboot
-
-
-def _events(path) -> list[dict]:
-    with open(path, "rb") as f:
-        return [json.loads(json.loads(m.data)["message"]) for _, ch, m in
-                make_reader(f).iter_messages(log_time_order=False)
-                if ch.topic == "/uav0/events"]
 
 
 def _through_a_reboot(tmp_path, sim: Sim, url: str, reboot: Callable[[], object],
