@@ -45,6 +45,7 @@ from .pacing import Pacer
 from .params import ParamTable
 from .protocol import Protocol
 from .recorder import SimRecorder
+from .routing import Router
 from .telemetry import StreamSchedule, TelemetryEncoder
 from .wire import Framer
 
@@ -251,11 +252,13 @@ class SimServer:
                                  cfg.flavour, self.sysids)
         self.recorder = recorder
         self.links: list[list[Link]] = [[] for _ in range(n)]
+        self.routers = [Router(sid, cfg.flavour) for sid in self.sysids]
         self.selector = selectors.DefaultSelector()
         self.listeners: list[socket.socket] = []
         self._notes: dict[str, tuple[float, int]] = {}
         self.stats = {"garbage_bytes": 0, "wrong_target": 0, "signing_rejected": 0,
-                      "handler_errors": 0, "commands": 0, "pack_errors": 0}
+                      "handler_errors": 0, "commands": 0, "pack_errors": 0,
+                      "forwarded": 0}
         self._stop = False
         self._last_flush = 0.0
         self.clock: SimClock | None = None
@@ -310,6 +313,7 @@ class SimServer:
             else:  # closed by _flush_all once it has taken the ACK
                 link.close_at_wall_s = time.monotonic() + REBOOT_CLOSE_WALL_S
         self.schedule.reset_vehicle(vehicle)
+        self.routers[vehicle].reset()
         ready_s = self.ap.t_s + REBOOT_DOWN_S
         if self.cfg.wait_for_client:
             self._serial0_clients.discard(vehicle)
@@ -460,6 +464,7 @@ class SimServer:
         if link in self.links[link.vehicle]:
             self.links[link.vehicle].remove(link)
         self.protocol.drop_link(link)
+        self.routers[link.vehicle].forget_link(link)
         self.schedule.close(link)
         if self.pacer is not None:
             self.pacer.forget(link)
@@ -508,17 +513,15 @@ class SimServer:
             return
         if msg.get_srcSystem() == sysid and msg.get_srcComponent() == 1:
             return  # our own traffic echoed back (a UDP loop)
-        target = getattr(msg, "target_system", None)
-        if target is not None and target not in (0, sysid):
-            self.stats["wrong_target"] += 1
-            self.note(i, "warning", f"ignored {mtype} for system {target} from {link.peer} "
-                      f"(this port serves system {sysid})", key=f"target-{i}-{target}")
-            return
-        component = getattr(msg, "target_component", None)
-        if component is not None and component not in (0, 1):
-            self.note(i, "info", f"ignored {mtype} for component {component} from "
-                      f"{link.peer} (only the autopilot, 1, is simulated)",
-                      key=f"component-{i}-{component}")
+        routed = self.routers[i].route(link, msg, self.links[i])
+        if routed.forward_to:
+            frame = msg.get_msgbuf()  # as received: sequence and signature kept
+            for out in routed.forward_to:
+                out.queue(frame)
+            self.stats["forwarded"] += len(routed.forward_to)
+        if not routed.handle_here:
+            if not routed.forward_to:
+                self._unrouted(link, msg)
             return
         try:
             self.protocol.handle(i, link, msg, wall_s)
@@ -527,6 +530,21 @@ class SimServer:
             log.exception("vehicle %d: error handling %s from %s", sysid, mtype, link.peer)
             self.note(i, "error", f"{mtype} from {link.peer} dropped: "
                       f"{type(exc).__name__}: {exc}", key=f"error-{i}-{mtype}")
+
+    def _unrouted(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        """A message for a system or component that nobody on this vehicle's links is."""
+        i, mtype = link.vehicle, msg.get_type()
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, self.sysids[i]):
+            self.stats["wrong_target"] += 1
+            self.note(i, "warning", f"ignored {mtype} for system {target} from {link.peer} "
+                      f"(this port serves system {self.sysids[i]}, and no other link has "
+                      f"heard it)", key=f"target-{i}-{target}")
+            return
+        component = getattr(msg, "target_component", 0)
+        self.note(i, "info", f"ignored {mtype} for component {component} from {link.peer} "
+                  f"(only the autopilot, 1, is simulated, and no other link has heard it)",
+                  key=f"component-{i}-{component}")
 
     def _bad_data(self, link: Link, msg: mavlink.MAVLink_message) -> None:
         i = link.vehicle

@@ -516,6 +516,20 @@ def _fly_sim(flavour: str, recorded: list[Seen], sim_args: tuple[str, ...],
 EVENTS = {"STATUSTEXT", "COMMAND_ACK", "PARAM_VALUE", "TIMESYNC", "MISSION_ITEM_REACHED"}
 
 
+def _companion_beats(seen: list[Seen]) -> tuple[list[bytes], list[bytes]]:
+    """The frames of the HEARTBEATs the companion sent on SERIAL0, and of those of its
+    HEARTBEATs the observer received on SERIAL1."""
+    sent, forwarded = [], []
+    for item in seen:
+        if _name(item.msg) != "HEARTBEAT" or item.msg.get_srcComponent() != COMPANION:
+            continue
+        if item.outgoing and item.link == "companion":
+            sent.append(bytes(item.msg.get_msgbuf()))
+        elif not item.outgoing and item.link == "observer":
+            forwarded.append(bytes(item.msg.get_msgbuf()))
+    return sent, forwarded
+
+
 def _streams(rates: dict[str, float]) -> set[str]:
     return {k for k, hz in rates.items() if hz >= STREAM_MIN_HZ and k not in EVENTS}
 
@@ -561,6 +575,15 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
     assert sim.states == rec.states
     # ACK results per command: all accepted, in both.
     assert dict(sim.acks) == dict(rec.acks)
+    # ArduPilot forwards the companion's HEARTBEATs to SERIAL1: the recorded observer got
+    # every one, frame for frame; the simulated one too, but for one sent before it was
+    # connected and two still on their way when the flight ended.
+    sent, forwarded = _companion_beats(recorded)
+    assert len(sent) > 800 and forwarded == sent
+    sent, forwarded = _companion_beats(simulated)
+    first = sent.index(forwarded[0])
+    assert first <= 1 and forwarded == sent[first:first + len(forwarded)]
+    assert len(forwarded) >= len(sent) - first - 2
     # Streams and rates per phase, per link.
     for link in ("companion", "observer"):
         for phase in ("disarmed", "guided", "rtl"):
