@@ -57,6 +57,13 @@ BEATS_TO_SHOW_A_COMMAND = 2
 # A vehicle clock that goes back by more than this restarted: the autopilot rebooted (a
 # smaller step back is a report out of order).
 REBOOT_BACKSTEP_S = 10.0
+
+
+def clock_went_back(t_s: float, newest_t_s: float) -> bool:
+    """Whether a vehicle clock read `t_s` after it had read `newest_t_s` restarted: the one
+    rule by which the companion, its link and its heartbeat count tell a reboot."""
+    return t_s < newest_t_s - REBOOT_BACKSTEP_S
+
 CLOCKS = ("vehicle", "utc")
 PHASES = ("WAIT_VEHICLE", "PREFLIGHT", "TAKEOFF", "HOLD", "SEARCH", "RTL", "OVERRIDE", "DONE")
 
@@ -359,7 +366,7 @@ class Companion:
             self._bank_limit_deg = status.bank_limit_deg
         self._mode_now = status.mode
         self._accepted_now = (status.arms_accepted, status.modes_accepted)
-        if tel.t_s < self._newest_t_s - REBOOT_BACKSTEP_S:
+        if clock_went_back(tel.t_s, self._newest_t_s):
             self._clock_restarted(tel, status, out)
         self._newest_t_s = max(self._newest_t_s, tel.t_s)
         self._flight_flow(tel, status, out)

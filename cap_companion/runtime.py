@@ -45,7 +45,7 @@ from . import status_map
 from .adapters.mavlink_commands import CommandOutcome
 from .adapters.mavlink_link import VehicleLink
 from .adapters.udp_hello import HelloTransport, HelloTransportConfig
-from .companion import REBOOT_BACKSTEP_S, Command, Telemetry, VehicleStatus, warm_up
+from .companion import Command, Telemetry, VehicleStatus, clock_went_back, warm_up
 from .hello_gate import epoch_of
 from .live_config import LiveConfig, resolved_yaml
 from .vehicle import Vehicle, VehicleClock
@@ -476,7 +476,7 @@ class CompanionRuntime:
         # A clock gone back (a reboot) starts the count again: comparing with the last boot
         # would hold every HEARTBEAT back for as long as that boot had run.
         if (math.floor(t_s) > math.floor(self._last_heartbeat_s)
-                or t_s < self._last_heartbeat_s - REBOOT_BACKSTEP_S):
+                or clock_went_back(t_s, self._last_heartbeat_s)):
             self._last_heartbeat_s = t_s
             self.link.heartbeat()
 

@@ -42,7 +42,7 @@ from mavlink_vocab import modes
 from swarm_shared import timebase
 from swarm_shared.geo import GeoOrigin
 
-from ..companion import REBOOT_BACKSTEP_S, Telemetry, VehicleStatus
+from ..companion import Telemetry, VehicleStatus, clock_went_back
 
 FLAVOUR_OF_AUTOPILOT = {mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: modes.FLAVOUR_ARDUPILOT,
                         mavlink.MAV_AUTOPILOT_PX4: modes.FLAVOUR_PX4}
@@ -270,7 +270,7 @@ class AutopilotView:
             return False
         boot_s = msg.time_boot_ms / 1000.0
         if boot_s < self._last_position_boot_s:
-            if self._last_position_boot_s - boot_s <= REBOOT_BACKSTEP_S:
+            if not clock_went_back(boot_s, self._last_position_boot_s):
                 self.counts.position_out_of_order += 1
                 return False
             self.counts.reboots += 1
@@ -303,7 +303,7 @@ class AutopilotView:
     def _offset_of_this_boot(self, boot_s: float) -> bool:
         """A UTC offset is known and was taken since the boot that stamped `boot_s`."""
         return (self.clock_offset_s is not None
-                and boot_s >= self._offset_boot_s - REBOOT_BACKSTEP_S)
+                and not clock_went_back(boot_s, self._offset_boot_s))
 
     def _on_system_time(self, msg: Any) -> bool:
         if self.utc_epoch_s is None or msg.time_unix_usec == 0:
