@@ -6,7 +6,9 @@ sent on SERIAL0."""
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Iterator
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -159,39 +161,48 @@ def _unread(conn: mavutil.mavfile, wall_s: float) -> list[str]:
     return seen
 
 
-def test_a_ground_station_and_a_companion_on_two_ports_hear_each_other() -> None:
+@contextlib.contextmanager
+def _arduplane_with_companion_and_gcs() -> Iterator[tuple[Sim, tuple[int, int],
+                                                          mavutil.mavfile, mavutil.mavfile]]:
+    """A sim-vehicle with a companion (component 191) on SERIAL0 and a ground station on
+    SERIAL1, both connected."""
     with Sim(speedup=5.0) as sim:
         companion_id = (sim.sysid(), 191)
         companion = _mavfile(f"tcp:127.0.0.1:{sim.port(serial=0)}", companion_id)
         gcs = connect(sim.port(serial=1), source_system=GCS[0])
         try:
             assert companion.wait_heartbeat(timeout=15) is not None
-            _beat(companion, mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
-            hb = recv(gcs, "HEARTBEAT", 10, _from(companion_id))
-            assert hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
-            _beat(gcs, mavlink.MAV_TYPE_GCS)
-            assert recv(companion, "HEARTBEAT", 10, _from(GCS)).type == mavlink.MAV_TYPE_GCS
-            # A command for the companion reaches it, and the autopilot does not answer it.
-            drain(gcs)
-            gcs.mav.command_long_send(*companion_id, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                                      mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                                      0, 0, 0, 0, 0, 0)
-            got = recv(companion, "COMMAND_LONG", 10, _from(GCS))
-            assert (got.target_system, got.target_component) == companion_id
-            # One for the autopilot alone is answered and never reaches the companion; the
-            # parameter read also shows the command above was not answered meanwhile.
-            drain(companion)
-            assert read_param(gcs, "WP_LOITER_RAD").param_value > 0
-            assert "AUTOPILOT_VERSION" not in _unread(gcs, 0.5)
-            assert "PARAM_REQUEST_READ" not in _unread(companion, 0.5)
-            # A system nobody heard: dropped, and the log says so.
-            gcs.mav.command_long_send(sim.sysid() + 50, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                                      mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                                      0, 0, 0, 0, 0, 0)
-            sim.wait_log(f"ignored COMMAND_LONG for system {sim.sysid() + 50}")
+            yield sim, companion_id, companion, gcs
         finally:
             companion.close()
             gcs.close()
+
+
+def test_a_ground_station_and_a_companion_on_two_ports_hear_each_other() -> None:
+    with _arduplane_with_companion_and_gcs() as (sim, companion_id, companion, gcs):
+        _beat(companion, mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
+        hb = recv(gcs, "HEARTBEAT", 10, _from(companion_id))
+        assert hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+        _beat(gcs, mavlink.MAV_TYPE_GCS)
+        assert recv(companion, "HEARTBEAT", 10, _from(GCS)).type == mavlink.MAV_TYPE_GCS
+        # A command for the companion reaches it, and the autopilot does not answer it.
+        drain(gcs)
+        gcs.mav.command_long_send(*companion_id, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                  mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                  0, 0, 0, 0, 0, 0)
+        got = recv(companion, "COMMAND_LONG", 10, _from(GCS))
+        assert (got.target_system, got.target_component) == companion_id
+        # One for the autopilot alone is answered and never reaches the companion; the
+        # parameter read also shows the command above was not answered meanwhile.
+        drain(companion)
+        assert read_param(gcs, "WP_LOITER_RAD").param_value > 0
+        assert "AUTOPILOT_VERSION" not in _unread(gcs, 0.5)
+        assert "PARAM_REQUEST_READ" not in _unread(companion, 0.5)
+        # A system nobody heard: dropped, and the log says so.
+        gcs.mav.command_long_send(sim.sysid() + 50, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                  mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                  0, 0, 0, 0, 0, 0)
+        sim.wait_log(f"ignored COMMAND_LONG for system {sim.sysid() + 50}")
 
 
 def test_px4_passes_heartbeats_and_commands_between_its_onboard_and_gcs_links() -> None:
@@ -241,27 +252,19 @@ def test_the_recorded_arduplane_forwarded_every_companion_heartbeat_to_serial1()
 def test_serial1_gets_every_companion_heartbeat_as_sent_like_the_recorded_arduplane() -> None:
     """The same over a real sim-vehicle: every frame the companion sends on SERIAL0 comes out
     on SERIAL1 unchanged, in order."""
-    with Sim(speedup=5.0) as sim:
-        companion_id = (sim.sysid(), 191)
-        companion = _mavfile(f"tcp:127.0.0.1:{sim.port(serial=0)}", companion_id)
-        observer = connect(sim.port(serial=1), source_system=GCS[0])
-        try:
-            assert companion.wait_heartbeat(timeout=15) is not None
-            frames = []
-            for _ in range(12):
-                hb = companion.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-                                                    mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4)
-                frames.append(bytes(hb.pack(companion.mav)))
-                companion.write(frames[-1])
-                time.sleep(0.05)
-            got: list[bytes] = []
-            deadline = time.monotonic() + 15
-            while len(got) < len(frames):
-                assert time.monotonic() < deadline, f"{len(got)} of {len(frames)} forwarded"
-                m = observer.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
-                if m is not None and _from(companion_id)(m):
-                    got.append(bytes(m.get_msgbuf()))
-            assert got == frames
-        finally:
-            companion.close()
-            observer.close()
+    with _arduplane_with_companion_and_gcs() as (_sim, companion_id, companion, observer):
+        frames = []
+        for _ in range(12):
+            hb = companion.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+            frames.append(bytes(hb.pack(companion.mav)))
+            companion.write(frames[-1])
+            time.sleep(0.05)
+        got: list[bytes] = []
+        deadline = time.monotonic() + 15
+        while len(got) < len(frames):
+            assert time.monotonic() < deadline, f"{len(got)} of {len(frames)} forwarded"
+            m = observer.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            if m is not None and _from(companion_id)(m):
+                got.append(bytes(m.get_msgbuf()))
+        assert got == frames
