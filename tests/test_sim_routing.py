@@ -192,11 +192,12 @@ def test_a_ground_station_and_a_companion_on_two_ports_hear_each_other() -> None
                                   0, 0, 0, 0, 0, 0)
         got = recv(companion, "COMMAND_LONG", 10, _from(GCS))
         assert (got.target_system, got.target_component) == companion_id
-        # One for the autopilot alone is answered and never reaches the companion; the
-        # parameter read also shows the command above was not answered meanwhile.
+        # The autopilot's answer, had it taken the command, would have left with the
+        # forwarded frame.
+        assert "AUTOPILOT_VERSION" not in _unread(gcs, 0.5)
+        # One for the autopilot alone is answered and never reaches the companion.
         drain(companion)
         assert read_param(gcs, "WP_LOITER_RAD").param_value > 0
-        assert "AUTOPILOT_VERSION" not in _unread(gcs, 0.5)
         assert "PARAM_REQUEST_READ" not in _unread(companion, 0.5)
         # A system nobody heard: dropped, and the log says so.
         gcs.mav.command_long_send(sim.sysid() + 50, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
