@@ -579,8 +579,8 @@ class TelemetryEncoder:
 
         out = {"batt_mv": (cut(ap.batt_voltage_v * 1000.0), (0, 65534)),
                "batt_ca": (cut(ap.batt_current_a * 100.0), (0, 32767)),
-               "batt_mah": (cut(ap.batt_consumed_mah), (0, 2**31 - 1)),
-               "batt_hj": (cut(ap.batt_energy_wh * 36.0), (0, 2**31 - 1))}
+               "batt_mah": (cut(ap.monitor_consumed_mah), (0, 2**31 - 1)),
+               "batt_hj": (cut(ap.monitor_energy_wh * 36.0), (0, 2**31 - 1))}
         if self.flavour != FLAVOUR_PX4:
             pct = ap.battery_remaining_pcts().astype(np.float64)
             return {**out, "batt_pct": (pct, (-1, 100)), "batt_pct_sys": (pct, (-1, 100)),

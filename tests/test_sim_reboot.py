@@ -206,3 +206,37 @@ def test_a_parameter_set_after_a_fence_enable_command_is_the_one_a_reboot_keeps(
     rig.ap.reboot(0, rig.ap.t_s + 1.0)
     rig.run(2.0)
     assert rig.ap.params.value("FENCE_ENABLE", 0) == 1
+
+
+@pytest.mark.parametrize("flavour", [FLAVOUR_ARDUPILOT, FLAVOUR_PX4])
+def test_a_reboot_restarts_the_battery_monitor_and_leaves_the_pack_as_drawn(flavour):
+    """A battery monitor integrates the current from its own boot: after a reboot it has
+    used 0 mAh (ArduPilot reads BATT_CAPACITY full again, its capacity failsafe and pre-arm
+    check start afresh) while the pack keeps what it gave, and with it its voltage and PX4's
+    estimate of what is left (from the pack, not from the count)."""
+    rig = Rig(flavour, own_params=flavour == FLAVOUR_PX4, SIM_BATT_CAP_AH=3.3,
+              **({"BATT_CAPACITY": 3300, "BATT_LOW_MAH": 1000}
+                 if flavour == FLAVOUR_ARDUPILOT else {}))
+    ap = rig.ap
+    rig.run(2.0)
+    ap.batt_consumed_mah[0], ap.batt_energy_wh[0] = 2500.0, 27.0  # a flight, landed
+    rig.run(3.0)
+    before = [m for m in rig.sink.sent if m.get_type() == "BATTERY_STATUS"][-1]
+    volts, pack_left_pct = ap.batt_voltage_v[0], before.battery_remaining
+    # hJ; PX4 sends -1 (unknown), as recorded.
+    energy = (lambda hj: hj) if flavour == FLAVOUR_ARDUPILOT else (lambda _hj: -1)
+    assert (before.current_consumed, before.energy_consumed) == (2500, energy(27 * 36))
+    if flavour == FLAVOUR_ARDUPILOT:
+        assert pack_left_pct == 24
+        assert "Battery 1 low capacity failsafe" in ap.prearm_failures(0)
+
+    ap.reboot(0, ap.t_s + 1.0)
+    rig.run(4.0)
+    after = [m for m in rig.sink.sent if m.get_type() == "BATTERY_STATUS"][-1]
+    assert (after.current_consumed, after.energy_consumed) == (0, energy(0))
+    assert ap.batt_voltage_v[0] == volts and ap.batt_consumed_mah[0] == 2500.0
+    if flavour == FLAVOUR_ARDUPILOT:
+        assert after.battery_remaining == 100
+        assert not any(p.startswith("Battery") for p in ap.prearm_failures(0))
+    else:
+        assert after.battery_remaining == pack_left_pct < 50

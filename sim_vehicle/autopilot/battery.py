@@ -69,12 +69,22 @@ class BatteryMixin(AutopilotState):
                            float(dt_s), self.batt_consumed_mah, self.batt_energy_wh,
                            self.batt_current_a, self.batt_voltage_v)
 
+    @property
+    def monitor_consumed_mah(self) -> np.ndarray:
+        """(N,) mAh the battery monitor has counted since this boot."""
+        return self.batt_consumed_mah - self.batt_monitor_zero_mah
+
+    @property
+    def monitor_energy_wh(self) -> np.ndarray:
+        """(N,) Wh the battery monitor has counted since this boot."""
+        return self.batt_energy_wh - self.batt_monitor_zero_wh
+
     def battery_remaining_pcts(self) -> np.ndarray:
         """(N,) whole percent of BATT_CAPACITY each vehicle has left, rounded down as
         ArduPilot does; -1 where no capacity (10 mAh or less) is set."""
         capacity = self.params.array("BATT_CAPACITY")
         with np.errstate(divide="ignore", invalid="ignore"):
-            left = np.floor(100.0 * (capacity - self.batt_consumed_mah) / capacity)
+            left = np.floor(100.0 * (capacity - self.monitor_consumed_mah) / capacity)
         return np.where(capacity > MIN_CAPACITY_MAH, np.clip(left, 0, 100), -1).astype(
             np.int64)
 
@@ -103,7 +113,7 @@ class BatteryMixin(AutopilotState):
             self.batt_failsafe[i] = level
             text, severity = _PX4_WARNINGS[level]
             self._event(i, "battery_failsafe", text, severity, statustext=False,
-                        level=level, consumed_mah=float(self.batt_consumed_mah[i]))
+                        level=level, consumed_mah=float(self.monitor_consumed_mah[i]))
             if level < LEVEL_CRITICAL or self.params.value("COM_LOW_BAT_ACT", i) == 0:
                 continue
             if self.mode[i] == Mode.RTL:
@@ -154,7 +164,7 @@ class BatteryMixin(AutopilotState):
         for i in np.flatnonzero(level > self.batt_failsafe):
             self.batt_failsafe[i] = level[i]
             name = _LEVEL_NAMES[int(level[i])]
-            voltage, used = float(self.batt_voltage_v[i]), float(self.batt_consumed_mah[i])
+            voltage, used = float(self.batt_voltage_v[i]), float(self.monitor_consumed_mah[i])
             self._event(i, "battery_failsafe",
                         f"Battery 1 is {name} {voltage:.2f}V used {used:.0f} mAh",
                         Severity.WARNING, level=name, voltage_v=voltage, consumed_mah=used)
@@ -201,7 +211,7 @@ class BatteryMixin(AutopilotState):
     def _below_capacity(self, mah_param: str) -> np.ndarray:
         p = self.params
         reserve = p.array(mah_param)
-        return (reserve > 0) & (p.array("BATT_CAPACITY") - self.batt_consumed_mah < reserve)
+        return (reserve > 0) & (p.array("BATT_CAPACITY") - self.monitor_consumed_mah < reserve)
 
     def _battery_arming_checks(self) -> list[tuple[np.ndarray, str]]:
         """AP_BattMonitor_Backend::arming_checks, per vehicle: (fails (N,), problem)."""

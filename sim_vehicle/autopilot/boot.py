@@ -127,8 +127,10 @@ class BootMixin(AutopilotState):
         for name, stored in self.unsaved[i].items():
             self.params.set(i, name, stored)
         self.unsaved[i].clear()
-        # Simplified: one count serves the pack and its monitor here, so the monitor goes on
-        # counting where a real one starts again from 0 mAh (and reads full) after a boot.
+        # The monitor counts from this boot (ArduPilot then reads BATT_CAPACITY full); the
+        # pack, its voltage and PX4's estimate of what is left, stay as they were.
+        self.batt_monitor_zero_mah[i] = self.batt_consumed_mah[i]
+        self.batt_monitor_zero_wh[i] = self.batt_energy_wh[i]
         self.batt_failsafe[i] = 0
         self.batt_fs_active[i] = False
         self.batt_action_rank[i] = np.iinfo(np.int64).max

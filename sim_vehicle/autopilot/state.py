@@ -133,8 +133,13 @@ class AutopilotState:
         # Battery (battery.py): the pack's draw and what the monitor integrated of it.
         self.batt_current_a = np.zeros(n)
         self.batt_voltage_v = params.array("SIM_BATT_VOLTAGE").copy()  # full, at rest
-        self.batt_consumed_mah = np.zeros(n)
+        self.batt_consumed_mah = np.zeros(n)  # drawn from the pack since it was full
         self.batt_energy_wh = np.zeros(n)
+        # What the pack had given when this boot's monitor began: a monitor integrates the
+        # current from its own boot, so after a reboot it reads 0 mAh used while the pack
+        # stays as drawn (and its voltage with it).
+        self.batt_monitor_zero_mah = np.zeros(n)
+        self.batt_monitor_zero_wh = np.zeros(n)
         self.batt_low_since_s = np.full(n, np.nan)  # voltage below BATT_LOW_VOLT since
         self.batt_crt_since_s = np.full(n, np.nan)
         # ArduPilot: 0 none, 1 low, 2 critical; PX4: its warning, 3 emergency too (latched).
