@@ -160,6 +160,8 @@ SPECS: tuple[ParamSpec, ...] = (
        MAV_PARAM_TYPE_INT32, readonly=STATS_KEPT),
     _i("STAT_RUNTIME", 0, 0, 2**31 - 1, "s", "seconds since boot, saved every 31 s",
        MAV_PARAM_TYPE_INT32, readonly=STATS_KEPT),
+    _i("STAT_BOOTCNT", 0, 0, 32767, "", "boots of the autopilot, this one included",
+       readonly=STATS_KEPT),
     # The simulated pack (sim_vehicle/battery.py), SITL's names.
     # (65 V at most: BATTERY_STATUS carries a pack's voltage in one uint16 of mV.)
     _f("SIM_BATT_VOLTAGE", 12.6, 1.0, 65.0, "V", "simulated pack's voltage when full"),

@@ -66,6 +66,8 @@ def test_arduplane_reboots_one_vehicle_and_keeps_what_it_stores():
         recv(v0, "PARAM_VALUE", 10, lambda m: m.param_id == "WP_LOITER_RAD")
         assert command(v0, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, VFR_HUD, -1) == 0
         assert message_interval_us(v0, VFR_HUD) == -1
+        assert read_param(v0, "STAT_BOOTCNT").param_value == 1
+        assert read_param(v1, "STAT_BOOTCNT").param_value == 1
 
         wait_armable(v0)
         assert command(v0, ARM, 1) == ACCEPTED
@@ -93,6 +95,9 @@ def test_arduplane_reboots_one_vehicle_and_keeps_what_it_stores():
         assert hb.custom_mode == 0  # MANUAL, its first mode
         assert not hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         assert read_param(v0, "WP_LOITER_RAD").param_value == 77.0
+        # Each boot counted and saved, as ArduPilot's AP_Stats does; the other not rebooted.
+        assert read_param(v0, "STAT_BOOTCNT").param_value == 2
+        assert read_param(v1, "STAT_BOOTCNT").param_value == 1
         assert message_interval_us(v0, VFR_HUD) > 0  # the port's rates start afresh
         log = sim.log_text()
     assert "rebooting (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)" in log

@@ -127,6 +127,7 @@ class BootMixin(AutopilotState):
         for name, stored in self.unsaved[i].items():
             self.params.set(i, name, stored)
         self.unsaved[i].clear()
+        self.count_boot(i)
         # The monitor counts from this boot (ArduPilot then reads BATT_CAPACITY full); the
         # pack, its voltage and PX4's estimate of what is left, stay as they were.
         self.batt_monitor_zero_mah[i] = self.batt_consumed_mah[i]

@@ -153,7 +153,13 @@ class AutopilotState:
         self._batt_thresholds_cache: tuple[int, tuple[bool, bool]] | None = None
         self.stat_flying_s = np.zeros(n)  # flight statistics (stats.py)
         self.stat_run_s = np.zeros(n)
+        for i in range(n):
+            self.count_boot(i)
         self._events: list[Event] = []
+
+    def count_boot(self, i: int) -> None:
+        """ArduPilot's AP_Stats::init: each boot adds one to STAT_BOOTCNT and saves it."""
+        self.params.keep(i, "STAT_BOOTCNT", self.params.value("STAT_BOOTCNT", i) + 1)
 
     # --- derived settings ----------------------------------------------------------------
 
