@@ -20,6 +20,9 @@ ArduPilot (GCS_MAVLink `MAVLink_routing::check_and_forward`, `learn_route`,
   for every component, or was forwarded nowhere (a component never heard is taken to be the
   autopilot's own).
 
+Neither routes a message it has no definition of: without its CRC_EXTRA the checksum fails
+and the parser drops the frame.
+
 PX4 (`Mavlink::forward_message`, `MavlinkReceiver::component_was_seen`; SITL starts its GCS
 and onboard instances with forwarding on, `-f`, and MAV_HB_FORW_EN defaults to 1):
 - each instance remembers the senders it heard, 16 at most;
@@ -77,6 +80,10 @@ class Router:
               links: Sequence[object]) -> Routed:
         """Learn the sender of `msg` (heard on `link`, one of `links`) and say where it goes.
         The vehicle's own traffic echoed back is the caller's to drop first."""
+        if isinstance(msg, mavlink.MAVLink_unknown):
+            # No definition, no CRC_EXTRA: both autopilots' parsers fail its checksum and
+            # drop it before routing, so its bytes go nowhere unchecked.
+            return Routed((), True)
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if self.flavour == FLAVOUR_PX4:
             return self._px4(link, msg, src, links)
@@ -108,7 +115,7 @@ class Router:
             senders = {id(r[2]) for r in self.routes if (r[0], r[1]) == src}
             return Routed(tuple(out for out in links
                                 if out is not link and id(out) not in senders), True)
-        # No target field reads as "everyone", as an unknown message does.
+        # No target field reads as "everyone".
         target_sys = getattr(msg, "target_system", 0)
         target_comp = getattr(msg, "target_component", 0)
         all_systems, all_components = target_sys == 0, target_comp == 0

@@ -269,3 +269,21 @@ def test_serial1_gets_every_companion_heartbeat_as_sent_like_the_recorded_ardupl
             if m is not None and _from(companion_id)(m):
                 got.append(bytes(m.get_msgbuf()))
         assert got == frames
+
+
+def test_a_message_of_no_known_definition_is_neither_learned_nor_forwarded() -> None:
+    """Its checksum cannot be checked (no CRC_EXTRA), so the autopilots' parsers drop it:
+    unverified bytes are passed to no other link, and its sender is no route."""
+    for flavour in (FLAVOUR_ARDUPILOT, FLAVOUR_PX4):
+        router = (_ardupilot_with_companion_and_gcs() if flavour == FLAVOUR_ARDUPILOT
+                  else Router(SYSID, FLAVOUR_PX4))
+        router.route(SERIAL1, _heartbeat(GCS), LINKS)
+        before = list(router.routes)
+        frame = bytearray(_heartbeat((77, 5)).get_msgbuf())
+        frame[7:10] = (9999).to_bytes(3, "little")  # an id no dialect here defines
+        codec = mavlink.MAVLink(None)
+        codec.robust_parsing = True
+        (unknown,) = codec.parse_buffer(bytes(frame))
+        assert unknown.get_type() == "UNKNOWN_9999"
+        assert router.route(SERIAL2, unknown, LINKS).forward_to == ()
+        assert router.routes == before
