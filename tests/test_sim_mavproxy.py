@@ -1,6 +1,7 @@
 """MAVProxy's `param`, `wp`, `fence`, `mode` and `rtl` commands typed at a real MAVProxy on a
 real sim-vehicle, on both flavours; what they did is read back on SERIAL1 by pymavlink (the
-vehicle's state, not MAVProxy's word for it)."""
+vehicle's state, not MAVProxy's word for it). Also MAVProxy's `reboot`, and MAVProxy on
+SERIAL1 beside a companion on SERIAL0, whose HEARTBEAT the vehicle routes to it."""
 
 from __future__ import annotations
 
@@ -170,3 +171,40 @@ def test_mavproxy_reboots_the_vehicle_and_commands_it_on_the_new_boot() -> None:
         mp.send("rtl")  # after the GPS fix: a mode change MAVProxy sends on the new link
         recv(obs, "HEARTBEAT", WALL_S, lambda m: m.get_srcComponent() == 1
              and m.custom_mode == 11)
+
+
+def test_mavproxy_on_serial1_sees_the_companion_on_serial0_and_still_commands_the_autopilot(
+) -> None:
+    # A ground station on its own port beside a companion, as on an aircraft with a telemetry
+    # radio on TELEM1: the autopilot routes the companion's HEARTBEAT to it, and MAVProxy
+    # reports a second component without taking it for the vehicle it commands.
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    home = "{},{},{}".format(*HOME)
+    with Sim(speedup=10, args=("--home", home)) as sim:
+        companion = mavutil.mavlink_connection(
+            f"tcp:127.0.0.1:{sim.port(serial=0)}", source_system=sim.sysid(),
+            source_component=191, autoreconnect=False)
+        assert companion.wait_heartbeat(timeout=WALL_S) is not None
+
+        def beat() -> None:
+            companion.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                         mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+
+        beat()
+        with mavproxy_console(sim.port(serial=1), MODULES) as mp:
+            beat()
+            mp.wait_log(f"Detected vehicle {sim.sysid()}:191", WALL_S)
+            mark = mp.send("param show WP_LOITER_RAD")
+            assert "80" in mp.wait_log("WP_LOITER_RAD", WALL_S, mark).split("WP_LOITER_RAD")[-1]
+            obs = connect(sim.port(serial=2))
+            wait_armable(obs)
+            mp.send("mode GUIDED")
+            recv(obs, "HEARTBEAT", WALL_S, lambda m: m.get_srcComponent() == 1
+                 and m.custom_mode == 15)
+            # MAVProxy's own HEARTBEAT (system 255, once a wall second) reaches the
+            # companion's port as well.
+            drain(companion)
+            recv(companion, "HEARTBEAT", WALL_S, lambda m: m.get_srcSystem() == 255)
+        companion.close()
