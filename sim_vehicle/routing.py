@@ -20,9 +20,6 @@ ArduPilot (GCS_MAVLink `MAVLink_routing::check_and_forward`, `learn_route`,
   for every component, or was forwarded nowhere (a component never heard is taken to be the
   autopilot's own).
 
-Neither routes a message it has no definition of: without its CRC_EXTRA the checksum fails
-and the parser drops the frame.
-
 PX4 (`Mavlink::forward_message`, `MavlinkReceiver::component_was_seen`; SITL starts its GCS
 and onboard instances with forwarding on, `-f`, and MAV_HB_FORW_EN defaults to 1):
 - each instance remembers the senders it heard, 16 at most;
@@ -31,6 +28,9 @@ and onboard instances with forwarding on, `-f`, and MAV_HB_FORW_EN defaults to 1
   a system needs that system, a component that component (0: any of the system);
 - what PX4 handles itself is decided by its handlers alone (system 0 or this one, component
   0 or 1), not by where it was forwarded.
+
+Neither routes a message it has no definition of: without its CRC_EXTRA the checksum fails
+and the parser drops the frame.
 """
 
 from __future__ import annotations
@@ -89,8 +89,6 @@ class Router:
             return self._px4(link, msg, src, links)
         return self._ardupilot(link, msg, src, links)
 
-    # --- ArduPilot -------------------------------------------------------------------------
-
     def _learn(self, link: object, src: tuple[int, int], per_link_limit: int | None) -> None:
         """Remember that `src` was heard on `link`: up to ARDUPILOT_MAX_ROUTES in all, or
         `per_link_limit` on each link (PX4)."""
@@ -104,6 +102,8 @@ class Router:
                 else len(self.routes) >= ARDUPILOT_MAX_ROUTES)
         if src[0] != 0 and not full:
             self.routes.append((src[0], src[1], link))
+
+    # --- ArduPilot -------------------------------------------------------------------------
 
     def _ardupilot(self, link: object, msg: mavlink.MAVLink_message, src: tuple[int, int],
                    links: Sequence[object]) -> Routed:
