@@ -287,3 +287,35 @@ def test_a_message_of_no_known_definition_is_neither_learned_nor_forwarded() -> 
         assert unknown.get_type() == "UNKNOWN_9999"
         assert router.route(SERIAL2, unknown, LINKS).forward_to == ()
         assert router.routes == before
+
+
+def test_a_ground_station_on_serial1_gets_an_answer_from_the_companion_on_serial0(tmp_path):
+    """End to end with a real cap-companion: the ground station sees its HEARTBEAT, and a
+    command addressed to it (component 191) is routed to it and answered UNSUPPORTED, so
+    the station's command protocol stops retrying; the companion flies on and logs it."""
+    from tests.test_companion_loss import _events
+    from tests.test_link_faults import CompanionProc, _config
+
+    with Sim(speedup=5.0) as sim:
+        cfg = _config(tmp_path, sim.instance)
+        comp = CompanionProc(cfg, f"tcp:127.0.0.1:{sim.port()}", tmp_path)
+        gcs = connect(sim.port(serial=1), source_system=GCS[0])
+        companion_id = (sim.sysid(), 191)
+        try:
+            hb = recv(gcs, "HEARTBEAT", 30, _from(companion_id))
+            assert hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+            gcs.mav.command_long_send(*companion_id, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                      mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                      0, 0, 0, 0, 0, 0)
+            ack = recv(gcs, "COMMAND_ACK", 30, _from(companion_id))
+            assert ack.command == mavlink.MAV_CMD_REQUEST_MESSAGE
+            assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+            assert (ack.target_system, ack.target_component) == GCS
+            assert comp.poll().get("phase") not in (None, "DONE")
+        finally:
+            assert comp.stop() == 0
+            gcs.close()
+    events = _events(tmp_path / "run" / "uav0.mcap")
+    (refused,) = [e for e in events if e["event"] == "command for the companion refused"]
+    assert refused["command"] == mavlink.MAV_CMD_REQUEST_MESSAGE
+    assert (refused["sender_system"], refused["sender_component"]) == GCS

@@ -14,7 +14,9 @@ parser and encoder and ties them together:
     shared with a ground station that takes the station's telemetry away too;
   - parameters: the guidance radii and failsafe parameters are read at connection;
   - TIMESYNC requests from the autopilot are answered; the companion's own HEARTBEAT goes
-    out when the runtime says so.
+    out when the runtime says so;
+  - a command addressed to the companion itself (a ground station's, routed by the
+    autopilot) is answered UNSUPPORTED: it takes commands from nobody.
 """
 
 from __future__ import annotations
@@ -124,7 +126,7 @@ class VehicleLink:
         self.counts = {"rx": 0, "tx": 0, "ignored_other_system": 0, "bad_frames": 0,
                        "acks_for_others": 0, "timesync_requests": 0, "timesync_answered": 0,
                        "stream_requests": 0, "signing_refused": 0,
-                       "telemetry_overrun": 0}
+                       "telemetry_overrun": 0, "commands_refused": 0}
 
     # --- the Vehicle interface -----------------------------------------------------------
 
@@ -208,6 +210,9 @@ class VehicleLink:
         if self.on_frame is not None:
             self.on_frame(bytes(msg.get_msgbuf()), False)
         self.counts["rx"] += 1
+        if kind in ("COMMAND_LONG", "COMMAND_INT") and self._for_this_companion(msg):
+            self._refuse_command(msg)
+            return
         if not self.view.is_autopilot(msg):
             self.counts["ignored_other_system"] += 1
             return
@@ -258,6 +263,26 @@ class VehicleLink:
             if self._send(self.mav.timesync_encode(time.monotonic_ns(), msg.ts1)):
                 self.counts["timesync_answered"] += 1
         self._seen(msg)
+
+    def _for_this_companion(self, msg: Any) -> bool:
+        """Addressed to this companion itself, not broadcast: an autopilot routes what a
+        ground station sends to component 191 to the port it heard that component on."""
+        return (msg.target_system == self.target_system
+                and msg.target_component == COMPANION_COMPONENT)
+
+    def _refuse_command(self, msg: Any) -> None:
+        """The command protocol wants an answer from whoever a command is for, or the
+        sender retries and times out: the companion takes no commands (UNSUPPORTED)."""
+        self.counts["commands_refused"] += 1
+        self._send(self.mav.command_ack_encode(
+            msg.command, mavlink.MAV_RESULT_UNSUPPORTED, 0, 0, msg.get_srcSystem(),
+            msg.get_srcComponent()))
+        if self.counts["commands_refused"] == 1:
+            log.info("refused command %d from %d:%d (the companion takes no commands)",
+                     msg.command, msg.get_srcSystem(), msg.get_srcComponent())
+            self.on_event("info", "command for the companion refused", command=msg.command,
+                          sender_system=msg.get_srcSystem(),
+                          sender_component=msg.get_srcComponent())
 
     def _on_ack(self, msg: Any) -> None:
         target_sys = getattr(msg, "target_system", 0)
