@@ -48,7 +48,7 @@ SERIAL0, SERIAL1, SERIAL2 = "serial0", "serial1", "serial2"
 LINKS = (SERIAL0, SERIAL1, SERIAL2)
 
 
-def _ardupilot_with_companion_and_gcs() -> Router:
+def _router_with_companion_and_gcs() -> Router:
     router = Router(SYSID, FLAVOUR_ARDUPILOT)
     router.route(SERIAL0, _heartbeat(COMPANION), LINKS)
     router.route(SERIAL1, _heartbeat(GCS), LINKS)
@@ -66,7 +66,7 @@ def test_ardupilot_sends_a_heartbeat_everywhere_but_where_its_sender_was_heard()
 
 
 def test_ardupilot_forwards_by_target_and_handles_what_is_its_own() -> None:
-    router = _ardupilot_with_companion_and_gcs()
+    router = _router_with_companion_and_gcs()
     # For the autopilot alone: handled, forwarded nowhere.
     routed = router.route(SERIAL1, _command(GCS, (SYSID, 1)), LINKS)
     assert routed == type(routed)((), True)
@@ -95,7 +95,7 @@ def test_ardupilot_forwards_by_target_and_handles_what_is_its_own() -> None:
 
 
 def test_ardupilot_keeps_radio_and_adsb_messages_and_learns_twenty_routes() -> None:
-    router = _ardupilot_with_companion_and_gcs()
+    router = _router_with_companion_and_gcs()
     radio = _msg((51, 68), "radio_status", 200, 190, 90, 40, 35, 0, 0)
     assert router.route(SERIAL2, radio, LINKS).forward_to == ()
     # System 0 is no route; the vehicle's table holds 20 in all.
@@ -275,7 +275,7 @@ def test_a_message_of_no_known_definition_is_neither_learned_nor_forwarded() -> 
     """Its checksum cannot be checked (no CRC_EXTRA), so the autopilots' parsers drop it:
     unverified bytes are passed to no other link, and its sender is no route."""
     for flavour in (FLAVOUR_ARDUPILOT, FLAVOUR_PX4):
-        router = (_ardupilot_with_companion_and_gcs() if flavour == FLAVOUR_ARDUPILOT
+        router = (_router_with_companion_and_gcs() if flavour == FLAVOUR_ARDUPILOT
                   else Router(SYSID, FLAVOUR_PX4))
         router.route(SERIAL1, _heartbeat(GCS), LINKS)
         before = list(router.routes)
