@@ -200,10 +200,11 @@ def test_a_ground_station_and_a_companion_on_two_ports_hear_each_other() -> None
         assert read_param(gcs, "WP_LOITER_RAD").param_value > 0
         assert "PARAM_REQUEST_READ" not in _unread(companion, 0.5)
         # A system nobody heard: dropped, and the log says so.
-        gcs.mav.command_long_send(sim.sysid() + 50, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+        unheard = 254 if sim.sysid() != 254 else 253  # neither the vehicle nor the GCS
+        gcs.mav.command_long_send(unheard, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
                                   mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                                   0, 0, 0, 0, 0, 0)
-        sim.wait_log(f"ignored COMMAND_LONG for system {sim.sysid() + 50}")
+        sim.wait_log(f"ignored COMMAND_LONG for system {unheard}")
 
 
 def test_px4_passes_heartbeats_and_commands_between_its_onboard_and_gcs_links() -> None:
