@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4
 from mavlink_vocab.ports import px4_gcs_ports, px4_onboard_ports
 from sim_vehicle.routing import ARDUPILOT_MAX_ROUTES, PX4_MAX_COMPONENTS, Router
-from sim_vehicle.testing import Sim, connect, drain, read_param, recv
+from sim_vehicle.testing import Sim, connect, drain, recv
 from tests.recordings import mavlink_header, recorded_frames, trace_path
 
 SYSID = 1
@@ -151,14 +151,18 @@ def _from(source: tuple[int, int]):
     return lambda m: (m.get_srcSystem(), m.get_srcComponent()) == source
 
 
-def _unread(conn: mavutil.mavfile, wall_s: float) -> list[str]:
-    """The types of everything `conn` receives in the next `wall_s` of wall time."""
-    seen, deadline = [], time.monotonic() + wall_s
+def _types_before(conn: mavutil.mavfile, cond, timeout_s: float = 10.0) -> list[str]:
+    """The types of the messages `conn` receives before the first one matching `cond`. A
+    link delivers in order, so this asks what came before a later message, on no clock."""
+    seen, deadline = [], time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        m = conn.recv_match(blocking=True, timeout=0.05)
-        if m is not None:
-            seen.append(m.get_type())
-    return seen
+        m = conn.recv_match(blocking=True, timeout=0.1)
+        if m is None:
+            continue
+        if cond(m):
+            return seen
+        seen.append(m.get_type())
+    raise AssertionError(f"the awaited message did not come within {timeout_s} s")
 
 
 @contextlib.contextmanager
@@ -185,20 +189,22 @@ def test_a_ground_station_and_a_companion_on_two_ports_hear_each_other() -> None
         assert hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
         _beat(gcs, mavlink.MAV_TYPE_GCS)
         assert recv(companion, "HEARTBEAT", 10, _from(GCS)).type == mavlink.MAV_TYPE_GCS
-        # A command for the companion reaches it, and the autopilot does not answer it.
+        # A command for the companion reaches it, and the autopilot does not answer it: its
+        # answer would come before that to a parameter read sent after the command.
         drain(gcs)
         gcs.mav.command_long_send(*companion_id, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
                                   mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                                   0, 0, 0, 0, 0, 0)
+        gcs.mav.param_request_read_send(sim.sysid(), 1, b"WP_LOITER_RAD", -1)
+        assert "AUTOPILOT_VERSION" not in _types_before(
+            gcs, lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "WP_LOITER_RAD")
         got = recv(companion, "COMMAND_LONG", 10, _from(GCS))
         assert (got.target_system, got.target_component) == companion_id
-        # The autopilot's answer, had it taken the command, would have left with the
-        # forwarded frame.
-        assert "AUTOPILOT_VERSION" not in _unread(gcs, 0.5)
-        # One for the autopilot alone is answered and never reaches the companion.
-        drain(companion)
-        assert read_param(gcs, "WP_LOITER_RAD").param_value > 0
-        assert "PARAM_REQUEST_READ" not in _unread(companion, 0.5)
+        # That read, for the autopilot alone, never reached the companion: it would have
+        # come before the ground station's next HEARTBEAT, which does.
+        _beat(gcs, mavlink.MAV_TYPE_GCS)
+        assert "PARAM_REQUEST_READ" not in _types_before(
+            companion, lambda m: m.get_type() == "HEARTBEAT" and _from(GCS)(m))
         # A system nobody heard: dropped, and the log says so.
         unheard = 254 if sim.sysid() != 254 else 253  # neither the vehicle nor the GCS
         gcs.mav.command_long_send(unheard, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
