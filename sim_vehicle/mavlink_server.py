@@ -187,6 +187,7 @@ class Link:
             # Every link checks against the process's one signing state, so a frame captured
             # on one connection is a replay on any other.
             signing.attach(self.parser)
+        self.channel: object = self  # the MAVLink channel: a TCP client's is its serial port
         self.out = bytearray()
         self.frames: list[bytes] = []  # UDP keeps message boundaries
         self.dropped_bytes = 0
@@ -433,6 +434,7 @@ class SimServer:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         link = Link(vehicle, sock, f"{addr[0]}:{addr[1]}", self.sysids[vehicle],
                     self.signing)
+        link.channel = ("SERIAL", serial)
         self.links[vehicle].append(link)
         # Its own stream rates, from those the last client on this port set (as ArduPilot
         # keeps them per serial port), else from the defaults.

@@ -11,7 +11,9 @@ ArduPilot (GCS_MAVLink `MAVLink_routing::check_and_forward`, `learn_route`,
 `handle_heartbeat`):
 - every sender (system, component) is learned with the channel it was heard on, 20 routes
   at most per vehicle, never the vehicle itself or system 0;
-- a HEARTBEAT goes to every other channel except those the sender was heard on;
+- a HEARTBEAT goes to every other active channel except those the sender was heard on (a
+  channel is active once it has received anything but RADIO or RADIO_STATUS since boot,
+  `GCS_MAVLINK::packetReceived`: a listener that never sent gets no forwarded HEARTBEAT);
 - RADIO, RADIO_STATUS and ADSB_VEHICLE are never forwarded;
 - a message with no target or target system 0 goes to every other channel with a route; one
   for a system (and component) goes to the channels where that system (component) was heard;
@@ -50,6 +52,12 @@ PX4_MAX_COMPONENTS = 16  # MAX_REMOTE_COMPONENTS: one table per instance
 ARDUPILOT_NOT_FORWARDED = frozenset({"RADIO", "RADIO_STATUS", "ADSB_VEHICLE"})
 
 
+def channel_of(link: object) -> object:
+    """The MAVLink channel a link is on: its serial port for a TCP client (ArduPilot keeps a
+    channel's state across its clients), else the link itself."""
+    return getattr(link, "channel", link)
+
+
 @dataclass(frozen=True)
 class Routed:
     """Where one received message goes: the links to pass it to, and whether the vehicle
@@ -67,6 +75,8 @@ class Router:
     flavour: str
     # (system, component, link) in the order heard.
     routes: list[tuple[int, int, Any]] = field(default_factory=list)
+    # ArduPilot's active channels (`channel_of` each link): those that have received.
+    active: set[Any] = field(default_factory=set)
 
     def forget_link(self, link: object) -> None:
         """A closed link: nothing more can go out on it."""
@@ -75,6 +85,7 @@ class Router:
     def reset(self) -> None:
         """A reboot: the table is in RAM."""
         self.routes.clear()
+        self.active.clear()
 
     def route(self, link: object, msg: mavlink.MAVLink_message,
               links: Sequence[object]) -> Routed:
@@ -109,12 +120,15 @@ class Router:
                    links: Sequence[object]) -> Routed:
         self._learn(link, src, None)
         kind = msg.get_type()
+        if kind not in ("RADIO", "RADIO_STATUS"):
+            self.active.add(channel_of(link))
         if kind in ARDUPILOT_NOT_FORWARDED:
             return Routed((), True)
         if kind == "HEARTBEAT":
             senders = {id(r[2]) for r in self.routes if (r[0], r[1]) == src}
             return Routed(tuple(out for out in links
-                                if out is not link and id(out) not in senders), True)
+                                if out is not link and id(out) not in senders
+                                and channel_of(out) in self.active), True)
         # No target field reads as "everyone".
         target_sys = getattr(msg, "target_system", 0)
         target_comp = getattr(msg, "target_component", 0)

@@ -576,8 +576,9 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
     # ACK results per command: all accepted, in both.
     assert dict(sim.acks) == dict(rec.acks)
     # ArduPilot forwards the companion's HEARTBEATs to SERIAL1: the recorded observer got
-    # every one, frame for frame; the simulated one too, but for one sent before it was
-    # connected and two still on their way when the flight ended.
+    # every one, frame for frame; the simulated one too, but for one sent before it had
+    # sent anything (ArduPilot forwards HEARTBEATs to channels that have received) and two
+    # still on their way when the flight ended.
     sent, forwarded = _companion_beats(recorded)
     assert len(sent) > 800 and forwarded == sent
     sent, forwarded = _companion_beats(simulated)

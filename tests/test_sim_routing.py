@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mavlink_vocab.modes import FLAVOUR_ARDUPILOT, FLAVOUR_PX4
 from mavlink_vocab.ports import px4_gcs_ports, px4_onboard_ports
 from sim_vehicle.routing import ARDUPILOT_MAX_ROUTES, PX4_MAX_COMPONENTS, Router
-from sim_vehicle.testing import Sim, connect, drain, recv
+from sim_vehicle.testing import Sim, connect, drain, read_param, recv
 from tests.recordings import mavlink_header, recorded_frames, trace_path
 
 SYSID = 1
@@ -55,14 +55,23 @@ def _router_with_companion_and_gcs() -> Router:
     return router
 
 
-def test_ardupilot_sends_a_heartbeat_everywhere_but_where_its_sender_was_heard() -> None:
+def test_ardupilot_sends_a_heartbeat_to_every_active_channel_but_its_senders() -> None:
     router = Router(SYSID, FLAVOUR_ARDUPILOT)
-    # Nothing heard on SERIAL1 and SERIAL2 yet: a HEARTBEAT goes to every other channel.
+    # Nothing received on SERIAL1 and SERIAL2 yet: they are not active, and get nothing.
     routed = router.route(SERIAL0, _heartbeat(COMPANION), LINKS)
-    assert routed.forward_to == (SERIAL1, SERIAL2) and routed.handle_here
+    assert routed.forward_to == () and routed.handle_here
+    # A RADIO_STATUS does not make a channel active; anything else does.
+    router.route(SERIAL1, _msg((51, 68), "radio_status", 200, 190, 90, 40, 35, 0, 0), LINKS)
+    assert router.route(SERIAL0, _heartbeat(COMPANION), LINKS).forward_to == ()
+    router.route(SERIAL1, _heartbeat(GCS), LINKS)
+    router.route(SERIAL2, _command((42, 1), (SYSID, 1)), LINKS)
+    assert router.route(SERIAL0, _heartbeat(COMPANION), LINKS).forward_to == (SERIAL1, SERIAL2)
     # The same sender heard on SERIAL2 too (a loop through a router): not sent back there.
     router.route(SERIAL2, _heartbeat(COMPANION), LINKS)
     assert router.route(SERIAL0, _heartbeat(COMPANION), LINKS).forward_to == (SERIAL1,)
+    # A reboot forgets which channels were active.
+    router.reset()
+    assert router.route(SERIAL0, _heartbeat(COMPANION), LINKS).forward_to == ()
 
 
 def test_ardupilot_forwards_by_target_and_handles_what_is_its_own() -> None:
@@ -169,13 +178,16 @@ def _types_before(conn: mavutil.mavfile, cond, timeout_s: float = 10.0) -> list[
 def _arduplane_with_companion_and_gcs() -> Iterator[tuple[Sim, tuple[int, int],
                                                           mavutil.mavfile, mavutil.mavfile]]:
     """A sim-vehicle with a companion (component 191) on SERIAL0 and a ground station on
-    SERIAL1, both connected."""
+    SERIAL1, both connected; the station has announced itself with a HEARTBEAT, which
+    makes SERIAL1 an active channel (the companion has sent nothing yet)."""
     with Sim(speedup=5.0) as sim:
         companion_id = (sim.sysid(), 191)
         companion = _mavfile(f"tcp:127.0.0.1:{sim.port(serial=0)}", companion_id)
         gcs = connect(sim.port(serial=1), source_system=GCS[0])
         try:
             assert companion.wait_heartbeat(timeout=15) is not None
+            _beat(gcs, mavlink.MAV_TYPE_GCS)
+            read_param(gcs, "WP_RADIUS")  # answered: the HEARTBEAT before it was taken
             yield sim, companion_id, companion, gcs
         finally:
             companion.close()
@@ -259,8 +271,10 @@ def test_the_recorded_arduplane_forwarded_every_companion_heartbeat_to_serial1()
 
 def test_serial1_gets_every_companion_heartbeat_as_sent_like_the_recorded_arduplane() -> None:
     """The same over a real sim-vehicle: every frame the companion sends on SERIAL0 comes out
-    on SERIAL1 unchanged, in order."""
-    with _arduplane_with_companion_and_gcs() as (_sim, companion_id, companion, observer):
+    on SERIAL1 unchanged, in order; a listener on SERIAL2 that never sent anything gets
+    none (ArduPilot forwards HEARTBEATs to active channels only)."""
+    with _arduplane_with_companion_and_gcs() as (sim, companion_id, companion, observer):
+        passive = connect(sim.port(serial=2))
         frames = []
         for _ in range(12):
             hb = companion.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -276,6 +290,17 @@ def test_serial1_gets_every_companion_heartbeat_as_sent_like_the_recorded_ardupl
             if m is not None and _from(companion_id)(m):
                 got.append(bytes(m.get_msgbuf()))
         assert got == frames
+        # Positions stamped after the last forward: the passive link's messages up to one
+        # of those would hold the HEARTBEATs, had they been forwarded to it too.
+        after_ms = recv(observer, "GLOBAL_POSITION_INT").time_boot_ms
+        heard = []
+        while True:
+            m = recv(passive, ["GLOBAL_POSITION_INT", "HEARTBEAT"])
+            if m.get_type() == "GLOBAL_POSITION_INT" and m.time_boot_ms > after_ms:
+                break
+            heard.append(m)
+        assert heard and not any(_from(companion_id)(m) for m in heard)
+        passive.close()
 
 
 def test_a_message_of_no_known_definition_is_neither_learned_nor_forwarded() -> None:
@@ -309,6 +334,7 @@ def test_a_ground_station_on_serial1_gets_an_answer_from_the_companion_on_serial
         gcs = connect(sim.port(serial=1), source_system=GCS[0])
         companion_id = (sim.sysid(), 191)
         try:
+            _beat(gcs, mavlink.MAV_TYPE_GCS)  # a ground station announces itself
             hb = recv(gcs, "HEARTBEAT", 30, _from(companion_id))
             assert hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
             gcs.mav.command_long_send(*companion_id, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
