@@ -45,7 +45,7 @@ from .pacing import Pacer
 from .params import ParamTable
 from .protocol import Protocol
 from .recorder import SimRecorder
-from .routing import Router
+from .routing import Router, targets
 from .telemetry import StreamSchedule, TelemetryEncoder
 from .wire import Framer
 
@@ -536,14 +536,13 @@ class SimServer:
     def _unrouted(self, link: Link, msg: mavlink.MAVLink_message) -> None:
         """A message for a system or component that nobody on this vehicle's links is."""
         i, mtype = link.vehicle, msg.get_type()
-        target = getattr(msg, "target_system", 0)
+        target, component = targets(msg)
         if target not in (0, self.sysids[i]):
             self.stats["wrong_target"] += 1
             self.note(i, "warning", f"ignored {mtype} for system {target} from {link.peer} "
                       f"(this port serves system {self.sysids[i]}, and no other link has "
                       f"heard it)", key=f"target-{i}-{target}")
             return
-        component = getattr(msg, "target_component", 0)
         self.note(i, "info", f"ignored {mtype} for component {component} from {link.peer} "
                   f"(only the autopilot, 1, is simulated, and no other link has heard it)",
                   key=f"component-{i}-{component}")

@@ -48,8 +48,15 @@ from mavlink_vocab.modes import FLAVOUR_PX4
 AUTOPILOT_COMPONENT = 1
 ARDUPILOT_MAX_ROUTES = 20  # MAVLINK_MAX_ROUTES: one table per vehicle
 PX4_MAX_COMPONENTS = 16  # MAX_REMOTE_COMPONENTS: one table per instance
+# A radio's own reports: they neither make an ArduPilot channel active nor are forwarded.
+RADIO_MESSAGES = frozenset({"RADIO", "RADIO_STATUS"})
 # ArduPilot keeps these to the channel they came in on.
-ARDUPILOT_NOT_FORWARDED = frozenset({"RADIO", "RADIO_STATUS", "ADSB_VEHICLE"})
+ARDUPILOT_NOT_FORWARDED = RADIO_MESSAGES | {"ADSB_VEHICLE"}
+
+
+def targets(msg: mavlink.MAVLink_message) -> tuple[int, int]:
+    """(target system, target component) of a message; 0 (everyone) for a field it lacks."""
+    return getattr(msg, "target_system", 0), getattr(msg, "target_component", 0)
 
 
 def channel_of(link: object) -> object:
@@ -120,7 +127,7 @@ class Router:
                    links: Sequence[object]) -> Routed:
         self._learn(link, src, None)
         kind = msg.get_type()
-        if kind not in ("RADIO", "RADIO_STATUS"):
+        if kind not in RADIO_MESSAGES:
             self.active.add(channel_of(link))
         if kind in ARDUPILOT_NOT_FORWARDED:
             return Routed((), True)
@@ -129,9 +136,7 @@ class Router:
             return Routed(tuple(out for out in links
                                 if out is not link and id(out) not in senders
                                 and channel_of(out) in self.active), True)
-        # No target field reads as "everyone".
-        target_sys = getattr(msg, "target_system", 0)
-        target_comp = getattr(msg, "target_component", 0)
+        target_sys, target_comp = targets(msg)
         all_systems, all_components = target_sys == 0, target_comp == 0
         ours = all_systems or target_sys == self.sysid
         if ours and not all_systems and target_comp == AUTOPILOT_COMPONENT:
@@ -151,8 +156,7 @@ class Router:
     def _px4(self, link: object, msg: mavlink.MAVLink_message, src: tuple[int, int],
              links: Sequence[object]) -> Routed:
         self._learn(link, src, PX4_MAX_COMPONENTS)
-        target_sys = getattr(msg, "target_system", 0)
-        target_comp = getattr(msg, "target_component", 0)
+        target_sys, target_comp = targets(msg)
         here = target_sys in (0, self.sysid) and target_comp in (0, AUTOPILOT_COMPONENT)
         if target_sys == self.sysid and target_comp == AUTOPILOT_COMPONENT:
             return Routed((), here)
