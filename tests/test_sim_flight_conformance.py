@@ -479,13 +479,19 @@ def _fly_sim(flavour: str, recorded: list[Seen], sim_args: tuple[str, ...],
         if observer:
             links.append(Link("observer", sim.port(serial=1), (255, 190)))
         flight = Flight(sim, links, flavour)
-        flight.until(lambda: "HEARTBEAT" in flight.companion.last, "first HEARTBEAT")
         if observer and flavour == FLAVOUR_ARDUPILOT:
             # The recorded observer asked for GLOBAL_POSITION_INT at 2 Hz (test_sim_conformance
-            # says how the recording shows it; its tlog holds only what it received).
+            # says how the recording shows it; its tlog holds only what it received). Its
+            # ACK is awaited before the companion's first HEARTBEAT: from then on SERIAL1 is
+            # an active channel, which every forwarded HEARTBEAT needs.
             links[1].send(mavlink.MAVLink_command_long_message(
                 sim.sysid(), 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                 mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 500_000, 0, 0, 0, 0, 0))
+            while "COMMAND_ACK" not in links[1].last:
+                assert time.monotonic() < flight.wall_deadline, "no ACK on SERIAL1"
+                links[1].pump()
+                time.sleep(0.005)
+        flight.until(lambda: "HEARTBEAT" in flight.companion.last, "first HEARTBEAT")
         for _, msg in setup:
             msg.target_system = sim.sysid()
             flight.companion.send(msg)
@@ -575,16 +581,13 @@ def test_a_flight_of_the_arduplane_flavour_matches_the_recorded_arduplane() -> N
     assert sim.states == rec.states
     # ACK results per command: all accepted, in both.
     assert dict(sim.acks) == dict(rec.acks)
-    # ArduPilot forwards the companion's HEARTBEATs to SERIAL1: the recorded observer got
-    # every one, frame for frame; the simulated one too, but for one sent before it had
-    # sent anything (ArduPilot forwards HEARTBEATs to channels that have received) and two
-    # still on their way when the flight ended.
+    # ArduPilot forwards the companion's HEARTBEATs to SERIAL1 (active once the observer
+    # had asked for its stream): the recorded observer got every one, frame for frame; the
+    # simulated one too, but for two still on their way when the flight ended.
     sent, forwarded = _companion_beats(recorded)
     assert len(sent) > 800 and forwarded == sent
     sent, forwarded = _companion_beats(simulated)
-    first = sent.index(forwarded[0])
-    assert first <= 1 and forwarded == sent[first:first + len(forwarded)]
-    assert len(forwarded) >= len(sent) - first - 2
+    assert forwarded == sent[:len(forwarded)] and len(forwarded) >= len(sent) - 2
     # Streams and rates per phase, per link.
     for link in ("companion", "observer"):
         for phase in ("disarmed", "guided", "rtl"):
