@@ -23,7 +23,9 @@ def warm_compiled_core(model: Model | None = None) -> float:
     from .batch import world
     from .core.mobility import CapModel
 
-    # Two UAVs for 20 s: every tick, hello, decision and flight loop runs at least once.
-    world.simulate(world.Scenario(model=model or CapModel(2.0), n_uavs=2, duration_s=20.0),
-                   [1])
+    # Two UAVs for 20 s: every tick, hello, decision and flight loop runs at least once,
+    # step by step as the live companion calls them, then as the batch's compiled loop.
+    scenario = world.Scenario(model=model or CapModel(2.0), n_uavs=2, duration_s=20.0)
+    for compiled in (False, True):
+        world.World(scenario, [1]).run(compiled=compiled)
     return time.monotonic() - t0

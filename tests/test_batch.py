@@ -153,3 +153,24 @@ def test_short_reproduction_keeps_the_papers_qualitative_ordering():
     assert ph["ncc"] > max(c["ncc"] for c in cap)
     assert cap[0]["ncc"] > cap[1]["ncc"] > cap[2]["ncc"]
     assert cap[0]["anc"] < cap[1]["anc"] < cap[2]["anc"]
+
+
+@pytest.mark.parametrize("n_uavs, runs, n_scenarios, workers", [
+    (20, 30, 1, 2), (40, 30, 1, 2), (20, 7, 1, 3), (300, 4, 1, 2), (30, 30, 6, 2)])
+def test_chunks_hold_every_seed_once_and_share_the_work_evenly(n_uavs, runs, n_scenarios,
+                                                                workers):
+    speeds = [20.0 + 10 * k for k in range(n_scenarios)]
+    cfg = sweep.load_batch_config({"experiment": {
+        "runs": runs, "n_uavs": [n_uavs], "speeds_m_s": speeds,
+        "models": [{"name": "cap", "beta": 2}]}})
+    tasks = sweep.make_tasks(cfg, workers)
+    for sc in cfg.scenarios():
+        chunks = [t.seeds for t in tasks if t.scenario == sc]
+        assert sorted(s for c in chunks for s in c) == cfg.seeds()
+        sizes = [len(c) for c in chunks]
+        assert max(sizes) - min(sizes) <= 1
+        assert max(sizes) * n_uavs <= max(sweep.MAX_UAVS_PER_CHUNK, n_uavs)
+        if n_scenarios < workers:
+            assert len(chunks) % workers == 0 or len(chunks) == runs
+    assert len(tasks) >= min(workers, runs * n_scenarios)
+    assert [t.cost for t in tasks] == sorted((t.cost for t in tasks), reverse=True)

@@ -37,11 +37,25 @@ class Flight:
         `vel_enu_m_s` (the ground velocity, read for guidance and rewritten),
         `ground_speed_m_s` and `course_deg`. All arrays C-contiguous float64, one row per
         vehicle, as the batch world keeps them."""
-        _fly_kernel(self.loiter, state.pos_enu_m, state.alt_m, state.heading_rad,
-                    state.airspeed_m_s, state.bank_rad, state.climb_m_s, target_enu_m,
-                    origin_enu_m, self.loiter_radius_m, self.turn_accel_m_s2,
-                    *self.loiter_gains, *self.waypoint_gains, airspeed_cmd_m_s, alt_cmd_m,
-                    *self.step_constants, vel_enu_m_s, ground_speed_m_s, course_deg)
+        _fly_kernel(*self.kernel_args(state, target_enu_m, origin_enu_m, airspeed_cmd_m_s,
+                                      alt_cmd_m, vel_enu_m_s, ground_speed_m_s, course_deg))
+
+    def kernel_args(self, state: dynamics.VehicleState, target_enu_m: np.ndarray,
+                    origin_enu_m: np.ndarray, airspeed_cmd_m_s: np.ndarray,
+                    alt_cmd_m: np.ndarray, vel_enu_m_s: np.ndarray,
+                    ground_speed_m_s: np.ndarray, course_deg: np.ndarray) -> tuple:
+        """What `step` passes to its kernel (`fly_step` takes them bound once)."""
+        return (self.loiter, state.pos_enu_m, state.alt_m, state.heading_rad,
+                state.airspeed_m_s, state.bank_rad, state.climb_m_s, target_enu_m,
+                origin_enu_m, self.loiter_radius_m, self.turn_accel_m_s2,
+                *self.loiter_gains, *self.waypoint_gains, airspeed_cmd_m_s, alt_cmd_m,
+                *self.step_constants, vel_enu_m_s, ground_speed_m_s, course_deg)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def fly_step(args: tuple) -> None:
+    """`Flight.step` for compiled callers, on `Flight.kernel_args`."""
+    _fly_kernel(*args)
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)

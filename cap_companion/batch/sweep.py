@@ -157,27 +157,33 @@ class Task:
         return len(self.seeds) * sc.n_uavs * sc.duration_s
 
 
-# UAVs (each with its own map) one batch world holds at most. Big batches spread the loop's
-# per-step overhead over many runs, but past a few hundred maps the map step no longer fits
-# in cache: per run, 30 runs of 40 UAVs in one world cost 1.5x what 10 runs do (measured
-# on the project's machine: 0.221 s against 0.147 s per 1000 simulated s; 30 UAVs 0.133
-# against 0.113 s; 20 UAVs best at 30 runs, 600 maps).
-MAX_UAVS_PER_CHUNK = 600
+# UAVs (each with its own map) one batch world holds at most. With the steps compiled as one
+# loop (batch/loop.py) a small batch costs little more per step than a big one, and past
+# a few hundred maps (15 KB each) the two workers' maps crowd the shared cache: measured on
+# the project's machine on 2026-12-24, 30 runs of 40 UAVs x 4000 s on 2 workers took 16.0-16.8
+# s of CPU in chunks of 200 UAVs, 20.2 s in chunks of 100 and 21.1-25.2 s in chunks of 600;
+# 20 UAVs x 8000 s 14.8-14.9 s in chunks of 200 against 15.9-16.5 s in chunks of 600.
+MAX_UAVS_PER_CHUNK = 200
 
 
 def make_tasks(cfg: BatchConfig, workers: int) -> list[Task]:
-    """Chunks of seeds per scenario, largest first: few big batches keep the vectorised loop
-    efficient, at least one chunk per worker keeps every worker busy, and no chunk holds
-    more than MAX_UAVS_PER_CHUNK UAVs. Chunks only decide where a run is computed, never
-    its result."""
+    """Chunks of seeds per scenario, largest first: no chunk holds more than
+    MAX_UAVS_PER_CHUNK UAVs (or one run), there are at least as many chunks as workers,
+    and a scenario's chunks differ by one run at most. Chunks only decide where a run is
+    computed, never its result."""
     scenarios = cfg.scenarios()
     seeds = cfg.seeds()
     tasks = []
     for sc in scenarios:
         chunks = max(1, math.ceil(workers / len(scenarios)),
                      math.ceil(len(seeds) * sc.n_uavs / MAX_UAVS_PER_CHUNK))
-        size = math.ceil(len(seeds) / chunks)
-        tasks += [Task(sc, tuple(seeds[i : i + size])) for i in range(0, len(seeds), size)]
+        if len(scenarios) < workers:
+            # Few scenarios: as many chunks of each as makes every worker's share the same.
+            chunks = math.ceil(chunks / workers) * workers
+        chunks = min(chunks, len(seeds))
+        # Sizes that differ by one at most: 30 seeds in 4 chunks are 8, 8, 7, 7.
+        bounds = [round(i * len(seeds) / chunks) for i in range(chunks + 1)]
+        tasks += [Task(sc, tuple(seeds[a:b])) for a, b in itertools.pairwise(bounds)]
     return sorted(tasks, key=lambda t: -t.cost)
 
 

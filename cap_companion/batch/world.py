@@ -33,7 +33,7 @@ from cap_companion.core.mobility import Model, heading_deg_of
 from cap_companion.core.params import SwarmParams, start_positions_enu_m
 from sim_vehicle import dynamics, guidance
 
-from . import point_mass
+from . import loop, point_mass
 from .flight import Flight
 
 VEHICLE_GUIDANCE = ("guided", "track", "authors")
@@ -349,12 +349,76 @@ class World:
         """Simulated time reached."""
         return self.k * self.sc.physics_dt_s
 
-    def run(self) -> list[RunResult]:
+    def run(self, compiled: bool = True) -> list[RunResult]:
+        """Advance to the end; the results. The steps run as one compiled loop between
+        metric samples (batch/loop.py) where `compiled_refusal` allows and `compiled` is
+        on, else one `step` at a time: the same results either way."""
         n_steps = round(self.sc.duration_s / self.sc.physics_dt_s)
+        if compiled and self.compiled_refusal() is None:
+            self._run_compiled(n_steps)
         while self.k < n_steps:
             self.step()
         self._sample_metrics()
         return self._results()
+
+    def compiled_refusal(self) -> str | None:
+        """Why `run` cannot take this world's steps as a compiled loop (None: it can)."""
+        sc = self.sc
+        if not self._one_pass_hellos:
+            return "hello radio (loss, global channel, chain merge or whole maps)"
+        if sc.vehicle_guidance == "authors":
+            return "the authors' point-mass vehicles"
+        if self.delay_steps:
+            return "command delay"
+        return self.agents.compiled_step_refusal()
+
+    def _at_sample_point(self, k: int) -> bool:
+        return k % self.per_sample == 0 or bool(self.trace_every and k % self.trace_every == 0)
+
+    def _run_compiled(self, n_steps: int) -> None:
+        """`run`'s steps from self.k on, as `step` takes them, in compiled stretches that
+        end where `step` samples metrics or traces (run_steps)."""
+        sc, ag = self.sc, self.agents
+        pos = self.vehicles.pos_enu_m
+        fixed = (n_steps, sc.physics_dt_s, self.per_tick)
+        motion = (float(sc.swarm.tx_m), pos, self.vel, self.course_deg, self.ground_speed)
+        bound = (ag.compiled_step_args(),
+                 self.flight.kernel_args(self.vehicles, ag.waypoint, ag.origin,
+                                         self.airspeed_cmd, self.alt_cmd, self.vel,
+                                         self.ground_speed, self.course_deg),
+                 self.coverage.kernel_args(self.run_of, ag.cell), self.run_of,
+                 self.hellos_sent, self.hellos_delivered)
+
+        def refuse_non_finite(by_step: int) -> None:
+            # What Agents.decide and move refuse on the other path: a position that is not
+            # finite would become an arbitrary cell index.
+            if not np.isfinite(pos).all():
+                bad = [int(i) for i in np.argwhere(~np.isfinite(pos))[0]]
+                raise ValueError(f"pos_enu_m{bad} is {pos[tuple(bad)]}, not finite (by "
+                                 f"step {by_step})")
+
+        def stretch(k_from: int, k_to: int, fly_first: bool) -> None:
+            ag.tick_index = loop.run_steps(k_from, k_to, fly_first, *fixed, ag.tick_index,
+                                           *motion, *bound)
+            refuse_non_finite(k_to - 1)
+
+        if self.k >= n_steps:
+            return
+        refuse_non_finite(self.k)
+        stretch(self.k, self.k + 1, False)  # the first half of step self.k
+        while True:
+            k = self.k
+            if k % self.per_sample == 0:
+                self._sample_metrics()
+            if self.trace_every and k % self.trace_every == 0:
+                self.trace.append(pos.reshape(self.R, self.N, 2).copy())
+            nxt = k + 1
+            while nxt < n_steps and not self._at_sample_point(nxt):
+                nxt += 1
+            stretch(k + 1, nxt + 1, True)  # flies steps k..nxt-1, takes nxt's first half
+            self.k = nxt
+            if nxt == n_steps:
+                return
 
     def _results(self) -> list[RunResult]:
         mp = self.sc.swarm.metrics

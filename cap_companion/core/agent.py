@@ -195,6 +195,7 @@ class Agents:
         self.not_self = self.uav_id[:, None] != np.arange(n)[None, :]
         self.tick_index = 0
         self._cap_args = self._bind_cap_kernel_args()
+        self._cacoc2_args = self._bind_cacoc2_kernel_args()
         self.move(pos, force=True)
 
     # --- what the UAV knows -------------------------------------------------------------
@@ -376,6 +377,65 @@ class Agents:
             np.empty(pair_room, np.int64), np.empty(pair_room, np.int64), delivered)
         return delivered
 
+    def compiled_step_refusal(self) -> str | None:
+        """Why `tick_at` and `decide_at` cannot stand for tick_and_exchange and decide on
+        these agents (None: they can). They cover a lossless patch exchange with the CPA
+        collision rule or none, CAP, repel or CACOC2 decisions at the position, no border
+        rule and no all-headings start; the rest stays with the methods."""
+        sw = self.swarm
+        refusals = (
+            (sw.hello.channel == "global" or sw.hello.chain_merge, "hello channel"),
+            (sw.hello.patch_cells <= 0 or sw.hello.patch_cells % 2 == 0, "whole-map hellos"),
+            (sw.collision.enabled and sw.collision.rule == "authors", "collision rule"),
+            (sw.border.rule != "none", "border rule"),
+            (bool(self.heading_pending.any()), "all-headings decision pending"),
+            (sw.timing.predict_s > 0, "predicted position"),
+            (not isinstance(self.model, CapModel | RepelModel | Cacoc2Model), "model"),
+        )
+        return next((why for refused, why in refusals if refused), None)
+
+    def compiled_step_args(self) -> tuple:
+        """What `tick_at` and `decide_at` take besides time, motion and the tick count, bound
+        once (the agents' arrays are only ever updated in place): (collision, exchange,
+        model kind, CAP / repel arguments, CACOC2 arguments, `move_at`'s). Only for agents
+        `compiled_step_refusal` accepts (ValueError otherwise)."""
+        why = self.compiled_step_refusal()
+        if why is not None:
+            raise ValueError(f"no compiled step for these agents ({why})")
+        sw, grid = self.swarm, self.swarm.grid
+        cp = sw.collision
+        size = sw.hello.patch_cells
+        slot_rows = np.full((self.hello_slots, max(len(r) for r in self._slot_rows)), -1,
+                            np.int64)
+        slot_count = np.zeros(self.hello_slots, np.int64)
+        for slot, rows in enumerate(self._slot_rows):
+            slot_rows[slot, :len(rows)] = rows
+            slot_count[slot] = len(rows)
+        most = slot_rows.shape[1]
+        collision = (
+            bool(cp.enabled), float(sw.hello.neighbor_timeout_s), self.uav_id, self.nbr_pos,
+            self.nbr_vel, self.nbr_stamp, float(cp.buffer_m), float(cp.horizon_s),
+            float(self.escape_m), *grid.on_map_bounds_m, float(grid.cell_size_m),
+            self.waypoint, self.wp_cell, self.origin, self.t_decided, self.escapes,
+            np.empty(self.B, np.int64))
+        exchange = (
+            *pheromone.step_rates(sw.pheromone), slot_rows, slot_count, self.n_slots,
+            pheromone.map_stack(self.maps), self.cell, self.waypoint, self.hello_seq,
+            self.uav_id, grid.n_cells_x, grid.n_cells_y,
+            np.empty((most, size, size), pheromone.MAP_DTYPE), self.nbr_stamp, self.nbr_seq,
+            self.nbr_pos, self.nbr_wp, self.nbr_heading, self.nbr_vel,
+            np.empty(most * self.n_slots, np.int64), np.empty(most * self.n_slots, np.int64),
+            np.zeros(most, np.int64))
+        tables, timing, rule, state = self._cap_args
+        cap = (tables, timing, self._no_skip, rule, float(sw.hello.neighbor_timeout_s), state)
+        c_timing, c_rule, c_state = self._cacoc2_args
+        cacoc2 = (self.cell, self.wp_cell, c_timing, self._no_skip, c_rule,
+                  float(sw.hello.neighbor_timeout_s), c_state)
+        kind = DECIDE_CACOC2 if isinstance(self.model, Cacoc2Model) else DECIDE_CAP_OR_REPEL
+        move = (float(grid.cell_size_m), grid.n_cells_x, grid.n_cells_y, self.cell,
+                pheromone.map_stack(self.maps), self.entries, np.empty(self.B, np.int64))
+        return collision, exchange, kind, cap, cacoc2, move
+
     def decide(
         self, t_s: float, pos_enu_m: np.ndarray, course_deg: np.ndarray,
         vel_enu_m_s: np.ndarray | None = None, record: bool = True,
@@ -503,27 +563,38 @@ class Agents:
             (self.uav_id, self.key, np.uint64(draws.STREAM_TIE_BREAK), self.waypoint,
              self.origin, self.t_decided, self.decisions, *self._cap_buffers))
 
+    def _bind_cacoc2_kernel_args(self) -> tuple[tuple, tuple, tuple]:
+        """`_bind_cap_kernel_args` for CACOC2's kernel. Any model gets them (the compiled
+        step takes both kernels' arguments), with a one-entry sequence and no flocking
+        where the model is not CACOC2: they are only read when it is."""
+        model, rules, grid, tm = self.model, self.rules, self.swarm.grid, self.swarm.timing
+        if isinstance(model, Cacoc2Model):
+            chaos = (rossler.chaotic_sequence(model.rossler), float(model.flock_weight),
+                     model.flock_force == "heading")
+        else:
+            chaos = (np.zeros(1), 0.0, False)
+        return (
+            (self.reach_m, self.timeout_s, tm.cell_entry_trigger),
+            (pheromone.map_stack(self.maps), rules.hop_cells, grid.n_cells_x, grid.n_cells_y,
+             grid.cell_size_m, rules.candidates_off_map, float(rules.outside_pheromone),
+             *chaos, self.nbr_stamp),
+            (self.uav_id, self.nbr_heading, self.nbr_pos, *grid.on_map_bounds_m,
+             self.waypoint, self.origin, self.t_decided, self.decisions, self.chaos_index,
+             *self._cap_buffers[:6], *self._cap_buffers[8:], *self._cacoc2_buffers))
+
     def _decide_due_cacoc2(
         self, t_s: float, probe_enu_m: np.ndarray, pos_enu_m: np.ndarray,
         course_deg: np.ndarray, skip: np.ndarray | None, record: bool,
     ) -> tuple[np.ndarray, Decision | None]:
         """`_decide_due_cap_or_repel` for CACOC2: the same due rows, decided by cacoc2_row
         (what mobility.decide runs) and stored, in one compiled pass."""
-        model, rules, grid, tm = self.model, self.rules, self.swarm.grid, self.swarm.timing
         rows, base, bins, cells, valid, look, _, _, weight, choice = self._cap_buffers
         next_cell, next_wp, rho = self._cacoc2_buffers
+        timing, rule, state = self._cacoc2_args
         n = _cacoc2_decide_kernel(
             np.ascontiguousarray(probe_enu_m, dtype=np.float64), pos_enu_m, course_deg,
-            self.cell, self.wp_cell, float(t_s), self.reach_m, self.timeout_s,
-            tm.cell_entry_trigger, self._no_skip if skip is None else skip,
-            pheromone.map_stack(self.maps), rules.hop_cells, grid.n_cells_x, grid.n_cells_y,
-            grid.cell_size_m, rules.candidates_off_map, float(rules.outside_pheromone),
-            rossler.chaotic_sequence(model.rossler), float(model.flock_weight),
-            model.flock_force == "heading", self.nbr_stamp,
-            t_s - self.swarm.hello.neighbor_timeout_s, self.uav_id, self.nbr_heading,
-            self.nbr_pos, *grid.on_map_bounds_m, self.waypoint,
-            self.origin, self.t_decided, self.decisions, self.chaos_index, rows, base, bins,
-            cells, valid, look, weight, choice, next_cell, next_wp, rho)
+            self.cell, self.wp_cell, float(t_s), *timing, self._no_skip if skip is None else skip,
+            *rule, t_s - self.swarm.hello.neighbor_timeout_s, *state)
         decided = rows[:n].copy()
         if not (record and n):
             return decided, None
@@ -778,6 +849,57 @@ def _tick_exchange_kernel(step_maps, a, k, flush, senders, t_s, pos, course, spe
                            stamp, stored_seq, nbr_pos, nbr_wp, nbr_heading, nbr_vel,
                            pair_sender, pair_receiver, delivered[first:end])
         first = end
+
+
+DECIDE_CAP_OR_REPEL, DECIDE_CACOC2 = 0, 1  # `decide_at`'s model kinds
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def tick_at(t_s, tick_index, pos, vel, course, speed, tx_m, collision, exchange):
+    """Tick number `tick_index` (0 first) at t_s for compiled callers, with the arguments of
+    `Agents.compiled_step_args`: what `tick_and_exchange` does (the CPA check, then each
+    swarm's map step and hello round), through the same kernels. Returns (senders, each
+    one's deliveries), views into the bound buffers."""
+    (enabled, nbr_timeout_s, own_id, nbr_pos, nbr_vel, stamp, buffer_m, horizon_s, escape_m,
+     low_m, east_max_m, north_max_m, cell_m, waypoint, wp_cell, origin, t_decided, escapes,
+     escape_rows) = collision
+    if enabled:
+        _cpa_escape_kernel(t_s, t_s - nbr_timeout_s, own_id, pos, vel, nbr_pos, nbr_vel, stamp,
+                           buffer_m, horizon_s, escape_m, low_m, east_max_m, north_max_m,
+                           cell_m, waypoint, wp_cell, origin, t_decided, escapes, escape_rows)
+    (a, k, slot_rows, slot_count, n_slots, stack, cell, waypoint, hello_seq, uav_id, nx, ny,
+     patches, stamp, stored_seq, nbr_pos, nbr_wp, nbr_heading, nbr_vel, pair_sender,
+     pair_receiver, delivered) = exchange
+    slot = tick_index % slot_rows.shape[0]
+    n = slot_count[slot]
+    senders = slot_rows[slot, :n]
+    delivered[:n] = 0
+    _tick_exchange_kernel(tick_index > 0, a, k, pheromone.flush_at(tick_index), senders, t_s,
+                          pos, course, speed, n_slots, tx_m, stack, cell, waypoint, hello_seq,
+                          uav_id, nx, ny, patches[:n], stamp, stored_seq, nbr_pos, nbr_wp,
+                          nbr_heading, nbr_vel, pair_sender, pair_receiver, delivered[:n])
+    return senders, delivered[:n]
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def decide_at(t_s, pos, course, kind, cap, cacoc2) -> int:
+    """The decisions due at t_s for compiled callers (`Agents.compiled_step_args`): what
+    `decide` does for these agents, through the same kernels. Returns how many decided."""
+    if kind == DECIDE_CACOC2:
+        cell, wp_cell, timing, skip, rule, nbr_timeout_s, state = cacoc2
+        return _cacoc2_decide_kernel(pos, pos, course, cell, wp_cell, t_s, *timing, skip,
+                                     *rule, t_s - nbr_timeout_s, *state)
+    tables, timing, skip, rule, nbr_timeout_s, state = cap
+    return _cap_decide_kernel(pos, pos, course, *tables, t_s, *timing, skip, *rule,
+                              t_s - nbr_timeout_s, *state)
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def move_at(pos, move):
+    """`Agents.move` (no force) for compiled callers: returns the rows that entered a cell
+    on the map, a view into the bound buffer."""
+    cell_m, nx, ny, cell, stack, entries, rows = move
+    return rows[:_move_kernel(pos, cell_m, nx, ny, False, cell, stack, entries, rows)]
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")

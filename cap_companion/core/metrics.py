@@ -84,13 +84,31 @@ class CoverageCounter:
         _enter_kernel(self.counts, np.ascontiguousarray(rows, np.int64),
                       np.ascontiguousarray(run_of_row, np.int64),
                       np.ascontiguousarray(cell_of_row, np.int64), fresh, self.covered,
-                      self.tc_s, TC_COVERAGE_FRACTION * self.n_cells, float(t_s))
+                      self.tc_s, self.tc_cells, float(t_s))
         return fresh
+
+    @property
+    def tc_cells(self) -> float:
+        """Cells a run must have covered for Tc."""
+        return TC_COVERAGE_FRACTION * self.n_cells
+
+    def kernel_args(self, run_of_row: np.ndarray, cell_of_row: np.ndarray) -> tuple:
+        """What `enter_rows_at` takes besides the rows and the time, bound once."""
+        return (self.counts, np.ascontiguousarray(run_of_row, np.int64), cell_of_row,
+                np.zeros(len(self.covered), np.int64), self.covered, self.tc_s, self.tc_cells)
 
     @property
     def coverage(self) -> np.ndarray:
         """Fraction of cells covered, per run."""
         return self.covered / self.n_cells
+
+
+@numba.njit(cache=True, boundscheck=False, nogil=True)
+def enter_rows_at(rows: np.ndarray, t_s: float, args: tuple) -> None:
+    """`CoverageCounter.enter_rows` for compiled callers, on its `kernel_args`."""
+    counts, run_of, cells, fresh, covered, tc_s, tc_cells = args
+    fresh[:] = 0
+    _enter_kernel(counts, rows, run_of, cells, fresh, covered, tc_s, tc_cells, t_s)
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True)

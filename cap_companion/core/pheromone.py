@@ -142,11 +142,22 @@ def _step_map(grid_map: np.ndarray, row_sums: np.ndarray, a: np.float32, k: np.f
 def step_constants(params: PheromoneParams, step_index: int
                    ) -> tuple[np.float32, np.float32, np.float32]:
     """(a, k, flush) of `evaporate_diffuse` for step `step_index`."""
+    # From Python flush_at's float32 comes back as a float: the kernels take float32.
+    return (*step_rates(params), MAP_DTYPE(flush_at(step_index)))
+
+
+def step_rates(params: PheromoneParams) -> tuple[np.float32, np.float32]:
+    """(a, k) of `evaporate_diffuse`: the same at every step."""
     keep = 1.0 - params.evaporation
     a = MAP_DTYPE(keep * (1.0 - 9.0 * params.diffusion / 8.0))
     k = MAP_DTYPE(params.diffusion / (8.0 - 9.0 * params.diffusion))
-    flush = _FLUSH if step_index % _FLUSH_EVERY == 0 else MAP_DTYPE(0.0)
-    return a, k, flush
+    return a, k
+
+
+@numba.njit(cache=True, nogil=True)
+def flush_at(step_index: int) -> np.float32:
+    """The flush of step `step_index` (`evaporate_diffuse`): 2**-56 on every 4th, else 0."""
+    return _FLUSH if step_index % _FLUSH_EVERY == 0 else MAP_DTYPE(0.0)
 
 
 def step_and_scan(
