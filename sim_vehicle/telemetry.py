@@ -30,6 +30,7 @@ from swarm_shared.geo import ardupilot_north_east_m, px4_north_east_m
 
 from . import battery
 from .autopilot import NAV_PARKED, Autopilot
+from .autopilot.boot import EKF_USING_GPS
 from .dynamics import G_M_S2, course_rad_of
 from .missions import FRAME_GLOBAL, FRAME_GLOBAL_INT
 from .wire import Framer
@@ -128,6 +129,11 @@ STREAMS: tuple[Stream, ...] = (
     # recorded).
     Stream("LOCAL_POSITION_NED", mavlink.MAVLink_local_position_ned_message, "MAV1_POSITION",
            px4_hz=1.0),
+    # ArduPlane's EKF health, in its EXTRA3 group (STREAM_EXTRA3_msgs), as ground stations and
+    # DroneKit-style clients read it (their "EKF ok" wants a horizontal position); PX4 sends
+    # none (none in the recordings).
+    Stream("EKF_STATUS_REPORT", mavlink.MAVLink_ekf_status_report_message, "MAV1_EXTRA3",
+           px4_hz=0.0),
 )
 STREAM_INDEX = {s.msg_class.id: k for k, s in enumerate(STREAMS)}
 # The MAV1_* stream groups, in the order of their first stream.
@@ -175,6 +181,9 @@ _WIRE_ORDER = {
     "NAV_CONTROLLER_OUTPUT": ["nav_roll", "nav_pitch", "alt_error", "aspd_error",
                               "xtrack_error", "nav_bearing", "target_bearing", "wp_dist"],
     "LOCAL_POSITION_NED": ["time_boot_ms", "x", "y", "z", "vx", "vy", "vz"],
+    "EKF_STATUS_REPORT": ["velocity_variance", "pos_horiz_variance", "pos_vert_variance",
+                          "compass_variance", "terrain_alt_variance", "flags",
+                          "airspeed_variance"],
     "BATTERY_STATUS": ["current_consumed", "energy_consumed", "temperature", "voltages",
                        "current_battery", "id", "battery_function", "type",
                        "battery_remaining", "time_remaining", "charge_state", "voltages_ext",
@@ -186,6 +195,10 @@ for _s in STREAMS:
 
 
 _ROW = {s.name: k for k, s in enumerate(STREAMS)}
+# EKF_STATUS_REPORT's variances (velocity, horizontal and vertical position, compass,
+# terrain height, airspeed) once the EKF uses the GPS: the recorded ArduPlane's medians in
+# flight (2026-12-15 SITL recording, after 60 s of boot).
+EKF_VARIANCES = (0.0136, 0.0523, 0.0067, 0.0101, 0.0, 0.104)
 
 
 _I32 = (-(2**31), 2**31 - 1)
@@ -458,6 +471,7 @@ class TelemetryEncoder:
             "BATTERY_STATUS": self._battery_status,
             "NAV_CONTROLLER_OUTPUT": self._nav_controller_output,
             "LOCAL_POSITION_NED": self._local_position_ned,
+            "EKF_STATUS_REPORT": self._ekf_status_report,
         }
         self._stream_packers = [self._packers[s.name] for s in STREAMS]
 
@@ -877,6 +891,16 @@ class TelemetryEncoder:
         return self.framers[i].pack(
             mavlink.MAVLink_wind_message, params.value("SIM_WIND_DIR", i),
             params.value("SIM_WIND_SPD", i), 0.0)
+
+    def _ekf_status_report(self, i: int) -> bytes:
+        flags = self.ap.ekf_status_flags(i)
+        # Variances are test ratios (1 is the EKF failsafe's limit): the recorded ones in
+        # flight once the GPS is used, 0 before it, as recorded but for the height's 0.01.
+        variances = EKF_VARIANCES if flags == EKF_USING_GPS else (0.0,) * 6
+        velocity, pos_horiz, pos_vert, compass, terrain, airspeed = variances
+        return self.framers[i].pack(
+            mavlink.MAVLink_ekf_status_report_message, velocity, pos_horiz, pos_vert,
+            compass, terrain, flags, airspeed)
 
     def _extended_sys_state(self, i: int) -> bytes:
         return self.framers[i].pack(

@@ -39,6 +39,7 @@ ARDUPLANE_STREAM_GROUPS = {
     "ATTITUDE": "MAV1_EXTRA1", "AHRS2": "MAV1_EXTRA1", "VFR_HUD": "MAV1_EXTRA2",
     "SYSTEM_TIME": "MAV1_EXTRA3", "WIND": "MAV1_EXTRA3", "BATTERY_STATUS": "MAV1_EXTRA3",
     "NAV_CONTROLLER_OUTPUT": "MAV1_EXT_STAT", "LOCAL_POSITION_NED": "MAV1_POSITION",
+    "EKF_STATUS_REPORT": "MAV1_EXTRA3",
 }
 # The simulator's defaults against SITL's, per stream.
 RATE_FACTOR = {name: ParamTable(1).value(group, 0) / ARDUPLANE_SITL_RATES[group]
@@ -47,15 +48,14 @@ RATE_FACTOR = {name: ParamTable(1).value(group, 0) / ARDUPLANE_SITL_RATES[group]
 #   and EXTENDED_SYS_STATE; FENCE_STATUS because the simulator's fence is on
 SIM_ONLY = {"HOME_POSITION", "EXTENDED_SYS_STATE", "FENCE_STATUS"}
 # - ArduPlane's default streams the simulator has no meaningful data for (sensors, servos,
-#   RC, EKF internals, terrain); and the navigation
+#   RC, terrain); and the navigation
 #   controller and target, which ArduPlane sends in every mode but MANUAL, where this
 #   test's vehicle stays (the recorded one flew: test_sim_flight_conformance compares them)
 NOT_SIMULATED = {"AHRS", "POWER_STATUS", "MEMINFO", "SERVO_OUTPUT_RAW", "RC_CHANNELS",
                  "RAW_IMU", "SCALED_IMU2", "SCALED_IMU3", "SCALED_PRESSURE",
                  "SCALED_PRESSURE2", "SIMSTATE", "TERRAIN_REPORT", "TERRAIN_REQUEST",
-                 "VIBRATION", "AOA_SSA", "AIRSPEED", "EKF_STATUS_REPORT",
-                 "ESC_TELEMETRY_1_TO_4", "POSITION_TARGET_GLOBAL_INT",
-                 "NAV_CONTROLLER_OUTPUT"}
+                 "VIBRATION", "AOA_SSA", "AIRSPEED", "ESC_TELEMETRY_1_TO_4",
+                 "POSITION_TARGET_GLOBAL_INT", "NAV_CONTROLLER_OUTPUT"}
 
 
 def _name(msg_id: int) -> str:

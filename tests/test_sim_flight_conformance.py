@@ -43,12 +43,12 @@ PX4_HOLD, PX4_TAKEOFF, PX4_RTL = 0x03040000, 0x02040000, 0x05040000  # AUTO.LOIT
 
 # --- intended differences (docs/sim_vehicle.md, "Differences") ----------------------------
 # ArduPlane's default streams the simulator has nothing to fill with (sensors, servos, RC,
-# EKF internals, terrain), on either link.
+# terrain), on either link.
 ARDUPLANE_NOT_SIMULATED = {
     "AHRS", "POWER_STATUS", "MEMINFO", "SERVO_OUTPUT_RAW", "RC_CHANNELS", "RAW_IMU",
     "SCALED_IMU2", "SCALED_IMU3", "SCALED_PRESSURE", "SCALED_PRESSURE2", "SIMSTATE",
     "TERRAIN_REPORT", "TERRAIN_REQUEST", "VIBRATION", "AOA_SSA", "AIRSPEED",
-    "EKF_STATUS_REPORT", "ESC_TELEMETRY_1_TO_4",
+    "ESC_TELEMETRY_1_TO_4",
 }
 # Streamed by the simulator only: MAVSDK waits for HOME_POSITION and EXTENDED_SYS_STATE
 # (on SERIAL1, which nobody quietened).

@@ -28,6 +28,18 @@ GPS_DETECTED_BEFORE_FIX_S = 1.0
 # ArduPlane, recorded: its EKF has a position 1 s after the GPS fix; the first home
 # (HOME_POSITION on every link) is told then, and AHRS2 streams from then on.
 EKF_POSITION_AFTER_FIX_S = 1.0
+# ArduPlane's EKF3 through the recorded boot (its EKF_STATUS_REPORT flags and STATUSTEXTs),
+# as fractions of the 23.7 s to pre-arm: uninitialised until its tilt alignment ("EKF3 IMU0
+# tilt alignment complete", 12.06 s); then attitude, velocities and height in constant
+# position mode (flags 0xa7, first reported at 13.06 s); then a GPS position ("EKF3 IMU0 is
+# using GPS", 20.24 s; flags 0x33f).
+EKF_ALIGNED_FRACTION = 12.06 / 23.7
+EKF_ATTITUDE_FRACTION = 12.56 / 23.7
+EKF_USING_GPS_FRACTION = 20.24 / 23.7
+EKF_UNINITIALISED = 0x400  # EKF_UNINITIALIZED
+EKF_CONST_POS = 0xa7  # ATTITUDE | VELOCITY_HORIZ | VELOCITY_VERT | POS_VERT_ABS | CONST_POS_MODE
+# ATTITUDE | VELOCITY_HORIZ/VERT | POS_HORIZ_REL/ABS | POS_VERT_ABS | PRED_POS_HORIZ_REL/ABS
+EKF_USING_GPS = 0x33f
 # ArduPlane's is_flying(): moving at least this fast over the ground while armed (its GPS
 # test; the airspeed test says the same for a simulated airframe with no wind on the roll).
 FLYING_SPEED_M_S = 5.0
@@ -90,6 +102,15 @@ class BootMixin(AutopilotState):
     def ekf_has_position(self) -> np.ndarray:
         """(N,) the EKF has a position: home has been told, the second AHRS streams."""
         return self.boot_age_s >= self.ekf_position_s
+
+    def ekf_status_flags(self, i: int) -> int:
+        """Vehicle i's EKF_STATUS_REPORT flags now (ArduPlane's EKF3 through its boot)."""
+        age_s = self.boot_age_s[i]
+        if age_s >= EKF_USING_GPS_FRACTION * self.boot_s:
+            return EKF_USING_GPS
+        if age_s >= EKF_ATTITUDE_FRACTION * self.boot_s:
+            return EKF_CONST_POS
+        return 0 if age_s >= EKF_ALIGNED_FRACTION * self.boot_s else EKF_UNINITIALISED
 
     def reboot(self, i: int, boots_at_s: float) -> None:
         """Vehicle i goes down now and boots again at simulated time `boots_at_s` (inf:
