@@ -89,7 +89,11 @@ def test_traces_and_a_world_stepped_by_hand_first_are_the_same_too():
 
 
 @pytest.mark.parametrize("extra, why", [
-    ({"hello_loss_probability": 0.1}, "hello radio"),
+    ({"hello_loss_probability": 0.1}, "hello loss"),
+    ({"swarm": {"hello": {"channel": "global"}}}, "global hello channel"),
+    ({"swarm": {"hello": {"chain_merge": True}}}, "chain merge"),
+    ({"swarm": {"hello": {"patch_cells": 0}}}, "whole-map hellos"),
+    ({"swarm": {"collision": {"rule": "authors"}}}, "collision rule"),
     ({"vehicle_guidance": "authors"}, "point-mass"),
     ({"command_delay_s": 1.0}, "command delay"),
     ({"swarm": {"border": {"rule": "all_headings"}}}, "border rule"),

@@ -364,8 +364,8 @@ class World:
     def compiled_refusal(self) -> str | None:
         """Why `run` cannot take this world's steps as a compiled loop (None: it can)."""
         sc = self.sc
-        if not self._one_pass_hellos:
-            return "hello radio (loss, global channel, chain merge or whole maps)"
+        if sc.hello_loss_probability > 0:
+            return "hello loss"
         if sc.vehicle_guidance == "authors":
             return "the authors' point-mass vehicles"
         if self.delay_steps:

@@ -384,7 +384,8 @@ class Agents:
         rule and no all-headings start; the rest stays with the methods."""
         sw = self.swarm
         refusals = (
-            (sw.hello.channel == "global" or sw.hello.chain_merge, "hello channel"),
+            (sw.hello.channel == "global", "global hello channel"),
+            (sw.hello.chain_merge, "chain merge"),
             (sw.hello.patch_cells <= 0 or sw.hello.patch_cells % 2 == 0, "whole-map hellos"),
             (sw.collision.enabled and sw.collision.rule == "authors", "collision rule"),
             (sw.border.rule != "none", "border rule"),
