@@ -822,8 +822,9 @@ def _store_hellos(rows, which, sender, seq, t_s, pos, wp, course, speed, own_id,
     # the same call stored (duplicates in a batch of received datagrams).
     for i in range(rows.shape[0]):
         h = which[i]
+        vel_e, vel_n = velocity_one(course[h], speed[h])
         ok[i] = store_hello_one(rows[i], sender[h], seq[h], t_s[h], pos[h, 0], pos[h, 1],
-                                wp[h, 0], wp[h, 1], course[h], speed[h], own_id, stamp,
+                                wp[h, 0], wp[h, 1], course[h], vel_e, vel_n, own_id, stamp,
                                 stored_seq, nbr_pos, nbr_wp, nbr_heading, nbr_vel)
 
 
@@ -909,27 +910,36 @@ def _exchange_rows(senders, t_s, pos, course, speed, n_uavs, tx_m, stack, cell, 
                    nbr_heading, nbr_vel, pair_sender, pair_receiver, delivered) -> None:
     # Every patch is read before any is merged, as compose does before receive: a sender
     # that also receives this round sends its map as it was.
+    # A hello's velocity is made once per sender, not once per delivery: the same values
+    # (velocity_one of what it carries), one sine and cosine per hello instead of per UAV
+    # in range.
+    velocity = np.empty((senders.shape[0], 2))
     for i in range(senders.shape[0]):
         s = senders[i]
         pheromone.read_patch_one(stack[s], cell[s, 0], cell[s, 1], nx, ny, patches[i])
+        velocity[i, 0], velocity[i, 1] = velocity_one(course[s], speed[s])
     count = radio.links_into(pos, senders, n_uavs, tx_m, pair_sender, pair_receiver)
     for d in range(count):
         i, r = pair_sender[d], pair_receiver[d]
         s = senders[i]
         delivered[i] += 1
         if store_hello_one(r, own_id[s], hello_seq[s], t_s, pos[s, 0], pos[s, 1],
-                           waypoint[s, 0], waypoint[s, 1], course[s], speed[s], own_id,
-                           stamp, stored_seq, nbr_pos, nbr_wp, nbr_heading, nbr_vel):
+                           waypoint[s, 0], waypoint[s, 1], course[s], velocity[i, 0],
+                           velocity[i, 1], own_id, stamp, stored_seq, nbr_pos, nbr_wp,
+                           nbr_heading, nbr_vel):
             pheromone.merge_patch_one(stack[r], patches[i], cell[s, 0], cell[s, 1], nx, ny)
     for i in range(senders.shape[0]):
         hello_seq[senders[i]] += 1
 
 
 @numba.njit(cache=True, boundscheck=False, nogil=True, inline="always")
-def store_hello_one(r, j, seq, t_s, x_m, y_m, wp_x_m, wp_y_m, course_deg, speed_m_s, own_id,
-                    stamp, stored_seq, nbr_pos, nbr_wp, nbr_heading, nbr_vel) -> bool:
+def store_hello_one(r, j, seq, t_s, x_m, y_m, wp_x_m, wp_y_m, course_deg, vel_e_m_s,
+                    vel_n_m_s, own_id, stamp, stored_seq, nbr_pos, nbr_wp, nbr_heading,
+                    nbr_vel) -> bool:
     """Row r heard hello `seq` of UAV j, sent at t_s: stored in r's table entry for j when it
-    is newer (by sender time, then seq) and not r's own; returns whether it was."""
+    is newer (by sender time, then seq) and not r's own; returns whether it was. What a
+    hello carries is course and speed; the table keeps the velocity they give
+    (`velocity_one`, which the caller makes)."""
     if j < 0 or j >= stamp.shape[1] or j == own_id[r]:
         return False
     if not (t_s > stamp[r, j] or (t_s == stamp[r, j] and seq > stored_seq[r, j])):
@@ -939,8 +949,7 @@ def store_hello_one(r, j, seq, t_s, x_m, y_m, wp_x_m, wp_y_m, course_deg, speed_
     nbr_pos[r, j, 0], nbr_pos[r, j, 1] = x_m, y_m
     nbr_wp[r, j, 0], nbr_wp[r, j, 1] = wp_x_m, wp_y_m
     nbr_heading[r, j] = course_deg
-    # What a hello carries is course and speed; the table keeps the velocity they give.
-    nbr_vel[r, j, 0], nbr_vel[r, j, 1] = velocity_one(course_deg, speed_m_s)
+    nbr_vel[r, j, 0], nbr_vel[r, j, 1] = vel_e_m_s, vel_n_m_s
     return True
 
 
