@@ -156,7 +156,8 @@ def test_short_reproduction_keeps_the_papers_qualitative_ordering():
 
 
 @pytest.mark.parametrize("n_uavs, runs, n_scenarios, workers", [
-    (20, 30, 1, 2), (40, 30, 1, 2), (20, 7, 1, 3), (300, 4, 1, 2), (30, 30, 6, 2)])
+    (20, 30, 1, 2), (40, 30, 1, 2), (20, 7, 1, 3), (300, 4, 1, 2), (30, 30, 6, 2),
+    (30, 20, 1, 1), (70, 30, 1, 2), (150, 10, 1, 2)])
 def test_chunks_hold_every_seed_once_and_share_the_work_evenly(n_uavs, runs, n_scenarios,
                                                                 workers):
     speeds = [20.0 + 10 * k for k in range(n_scenarios)]

@@ -3,6 +3,7 @@ runs, bit for bit, wherever it is used, and the step-by-step path wherever it is
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
@@ -12,6 +13,11 @@ from cap_companion.batch import sweep
 from cap_companion.batch.world import World
 
 CAP = {"name": "cap", "beta": 2}
+
+
+@contextlib.contextmanager
+def _nothing():
+    yield
 
 
 def _scenario(model=CAP, n_uavs=6, duration_s=400.0, speed_m_s=20.0, **extra):
@@ -37,11 +43,12 @@ def _assert_same_worlds(stepped: World, compiled: World, r_stepped, r_compiled) 
     ag, bg = stepped.agents, compiled.agents
     for name in ("maps", "waypoint", "origin", "wp_cell", "cell", "t_decided", "decisions",
                  "escapes", "entries", "hello_seq", "nbr_pos", "nbr_wp", "nbr_stamp",
-                 "nbr_seq", "nbr_vel", "chaos_index"):
+                 "nbr_seq", "nbr_vel", "nbr_heading", "chaos_index"):
         _same(getattr(ag, name), getattr(bg, name))
     for name in ("pos_enu_m", "heading_rad", "airspeed_m_s", "bank_rad", "alt_m"):
         _same(getattr(stepped.vehicles, name), getattr(compiled.vehicles, name))
-    _same(stepped.course_deg, compiled.course_deg)
+    for name in ("course_deg", "vel", "ground_speed"):
+        _same(getattr(stepped, name), getattr(compiled, name))
     _same(stepped.entry_counts, compiled.entry_counts)
     assert ag.tick_index == bg.tick_index and stepped.k == compiled.k
     assert stepped.sample_times == compiled.sample_times
@@ -98,15 +105,21 @@ def test_traces_and_a_world_stepped_by_hand_first_are_the_same_too():
     ({"command_delay_s": 1.0}, "command delay"),
     ({"swarm": {"border": {"rule": "all_headings"}}}, "border rule"),
     ({"swarm": {"start": {"first_decision": "all_headings"}}}, "all-headings"),
+    ({"swarm": {"timing": {"predict_s": 2.0}}}, "predicted position"),
     ({"model": {"name": "bscap"}}, "model"),
 ])
 def test_what_the_loop_does_not_cover_is_named_and_runs_step_by_step(extra, why):
+    """Each configuration the loop does not implement is refused by name, and `run` then
+    takes its steps one by one to the end (what the loop would do wrong there is not run:
+    it does not implement it)."""
     sc = _scenario(duration_s=60.0, **extra)
     world = World(sc, [1])
     assert why in world.compiled_refusal()
+    with pytest.raises(ValueError, match="no compiled step") if why not in (
+            "hello loss", "point-mass", "command delay") else _nothing():
+        world.agents.compiled_step_args()
     (result,) = world.run()
-    (again,) = World(sc, [1]).run(compiled=False)
-    assert result.decisions == again.decisions > 0 and world.k == 120
+    assert result.decisions > 0 and world.k == 120
 
 
 def test_a_position_that_is_not_finite_is_refused_on_the_compiled_path_too():
@@ -115,3 +128,19 @@ def test_a_position_that_is_not_finite_is_refused_on_the_compiled_path_too():
         world.vehicles.pos_enu_m[2, 0] = np.nan
         with pytest.raises(ValueError, match="not finite"):
             world.run(compiled=compiled)
+
+
+def test_a_flight_that_goes_non_finite_stops_both_paths_at_the_same_step():
+    """A NaN airspeed makes the first flight's positions NaN: both paths refuse them right
+    after that flight, before any cell or map took them."""
+    worlds = {}
+    for compiled in (False, True):
+        world = worlds[compiled] = World(_scenario(duration_s=60.0), [1])
+        world.vehicles.airspeed_m_s[3] = np.nan
+        with pytest.raises(ValueError, match=r"pos_enu_m\[3, 0\] is nan, not finite"):
+            world.run(compiled=compiled)
+    stepped, fast = worlds[False], worlds[True]
+    assert fast.k == stepped.k == 0 and fast.agents.tick_index == stepped.agents.tick_index == 1
+    _same(fast.agents.cell, stepped.agents.cell)
+    assert (fast.agents.cell >= 0).all()
+    _same(fast.maps, stepped.maps)

@@ -63,6 +63,8 @@ def test_ekf_status_steps_through_the_boot_and_again_after_a_reboot():
         while not seen or seen[-1].get_type() != "EKF_STATUS_REPORT" or \
                 seen[-1].flags != boot.EKF_USING_GPS:
             seen.append(recv(conn, ["EKF_STATUS_REPORT", "SYSTEM_TIME", "ATTITUDE"], 30))
+            boot_s = getattr(seen[-1], "time_boot_ms", 0) / 1e3
+            assert boot_s < 2 * RECORDED_BOOT_S, f"no GPS position by {boot_s} s of boot"
         steps = _flag_steps(seen)
         assert [flags for flags, _ in steps] == FLAGS
         for (_, first_s), fraction in zip(steps[1:], [boot.EKF_ALIGNED_FRACTION,

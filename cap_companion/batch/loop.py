@@ -11,6 +11,8 @@ the two paths to the same results, bit for bit.
 
 from __future__ import annotations
 
+import math
+
 import numba
 
 from cap_companion.core.agent import decide_at, move_at, tick_at
@@ -27,12 +29,17 @@ def run_steps(k_from, k_to, fly_first, n_steps, dt_s, per_tick, tick_index, tx_m
     k-1 (vehicles, cell entries and coverage; not the first k unless `fly_first`), then
     takes step k up to its metric sample (the tick when due, then the decisions; only
     while k < n_steps). So a stretch ends where `World.step` samples, and k = n_steps only
-    flies the last step. Returns the tick count reached."""
+    flies the last step. Returns (the tick count reached, the k it stopped at): k_to, or
+    the k whose flight left a position that is not finite, before anything used it (the
+    caller refuses it, as Agents.move does on the other path)."""
     collision, exchange, kind, cap, cacoc2, move = agent_args
     for k in range(k_from, k_to):
         if k > k_from or fly_first:
             t_s = (k - 1) * dt_s
             fly_step(fly_args)
+            for b in range(pos.shape[0]):
+                if not (math.isfinite(pos[b, 0]) and math.isfinite(pos[b, 1])):
+                    return tick_index, k
             entered = move_at(pos, move)
             if entered.shape[0]:
                 enter_rows_at(entered, t_s + dt_s, coverage_args)
@@ -47,4 +54,4 @@ def run_steps(k_from, k_to, fly_first, n_steps, dt_s, per_tick, tick_index, tx_m
                     hellos_sent[run] += 1
                     hellos_delivered[run] += delivered[i]
             decide_at(t_s, pos, course, kind, cap, cacoc2)
-    return tick_index
+    return tick_index, k_to

@@ -175,8 +175,9 @@ def make_tasks(cfg: BatchConfig, workers: int) -> list[Task]:
     seeds = cfg.seeds()
     tasks = []
     for sc in scenarios:
+        runs_per_chunk = max(1, MAX_UAVS_PER_CHUNK // sc.n_uavs)  # whole runs only
         chunks = max(1, math.ceil(workers / len(scenarios)),
-                     math.ceil(len(seeds) * sc.n_uavs / MAX_UAVS_PER_CHUNK))
+                     math.ceil(len(seeds) / runs_per_chunk))
         if len(scenarios) < workers:
             # Few scenarios: as many chunks of each as makes every worker's share the same.
             chunks = math.ceil(chunks / workers) * workers

@@ -389,22 +389,23 @@ class World:
                  self.coverage.kernel_args(self.run_of, ag.cell), self.run_of,
                  self.hellos_sent, self.hellos_delivered)
 
-        def refuse_non_finite(by_step: int) -> None:
+        def refuse_non_finite(when: str) -> None:
             # What Agents.decide and move refuse on the other path: a position that is not
             # finite would become an arbitrary cell index.
             if not np.isfinite(pos).all():
                 bad = [int(i) for i in np.argwhere(~np.isfinite(pos))[0]]
-                raise ValueError(f"pos_enu_m{bad} is {pos[tuple(bad)]}, not finite (by "
-                                 f"step {by_step})")
+                raise ValueError(f"pos_enu_m{bad} is {pos[tuple(bad)]}, not finite ({when})")
 
         def stretch(k_from: int, k_to: int, fly_first: bool) -> None:
-            ag.tick_index = loop.run_steps(k_from, k_to, fly_first, *fixed, ag.tick_index,
-                                           *motion, *bound)
-            refuse_non_finite(k_to - 1)
+            ag.tick_index, stopped = loop.run_steps(k_from, k_to, fly_first, *fixed,
+                                                    ag.tick_index, *motion, *bound)
+            if stopped != k_to:  # the flight of step stopped - 1 left a position not finite
+                self.k = stopped - 1
+                refuse_non_finite(f"after the flight of step {stopped - 1}")
 
         if self.k >= n_steps:
             return
-        refuse_non_finite(self.k)
+        refuse_non_finite(f"before step {self.k}")
         stretch(self.k, self.k + 1, False)  # the first half of step self.k
         while True:
             k = self.k

@@ -28,13 +28,16 @@ GPS_DETECTED_BEFORE_FIX_S = 1.0
 # ArduPlane, recorded: its EKF has a position 1 s after the GPS fix; the first home
 # (HOME_POSITION on every link) is told then, and AHRS2 streams from then on.
 EKF_POSITION_AFTER_FIX_S = 1.0
-# ArduPlane's EKF3 through the recorded boot (its EKF_STATUS_REPORT flags and STATUSTEXTs),
-# as fractions of the 23.7 s to pre-arm: uninitialised until its tilt alignment ("EKF3 IMU0
-# tilt alignment complete", 12.06 s); then attitude, velocities and height in constant
-# position mode (flags 0xa7, first reported at 13.06 s); then a GPS position ("EKF3 IMU0 is
-# using GPS", 20.24 s; flags 0x33f).
-EKF_ALIGNED_FRACTION = 12.06 / 23.7
-EKF_ATTITUDE_FRACTION = 12.56 / 23.7
+# ArduPlane's EKF3 through the recorded boot (its EKF_STATUS_REPORT flags, 1 Hz, and its
+# STATUSTEXTs), as fractions of the 23.7 s to pre-arm: uninitialised until its tilt
+# alignment (the last 0x400 reported at 11.06 s, the first 0 at 12.06 s with "EKF3 IMU0 tilt
+# alignment complete"); then attitude, velocities and height in constant position mode
+# (0xa7, first reported at 13.06 s); then a GPS position ("EKF3 IMU0 is using GPS",
+# 20.24 s; 0x33f). The steps are placed within what the recording allows so that the
+# aligned state lasts 1.26 s of the 23.7: a 1 Hz stream always reports it, whatever its
+# phase.
+EKF_ALIGNED_FRACTION = 11.8 / 23.7
+EKF_ATTITUDE_FRACTION = 13.06 / 23.7
 EKF_USING_GPS_FRACTION = 20.24 / 23.7
 EKF_UNINITIALISED = 0x400  # EKF_UNINITIALIZED
 EKF_CONST_POS = 0xa7  # ATTITUDE | VELOCITY_HORIZ | VELOCITY_VERT | POS_VERT_ABS | CONST_POS_MODE
@@ -104,9 +107,11 @@ class BootMixin(AutopilotState):
         return self.boot_age_s >= self.ekf_position_s
 
     def ekf_status_flags(self, i: int) -> int:
-        """Vehicle i's EKF_STATUS_REPORT flags now (ArduPlane's EKF3 through its boot)."""
+        """Vehicle i's EKF_STATUS_REPORT flags now (ArduPlane's EKF3 through its boot). The
+        GPS position comes no earlier than the EKF's first position (`ekf_has_position`),
+        which a short `boot_s` would otherwise put after it."""
         age_s = self.boot_age_s[i]
-        if age_s >= EKF_USING_GPS_FRACTION * self.boot_s:
+        if age_s >= max(EKF_USING_GPS_FRACTION * self.boot_s, self.ekf_position_s):
             return EKF_USING_GPS
         if age_s >= EKF_ATTITUDE_FRACTION * self.boot_s:
             return EKF_CONST_POS
