@@ -24,8 +24,8 @@ def warm_compiled_core(model: Model | None = None) -> float:
     from .core.mobility import CapModel
 
     # Two UAVs for 20 s: every tick, hello, decision and flight loop runs at least once,
-    # step by step as the live companion calls them, then as the batch's compiled loop.
+    # step by step as the live companion calls them (not the batch's compiled loop, which
+    # no companion runs and which a batch compiles on first use).
     scenario = world.Scenario(model=model or CapModel(2.0), n_uavs=2, duration_s=20.0)
-    for compiled in (False, True):
-        world.World(scenario, [1]).run(compiled=compiled)
+    world.World(scenario, [1]).run(compiled=False)
     return time.monotonic() - t0

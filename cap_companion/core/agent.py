@@ -573,7 +573,11 @@ class Agents:
             chaos = (rossler.chaotic_sequence(model.rossler), float(model.flock_weight),
                      model.flock_force == "heading")
         else:
-            chaos = (np.zeros(1), 0.0, False)
+            # Read-only like the real table: the same types, so the compiled step that takes
+            # both kernels' arguments is compiled once for every model.
+            unused = np.zeros(1)
+            unused.setflags(write=False)
+            chaos = (unused, 0.0, False)
         return (
             (self.reach_m, self.timeout_s, tm.cell_entry_trigger),
             (pheromone.map_stack(self.maps), rules.hop_cells, grid.n_cells_x, grid.n_cells_y,
