@@ -337,10 +337,7 @@ class World:
         if k % self.per_tick == 0:
             self._tick(t)
         self.agents.decide(t, pos, self.course_deg, self.vel, record=False)
-        if k % self.per_sample == 0:
-            self._sample_metrics()
-        if self.trace_every and k % self.trace_every == 0:
-            self.trace.append(pos.reshape(self.R, self.N, 2).copy())
+        self._sample_and_trace(k)
         self._fly(sc.physics_dt_s, t + sc.physics_dt_s)
         self.k += 1
 
@@ -372,8 +369,17 @@ class World:
             return "command delay"
         return self.agents.compiled_step_refusal()
 
-    def _at_sample_point(self, k: int) -> bool:
-        return k % self.per_sample == 0 or bool(self.trace_every and k % self.trace_every == 0)
+    def _samples_at(self, k: int) -> tuple[bool, bool]:
+        """(metrics sampled, positions traced) in step k, after its decisions: the one rule
+        of both paths (`step`, and where `_run_compiled`'s stretches end)."""
+        return k % self.per_sample == 0, bool(self.trace_every and k % self.trace_every == 0)
+
+    def _sample_and_trace(self, k: int) -> None:
+        sample, trace = self._samples_at(k)
+        if sample:
+            self._sample_metrics()
+        if trace:
+            self.trace.append(self.vehicles.pos_enu_m.reshape(self.R, self.N, 2).copy())
 
     def _run_compiled(self, n_steps: int) -> None:
         """`run`'s steps from self.k on, as `step` takes them, in compiled stretches that
@@ -409,12 +415,9 @@ class World:
         stretch(self.k, self.k + 1, False)  # the first half of step self.k
         while True:
             k = self.k
-            if k % self.per_sample == 0:
-                self._sample_metrics()
-            if self.trace_every and k % self.trace_every == 0:
-                self.trace.append(pos.reshape(self.R, self.N, 2).copy())
+            self._sample_and_trace(k)
             nxt = k + 1
-            while nxt < n_steps and not self._at_sample_point(nxt):
+            while nxt < n_steps and not any(self._samples_at(nxt)):
                 nxt += 1
             stretch(k + 1, nxt + 1, True)  # flies steps k..nxt-1, takes nxt's first half
             self.k = nxt
